@@ -1,0 +1,4 @@
+# Layer-count ablation, MoE range [1,24], multiview, Gibson: paper IoU* / AUC 0.74 / 0.73.
+extends: [../../multiview_gibson.yaml]
+model:
+  layers: "1-24"

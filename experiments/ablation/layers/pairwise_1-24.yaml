@@ -1,0 +1,4 @@
+# Layer-count ablation, MoE range [1,24], pairwise, Gibson: paper IoU* / AUC 0.84 / 0.78.
+extends: [../../pairwise_gibson.yaml]
+model:
+  layers: "1-24"

@@ -1,0 +1,4 @@
+# Layer-count ablation, MoE range [14,24], pairwise, Gibson: paper IoU* / AUC 0.84 / 0.77.
+extends: [../../pairwise_gibson.yaml]
+model:
+  layers: "14-24"

@@ -1,0 +1,4 @@
+# Layer-count ablation, MoE range [19,24], pairwise, Gibson: paper IoU* / AUC 0.83 / 0.75.
+extends: [../../pairwise_gibson.yaml]
+model:
+  layers: "19-24"

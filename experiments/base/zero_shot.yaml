@@ -1,0 +1,5 @@
+# Parameter-free scorer: per-layer token pooling, cosine, mean over layers, (c + 1) / 2.
+# Use with `validate` or `test` (there is nothing to fit).
+model:
+  head: zero_shot
+  zero_shot_pooling: mean

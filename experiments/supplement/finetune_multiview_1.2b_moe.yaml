@@ -1,0 +1,8 @@
+# Supplement fine-tuning, multiview Gibson: Co-VGGT (MoE head) + whole VGGT backbone trainable (1.2B); paper IoU* / AUC 0.76 / 0.72.
+# Needs several GPUs: compose with experiments/scale/fsdp.yaml.
+extends: [../multiview_gibson.yaml]
+model:
+  finetune_blocks: all
+  gradient_checkpointing: true
+  lr: 1.0e-5
+  weight_decay: 1.0e-5

@@ -1,0 +1,10 @@
+# Supplement fine-tuning, pairwise Gibson: VGGT fine-tuned (1.2B: all blocks), MLP head on layer 24; paper IoU* / AUC 0.84 / 0.81.
+# No MoE; lr / wd 1e-5 (supplement).
+extends: [../pairwise_gibson.yaml]
+model:
+  head: single
+  layers: "24"
+  finetune_blocks: all
+  gradient_checkpointing: true
+  lr: 1.0e-5
+  weight_decay: 1.0e-5

@@ -1,0 +1,4 @@
+# Zero-shot layer ablation, layers [21,24], gibson multiview: paper IoU* / AUC 0.36 / 0.30. Run with `validate`.
+extends: [../multiview_gibson_zero_shot.yaml]
+model:
+  layers: "21-24"

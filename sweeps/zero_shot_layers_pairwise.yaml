@@ -1,0 +1,21 @@
+# Zero-shot layer ablation (paper Table 7), pairwise Gibson. Zero-shot has nothing to fit: `validate`.
+# Start: wandb sweep sweeps/zero_shot_layers_pairwise.yaml ; then wandb agent ENTITY/PROJECT/SWEEP_ID
+name: zero_shot_layers_pairwise
+method: grid
+metric:
+  name: val/auc_per_graph
+  goal: maximize
+parameters:
+  model.layers:
+    values: ["1-24", "4-24", "9-24", "14-24", "16-24", "19-24", "21-24", "24"]
+command:
+  - ${env}
+  - python
+  - -m
+  - covis_lightning
+  - validate
+  - -c
+  - experiments/pairwise_gibson_zero_shot.yaml
+  - -c
+  - experiments/base/wandb.yaml
+  - ${args}
