@@ -1,0 +1,121 @@
+"""``python -m covis_lightning.sfm``: the supplement's COLMAP pair-selection experiment.
+
+Example (paper setting, 30 % budget)::
+
+    python -m covis_lightning.sfm --scenes /data/gvgg --scores runs/predict --budget 0.3 --out runs/sfm
+    python -m covis_lightning.sfm --config experiments/sfm_gibson20.yaml --scores runs/predict
+
+``--config`` takes a YAML file whose keys are the long option names (underscores or dashes);
+options given on the command line override it. This is a plain argparse tool, not a
+LightningCLI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from covis_lightning.sfm.colmap import ColmapOptions
+from covis_lightning.sfm.experiment import METHODS, ExperimentConfig, run_experiment
+from covis_lightning.sfm.retrieval import DESCRIPTORS, RetrievalConfig
+from covis_lightning.sfm.selection import POLICIES
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m covis_lightning.sfm", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", help="YAML file with defaults for the options below")
+    p.add_argument("--scenes", nargs="+", help="Co-VisiON roots, saved_obs folders or photo folders")
+    p.add_argument("--scores", help="predict output dir holding {scene}/scores.npy")
+    p.add_argument("--out", help="output directory")
+    p.add_argument("--budget", type=float, default=0.3, help="pair fraction for the top-k methods")
+    p.add_argument("--policy", default="topk_percent", choices=POLICIES, help="Co-VGGT selection policy")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-scenes", type=int)
+    p.add_argument("--scene-filter", nargs="+", help="base scene names (e.g. Sumas) or scene names")
+    p.add_argument("--resume", action="store_true", help="reuse stats.json / features of a previous run")
+    g = p.add_argument_group("COLMAP")
+    g.add_argument("--camera-mode", default="single", choices=("single", "auto", "per_folder", "per_image"))
+    g.add_argument("--camera-model", default="SIMPLE_RADIAL")
+    g.add_argument("--hfov-deg", type=float, help="known horizontal FOV -> focal prior (Co-VisiON: 90)")
+    g.add_argument("--max-image-size", type=int, default=3200)
+    g.add_argument("--max-num-features", type=int, default=8192)
+    g.add_argument("--min-num-inliers", type=int, default=15)
+    g.add_argument("--min-model-size", type=int, default=3)
+    g.add_argument("--num-threads", type=int, default=-1)
+    g = p.add_argument_group("retrieval baseline")
+    g.add_argument("--retrieval", default="auto", choices=DESCRIPTORS,
+                   help="auto = backbone when --backbone-weights is given, else colour_hist")
+    g.add_argument("--backbone-preset", default="vggt-1b")
+    g.add_argument("--backbone-weights")
+    g.add_argument("--backbone-layer", type=int)
+    g.add_argument("--retrieval-image-size", type=int, default=518)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logs and COLMAP's own logs")
+    return p
+
+
+def _apply_config_file(parser: argparse.ArgumentParser, path: str) -> None:
+    import yaml
+
+    with open(path, encoding="utf-8") as handle:
+        data = yaml.safe_load(handle) or {}
+    if not isinstance(data, dict):
+        raise SystemExit(f"error: {path}: expected a mapping of option names to values")
+    known = {a.dest for a in parser._actions}
+    defaults = {}
+    for key, value in data.items():
+        dest = str(key).replace("-", "_")
+        if dest not in known or dest == "config":
+            raise SystemExit(f"error: {path}: unknown option {key!r}")
+        defaults[dest] = value
+    parser.set_defaults(**defaults)
+
+
+def parse_config(argv: list[str] | None = None) -> tuple[ExperimentConfig, bool]:
+    parser = build_parser()
+    first, _ = parser.parse_known_args(argv)
+    if first.config:
+        _apply_config_file(parser, first.config)
+    args = parser.parse_args(argv)
+    if not args.scenes or not args.out:
+        parser.error("--scenes and --out are required (on the command line or in --config)")
+    colmap = ColmapOptions(camera_mode=args.camera_mode, camera_model=args.camera_model,
+                           hfov_deg=args.hfov_deg, max_image_size=args.max_image_size,
+                           max_num_features=args.max_num_features, min_num_inliers=args.min_num_inliers,
+                           min_model_size=args.min_model_size, num_threads=args.num_threads, seed=args.seed)
+    retrieval = RetrievalConfig(descriptor=args.retrieval, backbone_preset=args.backbone_preset,
+                                backbone_weights=args.backbone_weights, backbone_layer=args.backbone_layer,
+                                image_size=args.retrieval_image_size)
+    scenes = [args.scenes] if isinstance(args.scenes, str) else list(args.scenes)
+    config = ExperimentConfig(scenes=scenes, out=args.out, scores=args.scores, budget=args.budget,
+                              policy=args.policy, methods=list(args.methods), seed=args.seed,
+                              max_scenes=args.max_scenes, scene_filter=args.scene_filter,
+                              resume=args.resume, colmap=colmap, retrieval=retrieval)
+    return config, args.verbose
+
+
+def main(argv: list[str] | None = None) -> int:
+    config, verbose = parse_config(argv)
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from covis_lightning.sfm.colmap import import_pycolmap
+
+    try:
+        pycolmap = import_pycolmap()
+    except ImportError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if not verbose:
+        pycolmap.logging.minloglevel = 2  # COLMAP's INFO chatter drowns the progress logs
+    run_experiment(config)
+    out = Path(config.out)
+    print((out / "results.md").read_text())
+    print(f"wrote {out / 'results.csv'} and {out / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

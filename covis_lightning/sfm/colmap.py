@@ -1,0 +1,279 @@
+"""COLMAP through pycolmap 4.x: SIFT extraction, matching restricted to a pairs file,
+incremental mapping, and the statistics of the supplement's SfM table.
+
+pycolmap is an optional dependency (``pip install covis_lightning[sfm]``) imported lazily.
+
+Statistics (one :class:`SfMStats` per scene and method):
+- ``registered_images`` / ``points3d`` / ``mean_reproj_error``: of the LARGEST model
+  (most registered images) that incremental mapping returns; 0 / 0 / nan when none
+  (reprojection error is nan too for a model without 3D points).
+- ``verification_ratio`` = verified pairs / pairs tried. A pair is verified when COLMAP's
+  ``two_view_geometries`` row for it has a valid configuration (not UNDEFINED, DEGENERATE
+  or WATERMARK) and at least ``min_num_inliers`` (15) inlier matches. COLMAP writes an
+  empty row for a pair that failed, and a pair without a row counts as failed too.
+- ``time_s`` = extraction + matching + mapping wall time. Extraction is the same for all
+  methods of a scene, so it is run once and its time is added to every method.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from covis_lightning.sfm.pairs_io import NamePair, check_image_name, write_pairs
+
+log = logging.getLogger(__name__)
+
+_INSTALL_HINT = 'pycolmap is required for SfM; install it with: pip install "covis_lightning[sfm]"'
+
+# The configurations COLMAP assigns to a pair whose two-view geometry could be estimated.
+_INVALID_CONFIGS = ("UNDEFINED", "DEGENERATE", "WATERMARK")
+
+
+def import_pycolmap() -> Any:
+    """Import pycolmap or raise ImportError with the install command."""
+    # PIL must load its own zlib before pycolmap's extension module: the other order makes
+    # PIL's PNG encoder free memory with the wrong allocator and abort the process
+    # (pycolmap 4.2.1 wheels + pillow 13, reproduced on CPython 3.11).
+    import PIL.Image  # noqa: F401
+
+    try:
+        import pycolmap
+    except ImportError as err:
+        raise ImportError(_INSTALL_HINT) from err
+    major = int(str(pycolmap.__version__).split(".")[0])
+    if major != 4:
+        raise ImportError(f"pycolmap {pycolmap.__version__} found, but covis_lightning.sfm "
+                          f"uses the 4.x API; {_INSTALL_HINT}")
+    return pycolmap
+
+
+@dataclass
+class ColmapOptions:
+    """The knobs of one COLMAP run. Defaults are COLMAP's except where a comment says why."""
+
+    camera_mode: str = "single"  # "single" | "auto" | "per_folder" | "per_image"
+    camera_model: str = "SIMPLE_RADIAL"
+    # Known horizontal field of view (degrees) -> focal-length prior (Co-VisiON: 90). None:
+    # COLMAP's default guess (1.2 x the larger image side, refined by bundle adjustment).
+    hfov_deg: float | None = None
+    max_image_size: int = 3200
+    max_num_features: int = 8192
+    min_num_inliers: int = 15
+    # COLMAP's default (10) would throw away every model of a typical 8-view Co-VisiON graph.
+    min_model_size: int = 3
+    num_threads: int = -1
+    seed: int = 0  # RANSAC and mapper seeds, so reruns give the same models
+
+
+@dataclass
+class SfMStats:
+    """Outcome of matching + mapping one pair list on one scene."""
+
+    n_images: int
+    n_pairs: int
+    verified_pairs: int
+    verification_ratio: float
+    registered_images: int
+    points3d: int
+    mean_reproj_error: float
+    n_models: int
+    time_extract_s: float
+    time_match_s: float
+    time_map_s: float
+    time_s: float
+    model_dir: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _camera_params(model: str, hfov_deg: float, width: int, height: int) -> str:
+    """COLMAP camera parameter string for a pinhole with horizontal FOV ``hfov_deg``."""
+    f = 0.5 * width / math.tan(math.radians(hfov_deg) / 2.0)
+    cx, cy = width / 2.0, height / 2.0
+    by_model = {
+        "SIMPLE_PINHOLE": [f, cx, cy],
+        "PINHOLE": [f, f, cx, cy],
+        "SIMPLE_RADIAL": [f, cx, cy, 0.0],
+        "RADIAL": [f, cx, cy, 0.0, 0.0],
+        "OPENCV": [f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
+    }
+    if model not in by_model:
+        raise ValueError(f"hfov_deg needs camera_model in {sorted(by_model)}, got {model!r}")
+    return ",".join(f"{v:.6g}" for v in by_model[model])
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    from PIL import Image
+
+    with Image.open(path) as image:
+        return image.size
+
+
+def extract_features(image_root: str | os.PathLike, image_names: Sequence[str],
+                     database_path: str | os.PathLike, options: ColmapOptions) -> float:
+    """SIFT features of ``image_names`` (relative to ``image_root``) into a new database.
+
+    Returns the wall time in seconds. Raises FileNotFoundError naming a missing image.
+    """
+    pycolmap = import_pycolmap()
+    image_root, database_path = Path(image_root), Path(database_path)
+    for name in image_names:
+        check_image_name(name, image_root / name)
+        if not (image_root / name).is_file():
+            raise FileNotFoundError(f"image {image_root / name} does not exist")
+    if database_path.exists():
+        database_path.unlink()  # a stale database would mix in an earlier run's features
+    database_path.parent.mkdir(parents=True, exist_ok=True)
+
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = options.camera_model
+    mode = options.camera_mode.upper()
+    if options.hfov_deg is not None:
+        sizes = {_image_size(image_root / name) for name in image_names}
+        if mode != "SINGLE" or len(sizes) != 1:
+            raise ValueError(f"hfov_deg needs camera_mode='single' and one image size in "
+                             f"{image_root}, got mode {options.camera_mode!r} and sizes {sorted(sizes)}")
+        width, height = sizes.pop()
+        reader.camera_params = _camera_params(options.camera_model, options.hfov_deg, width, height)
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.use_gpu = False
+    extraction.num_threads = options.num_threads
+    extraction.max_image_size = options.max_image_size
+    extraction.sift.max_num_features = options.max_num_features
+    try:
+        camera_mode = pycolmap.CameraMode.__members__[mode]
+    except KeyError:
+        raise ValueError(f"camera_mode must be one of single/auto/per_folder/per_image, "
+                         f"got {options.camera_mode!r}") from None
+    start = time.perf_counter()
+    pycolmap.extract_features(database_path, image_root, image_names=list(image_names),
+                              camera_mode=camera_mode, reader_options=reader,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    return time.perf_counter() - start
+
+
+def database_image_names(database_path: str | os.PathLike) -> dict[str, int]:
+    """Image name -> image id, as stored in the database."""
+    pycolmap = import_pycolmap()
+    database = pycolmap.Database.open(str(database_path))
+    try:
+        return {image.name: int(image.image_id) for image in database.read_all_images()}
+    finally:
+        database.close()
+
+
+def match_pairs(database_path: str | os.PathLike, pairs_path: str | os.PathLike,
+                options: ColmapOptions) -> float:
+    """Match and geometrically verify exactly the pairs in ``pairs_path``; returns seconds.
+
+    Every name in the file must be in the database (COLMAP would only log and skip it,
+    which silently shrinks the pair budget), otherwise ValueError names file and image.
+    """
+    from covis_lightning.sfm.pairs_io import read_pairs
+
+    pycolmap = import_pycolmap()
+    known = database_image_names(database_path)
+    for a, b in read_pairs(pairs_path):
+        for name in (a, b):
+            if name not in known:
+                raise ValueError(f"pairs file {pairs_path} names image {name!r}, which is not in "
+                                 f"the COLMAP database {database_path}")
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    matching.num_threads = options.num_threads
+    pairing = pycolmap.ImportedPairingOptions()
+    pairing.match_list_path = str(pairs_path)
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.min_num_inliers = options.min_num_inliers
+    verification.ransac.random_seed = options.seed
+    start = time.perf_counter()
+    pycolmap.match_image_pairs(database_path, matching_options=matching, pairing_options=pairing,
+                               verification_options=verification, device=pycolmap.Device.cpu)
+    return time.perf_counter() - start
+
+
+def verified_pairs(database_path: str | os.PathLike, pairs: Sequence[NamePair],
+                   min_num_inliers: int = 15) -> list[bool]:
+    """For each pair tried, whether COLMAP verified it (valid geometry, >= min inliers)."""
+    pycolmap = import_pycolmap()
+    ids = database_image_names(database_path)
+    database = pycolmap.Database.open(str(database_path))
+    try:
+        pair_ids, geometries = database.read_two_view_geometries()
+    finally:
+        database.close()
+    good = set()
+    for pair_id, geometry in zip(pair_ids, geometries):
+        config = str(geometry.config).rsplit(".", 1)[-1]
+        if config not in _INVALID_CONFIGS and len(geometry.inlier_matches) >= min_num_inliers:
+            good.add(int(pair_id))
+    return [int(pycolmap.image_pair_to_pair_id(ids[a], ids[b])) in good for a, b in pairs]
+
+
+def map_incremental(database_path: str | os.PathLike, image_root: str | os.PathLike,
+                    output_dir: str | os.PathLike, options: ColmapOptions) -> tuple[dict, float]:
+    """Incremental mapping; returns ({model index: Reconstruction}, seconds)."""
+    pycolmap = import_pycolmap()
+    output_dir = Path(output_dir)
+    if output_dir.exists():
+        shutil.rmtree(output_dir)
+    output_dir.mkdir(parents=True)
+    mapping = pycolmap.IncrementalPipelineOptions()
+    mapping.min_model_size = options.min_model_size
+    mapping.num_threads = options.num_threads
+    mapping.random_seed = options.seed
+    mapping.min_num_matches = options.min_num_inliers
+    start = time.perf_counter()
+    models = pycolmap.incremental_mapping(database_path, image_root, output_dir, options=mapping)
+    return dict(models), time.perf_counter() - start
+
+
+def match_and_map(features_database: str | os.PathLike, image_root: str | os.PathLike,
+                  image_names: Sequence[str], pairs: Sequence[NamePair], work_dir: str | os.PathLike,
+                  options: ColmapOptions, time_extract_s: float = 0.0) -> SfMStats:
+    """Run one method: copy the scene's feature database, match ``pairs``, map, collect stats.
+
+    ``work_dir`` receives ``pairs.txt``, ``database.db`` and ``sparse/{k}/`` (COLMAP models).
+    """
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    database = work_dir / "database.db"
+    shutil.copyfile(features_database, database)
+    pairs_path = work_dir / "pairs.txt"
+    n_pairs = write_pairs(pairs_path, pairs)
+    from covis_lightning.sfm.pairs_io import read_pairs
+
+    tried = read_pairs(pairs_path)  # deduplicated, exactly what COLMAP is given
+    time_match = match_pairs(database, pairs_path, options) if n_pairs else 0.0
+    verified = verified_pairs(database, tried, options.min_num_inliers) if n_pairs else []
+    models, time_map = map_incremental(database, image_root, work_dir / "sparse", options)
+    best_key, best = None, None
+    for key, model in models.items():
+        if best is None or model.num_reg_images() > best.num_reg_images():
+            best_key, best = key, model
+    stats = SfMStats(
+        n_images=len(image_names), n_pairs=n_pairs, verified_pairs=int(sum(verified)),
+        verification_ratio=(sum(verified) / n_pairs) if n_pairs else float("nan"),
+        registered_images=int(best.num_reg_images()) if best is not None else 0,
+        points3d=int(best.num_points3D()) if best is not None else 0,
+        # COLMAP reports 0.0 for a model without points; that is "undefined", not "perfect"
+        mean_reproj_error=(float(best.compute_mean_reprojection_error())
+                           if best is not None and best.num_points3D() > 0 else float("nan")),
+        n_models=len(models), time_extract_s=time_extract_s, time_match_s=time_match,
+        time_map_s=time_map, time_s=time_extract_s + time_match + time_map,
+        model_dir=str(work_dir / "sparse" / str(best_key)) if best is not None else "",
+    )
+    log.info("  %d/%d pairs verified, %d/%d images registered, %d points, reproj %.3f px, %.1f s",
+             stats.verified_pairs, n_pairs, stats.registered_images, stats.n_images,
+             stats.points3d, stats.mean_reproj_error, stats.time_s)
+    return stats

@@ -1,0 +1,226 @@
+"""Pair selection: which of the N(N-1)/2 image pairs of a scene go to feature matching.
+
+All policies read an N x N score matrix (co-visibility probability, cosine similarity, ...),
+use only its upper triangle i < j (the matrix is symmetrised by averaging, the diagonal is
+ignored) and return pairs ``(i, j)`` with ``i < j``.
+
+Ranking and tie-breaking are deterministic everywhere: pairs are ordered by descending
+score, then ascending ``i``, then ascending ``j``. The returned list is in that order.
+
+Budgets given as a fraction (``topk_percent``, ``mst_budget``, ``random_pairs``) are turned
+into a pair count by :func:`budget_count` (``ceil(fraction * M)``, at least 1), so every
+method compared at "30 %" matches exactly the same number of pairs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+POLICIES = ("threshold", "topk_percent", "topk_per_image", "mst_budget")
+
+Pair = tuple[int, int]
+
+
+def num_pairs(n_images: int) -> int:
+    """Number of unordered pairs of ``n_images`` images."""
+    return n_images * (n_images - 1) // 2
+
+
+def budget_count(n_images: int, fraction: float) -> int:
+    """Pairs kept by a budget ``fraction`` in (0, 1]: ``ceil(fraction * M)``, at least 1.
+
+    ``ceil`` (not ``round``) so that a budget never falls below the stated fraction; the
+    ``1e-9`` guard stops float noise (0.3 * 10 = 3.0000000000000004) from adding a pair.
+    """
+    if not (0.0 < float(fraction) <= 1.0):
+        raise ValueError(f"budget fraction must be in (0, 1] (e.g. 0.3 for 30%), got {fraction!r}")
+    total = num_pairs(n_images)
+    if total == 0:
+        return 0
+    return max(1, min(total, math.ceil(fraction * total - 1e-9)))
+
+
+def all_pairs(n_images: int) -> list[Pair]:
+    """Exhaustive matching: every unordered pair, in (i, j) order."""
+    return [(i, j) for i in range(n_images) for j in range(i + 1, n_images)]
+
+
+def _check_scores(scores: np.ndarray) -> np.ndarray:
+    """Validate ``scores`` [N, N]; return the symmetrised float64 matrix."""
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.ndim != 2 or scores.shape[0] != scores.shape[1]:
+        raise ValueError(f"scores must be a square N x N matrix, got shape {scores.shape}")
+    n = scores.shape[0]
+    iu, ju = np.triu_indices(n, k=1)
+    upper, lower = scores[iu, ju], scores[ju, iu]
+    bad = ~(np.isfinite(upper) & np.isfinite(lower))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"scores must be finite off the diagonal; pair ({iu[k]}, {ju[k]}) is "
+                         f"{scores[iu[k], ju[k]]!r} / {scores[ju[k], iu[k]]!r}")
+    if not np.allclose(upper, lower, rtol=1e-5, atol=1e-6):
+        # A pairwise model may score (i, j) and (j, i) slightly differently; a pair is one
+        # matching job for COLMAP, so it gets one score.
+        log.debug("scores matrix is not symmetric; using the mean of (i, j) and (j, i)")
+    return (scores + scores.T) / 2.0
+
+
+def ranked_pairs(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper-triangle pairs in rank order.
+
+    Returns ``(i [M], j [M], score [M])`` sorted by descending score, ties by (i, j).
+    """
+    sym = _check_scores(scores)
+    iu, ju = np.triu_indices(sym.shape[0], k=1)
+    values = sym[iu, ju]
+    # lexsort sorts by the LAST key first: score (descending), then i, then j.
+    order = np.lexsort((ju, iu, -values))
+    return iu[order], ju[order], values[order]
+
+
+def _as_list(i: np.ndarray, j: np.ndarray) -> list[Pair]:
+    return [(int(a), int(b)) for a, b in zip(i, j)]
+
+
+def select_threshold(scores: np.ndarray, threshold: float) -> list[Pair]:
+    """Pairs with ``score >= threshold``."""
+    i, j, s = ranked_pairs(scores)
+    keep = s >= threshold
+    return _as_list(i[keep], j[keep])
+
+
+def select_topk_percent(scores: np.ndarray, fraction: float) -> list[Pair]:
+    """The ``budget_count(N, fraction)`` highest-scoring pairs of the scene."""
+    i, j, _ = ranked_pairs(scores)
+    k = budget_count(np.asarray(scores).shape[0], fraction)
+    return _as_list(i[:k], j[:k])
+
+
+def select_topk_per_image(scores: np.ndarray, k: int) -> list[Pair]:
+    """Union over images of each image's ``k`` best partners (a shared pair counts once).
+
+    Every image gets at least ``min(k, N - 1)`` pairs, so none is left unmatched for k >= 1.
+    """
+    if int(k) != k or k < 1:
+        raise ValueError(f"topk_per_image needs an integer k >= 1, got {k!r}")
+    k = int(k)
+    i, j, _ = ranked_pairs(scores)
+    n = np.asarray(scores).shape[0]
+    taken = np.zeros(n, dtype=np.int64)
+    chosen = np.zeros(len(i), dtype=bool)
+    # Walk the global ranking once: a pair is kept if it is within the top k of either
+    # image. Because the walk is in rank order, "taken[x] < k" is exactly that test.
+    for idx, (a, b) in enumerate(zip(i, j)):
+        if taken[a] < k or taken[b] < k:
+            chosen[idx] = True
+        taken[a] += 1
+        taken[b] += 1
+    return _as_list(i[chosen], j[chosen])
+
+
+def maximum_spanning_tree(scores: np.ndarray) -> list[Pair]:
+    """Kruskal's maximum spanning tree on the scores: N - 1 pairs joining all images.
+
+    Deterministic: edges are tried in the global rank order (score desc, then i, j).
+    """
+    i, j, _ = ranked_pairs(scores)
+    n = np.asarray(scores).shape[0]
+    parent = list(range(n))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]  # path halving
+            x = parent[x]
+        return x
+
+    tree: list[Pair] = []
+    for a, b in zip(i.tolist(), j.tolist()):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[ra] = rb
+            tree.append((a, b))
+            if len(tree) == n - 1:
+                break
+    return tree
+
+
+def select_mst_budget(scores: np.ndarray, fraction: float) -> list[Pair]:
+    """Connectivity first: the maximum spanning tree, then the best other pairs up to the budget.
+
+    The result always contains the N - 1 tree pairs, so the pair graph is connected and no
+    image is left unmatched. When the budget is smaller than N - 1 the tree wins (the result
+    is larger than the budget) and a warning says so.
+    """
+    n = np.asarray(scores).shape[0]
+    budget = budget_count(n, fraction)
+    tree = set(maximum_spanning_tree(scores))
+    if budget < len(tree):
+        log.warning("mst_budget: budget %d pairs < spanning tree of %d images (%d pairs); "
+                    "keeping the tree so every image is matched", budget, n, len(tree))
+    i, j, _ = ranked_pairs(scores)
+    chosen: list[Pair] = []
+    extra_left = max(0, budget - len(tree))
+    for pair in _as_list(i, j):
+        if pair in tree:
+            chosen.append(pair)
+        elif extra_left > 0:
+            chosen.append(pair)
+            extra_left -= 1
+    return chosen
+
+
+def select_pairs(scores: np.ndarray, policy: str = "topk_percent", value: float = 0.3) -> list[Pair]:
+    """Select pairs from a score matrix ``scores`` [N, N].
+
+    policy / value:
+        ``"threshold"``       value = t; pairs with score >= t.
+        ``"topk_percent"``    value = fraction in (0, 1] of all pairs (0.3 = top 30 %).
+        ``"topk_per_image"``  value = k (int); each image's k best partners, union.
+        ``"mst_budget"``      value = fraction; maximum spanning tree, then best pairs to the budget.
+
+    Returns pairs ``(i, j)``, ``i < j``, sorted by descending score (ties by i, then j).
+    """
+    if policy == "threshold":
+        return select_threshold(scores, float(value))
+    if policy == "topk_percent":
+        return select_topk_percent(scores, float(value))
+    if policy == "topk_per_image":
+        return select_topk_per_image(scores, value)
+    if policy == "mst_budget":
+        return select_mst_budget(scores, float(value))
+    raise ValueError(f"unknown pair-selection policy {policy!r}; choose one of {POLICIES}")
+
+
+def random_pairs(n_images: int, fraction: float, seed: int) -> list[Pair]:
+    """The random baseline: ``budget_count(n_images, fraction)`` pairs drawn without replacement.
+
+    Reproducible for a given seed; returned sorted by (i, j).
+    """
+    pairs = all_pairs(n_images)
+    k = budget_count(n_images, fraction)
+    rng = np.random.default_rng(seed)
+    picked = np.sort(rng.choice(len(pairs), size=k, replace=False))
+    return [pairs[p] for p in picked]
+
+
+def is_connected(n_images: int, pairs: list[Pair]) -> bool:
+    """True when the pair graph on ``n_images`` nodes is connected (1 image: trivially)."""
+    if n_images <= 1:
+        return True
+    adjacency: list[list[int]] = [[] for _ in range(n_images)]
+    for a, b in pairs:
+        adjacency[a].append(b)
+        adjacency[b].append(a)
+    seen = {0}
+    stack = [0]
+    while stack:
+        for nxt in adjacency[stack.pop()]:
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return len(seen) == n_images

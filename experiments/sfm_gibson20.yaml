@@ -1,0 +1,36 @@
+# Supplement "Downstream SfM" (Tab. colmap): Co-VGGT scores as COLMAP's pair-selection
+# front end on 20 Gibson scenes, top-30% of the N(N-1)/2 pairs per scene.
+#
+# NOT a LightningCLI config: run it with the SfM tool, after predict has written the
+# per-graph score matrices:
+#   python -m covis_lightning predict --config experiments/multiview_gibson.yaml ... (writes {graph}/scores.npy)
+#   python -m covis_lightning.sfm --config experiments/sfm_gibson20.yaml --scores runs/predict_gibson
+# Options on the command line override the values below (keys = the tool's long options).
+#
+# Which 20 scenes: the paper does not list them. We take the benchmark's own Gibson TEST
+# base scenes (specs/covision_format.md), one graph each: version 1, floor 0. Note 17 of
+# them are in the research code's TRAIN split: score them with a head trained on a split
+# that excludes them, or the Co-VGGT row is optimistic.
+scenes:
+  - data/gvgg/temp/More_vis          # every {Scene}-{v}/{floor}/saved_obs below it
+scene_filter: [Sumas-1/0, Roxboro-1/0, Eudora-1/0, Arkansaw-1/0, Convoy-1/0, Ribera-1/0,
+               Sanctuary-1/0, Silas-1/0, Bowlus-1/0, Cooperstown-1/0, Delton-1/0,
+               Rancocas-1/0, Mesic-1/0, Eagerville-1/0, Goffs-1/0, Bolton-1/0,
+               Mosinee-1/0, Avonia-1/0, Anaheim-1/0, Azusa-1/0]
+out: runs/sfm_gibson20
+budget: 0.3                           # top-30% of all pairs, as in the paper
+policy: topk_percent                  # Co-VGGT selection (mst_budget: connected variant)
+methods: [exhaustive, random, covggt, retrieval]
+seed: 0                               # random baseline (per scene: seed + CRC32(scene))
+# COLMAP: the simulator's cameras are one pinhole with a 90 degree horizontal FOV
+camera_mode: single
+camera_model: SIMPLE_RADIAL
+hfov_deg: 90
+min_num_inliers: 15                   # the verification-ratio threshold of the table
+min_model_size: 3                     # COLMAP's 10 would drop most 8-view graphs
+# Retrieval baseline (the paper used NetVLAD): zero-shot pooled VGGT-1B features.
+# Without backbone_weights, "auto" falls back to colour histograms and the report says so.
+retrieval: auto
+backbone_preset: vggt-1b
+backbone_weights: null                # e.g. facebook/VGGT-1B or a local .safetensors
+backbone_layer: null                  # null = last aggregator layer

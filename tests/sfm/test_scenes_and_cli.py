@@ -1,0 +1,132 @@
+import numpy as np
+import pytest
+from PIL import Image
+
+from covis_lightning.sfm.__main__ import parse_config
+from covis_lightning.sfm.report import mean_std, summary_table
+from covis_lightning.sfm.retrieval import RetrievalConfig, describe, retrieval_scores
+from covis_lightning.sfm.scenes import discover_scenes, load_scene_scores
+
+
+def covision_graph(root, scene="Adrian-2", floor="1", n=12):
+    obs = root / "gvgg" / "temp" / "More_vis" / scene / floor / "saved_obs"
+    obs.mkdir(parents=True)
+    for k in range(n):
+        Image.new("RGB", (8, 6), (20 * k, 0, 0)).save(obs / f"best_color_{k}.png")
+    (obs / "GroundTruth.csv").write_text("image_1,image_2,label\n")
+    Image.new("RGB", (8, 6)).save(obs / "not_a_view.png")
+    return obs
+
+
+def test_covision_views_in_numeric_order(tmp_path):
+    obs = covision_graph(tmp_path)
+    (scene,) = discover_scenes([tmp_path])
+    assert scene.name == "Adrian-2/1" and scene.image_root == obs
+    assert scene.image_names == tuple(f"best_color_{k}.png" for k in range(12))  # 10, 11 last
+
+
+def test_photo_folder_with_subdirs_and_refused_spaces(tmp_path):
+    for rel in ["b/img10.JPG", "b/img2.jpg", "a.png"]:
+        (tmp_path / "photos" / rel).parent.mkdir(parents=True, exist_ok=True)
+        Image.new("RGB", (6, 9)).save(tmp_path / "photos" / rel, format="PNG")
+    (scene,) = discover_scenes([tmp_path / "photos"])
+    assert scene.image_names == ("a.png", "b/img2.jpg", "b/img10.JPG")
+    Image.new("RGB", (6, 9)).save(tmp_path / "photos" / "my photo.png")
+    with pytest.raises(ValueError, match="my photo.png"):
+        discover_scenes([tmp_path / "photos"])
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        discover_scenes([tmp_path / "nowhere"])
+
+
+def test_scores_lookup_checks_shape_names_and_gaps(tmp_path, caplog):
+    covision_graph(tmp_path, n=3)
+    (scene,) = discover_scenes([tmp_path])
+    scores_dir = tmp_path / "pred"
+    assert load_scene_scores(scores_dir, scene) is None and "no score matrix" in caplog.text
+    folder = scores_dir / "Adrian-2" / "1"
+    folder.mkdir(parents=True)
+    np.save(folder / "scores.npy", np.eye(3))
+    assert load_scene_scores(scores_dir, scene).shape == (3, 3)
+    # predict's edge list, in the scene's order: accepted; swapped views: refused
+    header = "i,j,name_i,name_j,probability,top_layer\n"
+    (folder / "edges.csv").write_text(header + "0,1,x/best_color_0.png,x/best_color_1.png,0.5,-1\n")
+    assert load_scene_scores(scores_dir, scene) is not None
+    (folder / "edges.csv").write_text(header + "0,1,best_color_1.png,best_color_0.png,0.5,-1\n")
+    with pytest.raises(ValueError, match="view 0 is 'best_color_1.png'"):
+        load_scene_scores(scores_dir, scene)
+    (folder / "edges.csv").unlink()
+    gappy = np.eye(3)
+    gappy[0, 2] = gappy[2, 0] = np.nan
+    np.save(folder / "scores.npy", gappy)
+    assert load_scene_scores(scores_dir, scene) is None and "1 pairs are not scored" in caplog.text
+    np.save(folder / "scores.npy", np.eye(4))
+    with pytest.raises(ValueError, match=r"shape \(4, 4\).*3 images"):
+        load_scene_scores(scores_dir, scene)
+
+
+def test_colour_histogram_retrieval_prefers_similar_colours(tmp_path):
+    paths = []
+    for k, colour in enumerate([(250, 10, 10), (10, 10, 250), (240, 20, 10)]):
+        paths.append(tmp_path / f"{k}.png")
+        Image.new("RGB", (16, 16), colour).save(paths[-1])
+    sims = retrieval_scores(paths, RetrievalConfig(descriptor="auto"))
+    assert describe(RetrievalConfig()) == "colour_hist8^3"   # auto without weights
+    assert sims[0, 2] > sims[0, 1] and np.allclose(np.diag(sims), 1.0)
+
+
+def test_yaml_config_defaults_and_overrides(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("scenes: [/data/gvgg]\nout: /tmp/o\nbudget: 0.3\nhfov_deg: 90\nscene-filter: [Sumas]\n")
+    config, _ = parse_config(["--config", str(cfg), "--budget", "0.5"])
+    assert config.scenes == ["/data/gvgg"] and config.budget == 0.5
+    assert config.colmap.hfov_deg == 90 and config.scene_filter == ["Sumas"]
+    cfg.write_text("scenes: [x]\nbugdet: 0.3\n")
+    with pytest.raises(SystemExit, match="unknown option 'bugdet'"):
+        parse_config(["--config", str(cfg)])
+
+
+def test_summary_mean_std_and_nan_reprojection():
+    assert mean_std([1.0, 3.0]) == (2.0, pytest.approx(2 ** 0.5), 2)
+    base = dict(budget=1.0, registered_images=8, points3d=100, verification_ratio=0.9, time_s=1.0)
+    rows = [dict(base, method="exhaustive", mean_reproj_error=0.3),
+            dict(base, method="exhaustive", mean_reproj_error=0.5),
+            dict(base, method="random", budget=0.3, registered_images=4, points3d=50,
+                 mean_reproj_error=float("nan")),
+            dict(base, method="random", budget=0.3, registered_images=4, points3d=50,
+                 mean_reproj_error=0.2)]
+    table = summary_table(rows)
+    assert "| Exhaustive | 100% | 2 | 8.0 ± 0.0 | 100 ± 0 | 0.900 ± 0.000 | 0.400 ± 0.141 |" in table
+    assert "0.200 ± 0.000 (n=1)" in table and "| 50% | 50% |" in table
+
+
+def test_backbone_descriptor_path_with_tiny_preset(tmp_path):
+    paths = []
+    for k in range(3):
+        paths.append(tmp_path / f"{k}.png")
+        Image.fromarray(np.random.default_rng(k).integers(0, 255, (40, 60, 3), dtype=np.uint8)).save(paths[-1])
+    config = RetrievalConfig(descriptor="backbone", backbone_preset="tiny", image_size=56)
+    sims = retrieval_scores(paths, config)
+    assert sims.shape == (3, 3) and np.allclose(np.diag(sims), 1.0) and np.allclose(sims, sims.T)
+    assert describe(config) == "tiny[untrained]:Llast-meanpool"
+
+
+def test_oracle_scores_from_depth_and_pose(tmp_path):
+    from covis_lightning.sfm.oracle import oracle_scores
+
+    obs = covision_graph(tmp_path, n=3)
+    np.save(obs / "saved_dep.npy", np.full((3, 12, 16), 2.0))
+    # views 0 and 1 identical, view 2 looks the opposite way
+    np.save(obs / "saved_pose.npy", np.array([[0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 180, 0]], float))
+    (scene,) = discover_scenes([tmp_path])
+    scores = oracle_scores(scene, stride=1)
+    assert scores[0, 1] == pytest.approx(1.0) and scores[0, 2] == pytest.approx(0.0)
+    assert np.allclose(scores, scores.T)
+
+
+def test_paper_config_parses():
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "experiments" / "sfm_gibson20.yaml"
+    config, _ = parse_config(["--config", str(path), "--scores", "runs/p"])
+    assert config.budget == 0.3 and len(config.scene_filter) == 20 and config.colmap.hfov_deg == 90
+    assert config.methods == ["exhaustive", "random", "covggt", "retrieval"]

@@ -1,0 +1,115 @@
+import itertools
+
+import numpy as np
+import pytest
+
+from covis_lightning.sfm.selection import (
+    all_pairs, budget_count, is_connected, maximum_spanning_tree, random_pairs, select_pairs)
+
+
+def sym(n, values):
+    """Symmetric matrix from {(i, j): score}, zeros elsewhere, junk on the diagonal."""
+    m = np.zeros((n, n))
+    for (i, j), v in values.items():
+        m[i, j] = m[j, i] = v
+    np.fill_diagonal(m, 99.0)  # must be ignored
+    return m
+
+
+# Four images: two tight clusters {0,1} and {2,3} bridged only weakly by (1, 2).
+CLUSTERS = sym(4, {(0, 1): 0.9, (2, 3): 0.8, (0, 2): 0.05, (0, 3): 0.02, (1, 2): 0.1, (1, 3): 0.04})
+
+
+def test_threshold_keeps_pairs_at_or_above_t_in_rank_order():
+    assert select_pairs(CLUSTERS, "threshold", 0.8) == [(0, 1), (2, 3)]
+    assert select_pairs(CLUSTERS, "threshold", 0.1) == [(0, 1), (2, 3), (1, 2)]
+    assert select_pairs(CLUSTERS, "threshold", 0.95) == []
+
+
+def test_topk_percent_uses_ceil_budget_and_ignores_diagonal():
+    assert budget_count(4, 0.3) == 2          # ceil(0.3 * 6) = 2
+    assert budget_count(5, 0.3) == 3          # 0.3 * 10 = 3.0000000000000004 -> 3, not 4
+    assert select_pairs(CLUSTERS, "topk_percent", 0.3) == [(0, 1), (2, 3)]
+    assert len(select_pairs(CLUSTERS, "topk_percent", 1.0)) == 6
+    with pytest.raises(ValueError, match="0.3 for 30%"):
+        select_pairs(CLUSTERS, "topk_percent", 30)
+
+
+def test_ties_break_by_i_then_j_and_asymmetry_is_averaged():
+    flat = np.full((4, 4), 0.5)
+    assert select_pairs(flat, "topk_percent", 0.5) == [(0, 1), (0, 2), (0, 3)]
+    asym = np.zeros((3, 3))
+    asym[0, 1], asym[1, 0] = 1.0, 0.0   # mean 0.5
+    asym[1, 2], asym[2, 1] = 0.6, 0.6
+    assert select_pairs(asym, "topk_percent", 0.33) == [(1, 2)]
+
+
+def test_topk_per_image_gives_each_image_its_best_partners():
+    # 5 images: 0-1-2 strongly linked, image 4's best partner (3) is weak globally.
+    m = sym(5, {(0, 1): 0.9, (1, 2): 0.85, (0, 2): 0.8, (3, 4): 0.2, (2, 3): 0.15, (0, 4): 0.1})
+    pairs = select_pairs(m, "topk_per_image", 1)
+    assert pairs == [(0, 1), (1, 2), (3, 4)]
+    degree = np.zeros(5, int)
+    for i, j in pairs:
+        degree[[i, j]] += 1
+    assert (degree >= 1).all()
+    # k = 2: image 3's second partner is (2, 3), image 4's is (0, 4)
+    assert set(select_pairs(m, "topk_per_image", 2)) == {(0, 1), (1, 2), (0, 2), (3, 4), (2, 3), (0, 4)}
+    with pytest.raises(ValueError, match="integer k"):
+        select_pairs(m, "topk_per_image", 0.5)
+
+
+def test_maximum_spanning_tree_is_maximal_and_spanning():
+    rng = np.random.default_rng(0)
+    n = 7
+    m = rng.random((n, n))
+    tree = maximum_spanning_tree(m)
+    assert len(tree) == n - 1 and is_connected(n, tree)
+    s = (m + m.T) / 2
+    weight = sum(s[i, j] for i, j in tree)
+    # brute force over all spanning trees is too many; compare with every tree from
+    # swapping one edge: none may be heavier (cut optimality of the MST)
+    for out in tree:
+        rest = [e for e in tree if e != out]
+        for cand in all_pairs(n):
+            if cand not in tree and is_connected(n, rest + [cand]):
+                assert s[cand] <= s[out] + 1e-12
+
+
+def test_mst_budget_connects_what_topk_leaves_fragmented():
+    topk = select_pairs(CLUSTERS, "topk_percent", 0.3)
+    assert not is_connected(4, topk)            # the two clusters stay apart
+    mst = select_pairs(CLUSTERS, "mst_budget", 0.3)
+    assert is_connected(4, mst)
+    assert set(mst) == {(0, 1), (2, 3), (1, 2)}  # tree (3 pairs) beats the 2-pair budget
+    # a larger budget is filled by score after the tree
+    assert select_pairs(CLUSTERS, "mst_budget", 0.7) == [(0, 1), (2, 3), (1, 2), (0, 2), (1, 3)]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_mst_budget_connected_on_random_matrices(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 12))
+    m = rng.random((n, n)) ** 4   # heavy-tailed: top-k alone often fragments
+    for fraction in (0.05, 0.3, 0.6):
+        pairs = select_pairs(m, "mst_budget", fraction)
+        assert is_connected(n, pairs)
+        assert len(pairs) == max(n - 1, budget_count(n, fraction))
+        assert len(set(pairs)) == len(pairs) and all(i < j for i, j in pairs)
+
+
+def test_random_pairs_seeded_and_budgeted():
+    a, b, c = random_pairs(8, 0.3, seed=1), random_pairs(8, 0.3, seed=1), random_pairs(8, 0.3, seed=2)
+    assert a == b and a != c and len(a) == budget_count(8, 0.3) == 9
+    assert set(a) <= set(itertools.combinations(range(8), 2))
+
+
+def test_bad_matrices_raise_one_clear_error():
+    with pytest.raises(ValueError, match="square"):
+        select_pairs(np.zeros((3, 4)))
+    m = np.zeros((3, 3))
+    m[0, 2] = np.nan
+    with pytest.raises(ValueError, match=r"pair \(0, 2\)"):
+        select_pairs(m)
+    with pytest.raises(ValueError, match="unknown pair-selection policy"):
+        select_pairs(np.zeros((3, 3)), "best")
