@@ -1,0 +1,235 @@
+"""Figures of the paper from saved predictions. Every function returns a matplotlib Figure.
+
+Statistics are computed by small pure functions (tested on their own); plotting functions only
+draw them. The Agg backend is forced: analysis runs headless (clusters, CI, callbacks).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from covis_lightning.metrics import CalibrationMetrics, DEFAULT_CALIBRATION_BINS  # noqa: E402
+
+
+# ---------------------------------------------------------------- gate mass per layer
+def gate_statistics(gate: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray | float | int]:
+    """Mean gate weight per layer and mean gating entropy (nats) for positive / negative pairs.
+
+    gate [P, L] (rows sum to 1), labels [P] (nan ignored) -> {"mean_pos" [L], "mean_neg" [L],
+    "entropy_pos", "entropy_neg", "n_pos", "n_neg"} (nan means/entropies for an empty class).
+    """
+    gate = np.asarray(gate, dtype=np.float64)
+    labels = np.asarray(labels)
+    entropy = -(gate * np.log(np.clip(gate, 1e-12, None))).sum(axis=1)
+    out: dict[str, np.ndarray | float | int] = {}
+    for name, mask in (("pos", labels > 0.5), ("neg", labels < 0.5)):  # nan compares False: excluded
+        count = int(mask.sum())
+        out[f"n_{name}"] = count
+        out[f"mean_{name}"] = gate[mask].mean(axis=0) if count else np.full(gate.shape[1], np.nan)
+        out[f"entropy_{name}"] = float(entropy[mask].mean()) if count else float("nan")
+    return out
+
+
+def plot_gate_mass(stats: Mapping, layers: Sequence[int], title: str = "MoE gate mass per layer") -> Figure:
+    """Grouped bars of mean gate weight per layer for positive and negative pairs."""
+    layers = np.asarray(layers)
+    x = np.arange(len(layers))
+    fig, ax = plt.subplots(figsize=(max(6, 0.35 * len(layers) + 2), 3.5))
+    width = 0.4
+    ax.bar(x - width / 2, stats["mean_pos"], width, label=f"positive (n={stats['n_pos']}, H={stats['entropy_pos']:.2f})", color="tab:green")
+    ax.bar(x + width / 2, stats["mean_neg"], width, label=f"negative (n={stats['n_neg']}, H={stats['entropy_neg']:.2f})", color="tab:red")
+    ax.set_xticks(x, [str(layer) for layer in layers])
+    ax.set_xlabel("layer")
+    ax.set_ylabel("mean gate weight")
+    ax.set_title(title)
+    ax.legend(title="class (gating entropy, nats)")
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------- calibration
+def calibration_summary(probs: np.ndarray, labels: np.ndarray, n_bins: int = DEFAULT_CALIBRATION_BINS) -> dict:
+    """ECE, MCE, Brier and reliability data via covis_lightning.metrics (nan labels dropped)."""
+    metrics = CalibrationMetrics(n_bins=n_bins)
+    metrics.update(torch.as_tensor(np.asarray(probs, np.float32)), torch.as_tensor(np.asarray(labels, np.float32)))
+    out = metrics.compute()
+    reliability = {key: value.numpy() for key, value in out.pop("reliability").items()}
+    summary = {key: float(value) for key, value in out.items()}
+    summary["reliability"] = reliability
+    return summary
+
+
+def plot_calibration(probs: np.ndarray, labels: np.ndarray, summary: Mapping, title: str = "Calibration") -> Figure:
+    """Reliability diagram | score histogram per class | ECE / MCE / Brier summary."""
+    rel = summary["reliability"]
+    edges = rel["edges"]
+    centers = (edges[:-1] + edges[1:]) / 2
+    width = np.diff(edges)
+    fig, (ax_rel, ax_hist, ax_text) = plt.subplots(1, 3, figsize=(12, 3.8), gridspec_kw={"width_ratios": [1, 1, 0.6]})
+    filled = rel["count"] > 0
+    ax_rel.bar(centers[filled], rel["accuracy"][filled], width[filled], edgecolor="black", alpha=0.7, label="positive rate")
+    ax_rel.plot([0, 1], [0, 1], "k--", label="perfect calibration")
+    ax_rel.plot(rel["confidence"][filled], rel["accuracy"][filled], "o-", color="tab:orange", label="bin mean confidence")
+    ax_rel.set(xlim=(0, 1), ylim=(0, 1), xlabel="predicted probability", ylabel="fraction positive", title="reliability diagram")
+    ax_rel.legend(fontsize=7, loc="upper left")
+    probs, labels = np.asarray(probs), np.asarray(labels)
+    for name, mask, color in (("positive", labels > 0.5, "tab:green"), ("negative", labels < 0.5, "tab:red")):
+        ax_hist.hist(probs[mask], bins=edges, alpha=0.6, color=color, label=f"{name} (n={int(mask.sum())})")
+    ax_hist.set(xlim=(0, 1), xlabel="predicted probability", ylabel="pairs", title="score distribution")
+    ax_hist.legend(fontsize=7)
+    ax_text.axis("off")
+    lines = [f"{name}: {summary[key]:.3f}" for name, key in (("ECE", "ece"), ("MCE", "mce"), ("Brier", "brier")) if key in summary]
+    ax_text.text(0.0, 0.5, "\n".join(lines), fontsize=12, va="center", family="monospace")
+    ax_text.set_title("summary")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------- IoU vs threshold
+def plot_iou_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str = "Graph IoU vs threshold") -> Figure:
+    """One line per entry {label: (thresholds [T], curve [T])}; the IoU* point is marked."""
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for label, (thresholds, curve) in curves.items():
+        thresholds, curve = np.asarray(thresholds), np.asarray(curve)
+        best = int(np.nanargmax(curve)) if np.isfinite(curve).any() else 0
+        auc = float(np.trapezoid(curve, thresholds)) if hasattr(np, "trapezoid") else float(np.trapz(curve, thresholds))
+        (line,) = ax.plot(thresholds, curve, label=f"{label}: IoU*={curve[best]:.3f} @ {thresholds[best]:.2f}, AUC={auc:.3f}")
+        ax.plot(thresholds[best], curve[best], "o", color=line.get_color())
+    ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="threshold tau", ylabel="graph IoU", title=title)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------- adjacency matrices
+def plot_adjacency(
+    truth: np.ndarray,
+    probs: np.ndarray,
+    tau: float,
+    images: Sequence[np.ndarray] | None = None,
+    title: str = "",
+) -> Figure:
+    """Ground truth vs predicted adjacency at tau ([N, N], nan = no pair), with an optional image strip.
+
+    The predicted panel marks each cell as TP / FP / FN / TN so errors are visible at a glance.
+    """
+    size = truth.shape[0]
+    predicted = np.where(np.isnan(probs), np.nan, (probs >= tau).astype(np.float32))
+    rows = 2 if images else 1
+    fig = plt.figure(figsize=(8, 4.2 + (1.6 if images else 0)))
+    grid = fig.add_gridspec(rows, 2, height_ratios=[1, 3] if images else [1])
+    axes = [fig.add_subplot(grid[rows - 1, 0]), fig.add_subplot(grid[rows - 1, 1])]
+    for ax, matrix, name in ((axes[0], truth, "ground truth"), (axes[1], predicted, f"predicted (p >= {tau:.2f})")):
+        ax.imshow(np.nan_to_num(matrix, nan=0.5), cmap="Greys", vmin=0, vmax=1)
+        ax.set(title=name, xlabel="view j", ylabel="view i")
+        ax.set_xticks(range(size))
+        ax.set_yticks(range(size))
+    for i in range(size):
+        for j in range(size):
+            if i == j or np.isnan(truth[i, j]) or np.isnan(predicted[i, j]):
+                continue
+            mark = {(1, 1): "TP", (0, 1): "FP", (1, 0): "FN", (0, 0): ""}[(int(truth[i, j]), int(predicted[i, j]))]
+            if mark:
+                axes[1].text(j, i, mark, ha="center", va="center", fontsize=6, color="tab:red" if mark != "TP" else "tab:green")
+    if images:
+        strip = fig.add_subplot(grid[0, :])
+        strip.imshow(_image_strip(images))
+        strip.set_title("views 0.." + str(len(images) - 1))
+        strip.axis("off")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _image_strip(images: Sequence[np.ndarray], height: int = 64) -> np.ndarray:
+    """Resize (nearest) to a common height and concatenate horizontally. images: [H, W, 3] floats/uint8."""
+    tiles = []
+    for image in images:
+        image = np.asarray(image)
+        image = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
+        rows = np.linspace(0, image.shape[0] - 1, height).astype(int)
+        cols = np.linspace(0, image.shape[1] - 1, max(1, round(image.shape[1] * height / image.shape[0]))).astype(int)
+        tiles.append(image[rows][:, cols][..., :3])
+        tiles.append(np.ones((height, 2, 3), np.float32))
+    return np.concatenate(tiles[:-1], axis=1)
+
+
+# ---------------------------------------------------------------- attention maps
+def pair_attention_maps(
+    attention: torch.Tensor | np.ndarray,
+    grid_hw: tuple[int, int],
+    num_special_tokens: int,
+    num_views: int = 2,
+    query_view: int = 1,
+) -> np.ndarray:
+    """Attention of ``query_view``'s patch tokens over every view's patches, averaged over queries.
+
+    attention: global attention over all views' tokens, [N, N], [heads, N, N] or [1, heads, N, N]
+    with N = num_views * (num_special_tokens + h * w); rows are queries, columns keys. Heads and
+    query patches are averaged. Returns [num_views, h, w]: map v = where in view v the second
+    view's patches look (the paper's Fig.: view 0 focused vs view 1 diffuse for negatives).
+    """
+    attn = torch.as_tensor(attention, dtype=torch.float32)
+    while attn.ndim > 2:
+        attn = attn.mean(0)
+    height, width = grid_hw
+    per_view = num_special_tokens + height * width
+    if attn.shape != (num_views * per_view, num_views * per_view):
+        raise ValueError(
+            f"attention must be [{num_views * per_view}, {num_views * per_view}] for {num_views} views of "
+            f"{num_special_tokens} special + {height}x{width} patch tokens, got {tuple(attn.shape)}"
+        )
+
+    def patches(view: int) -> slice:
+        start = view * per_view + num_special_tokens
+        return slice(start, start + height * width)
+
+    queries = attn[patches(query_view)]  # [h*w, N]
+    maps = [queries[:, patches(view)].mean(0).reshape(height, width) for view in range(num_views)]
+    return torch.stack(maps).numpy()
+
+
+def plot_attention_maps(maps: np.ndarray, images: Sequence[np.ndarray], layer: int, title: str = "") -> Figure:
+    """Images (top) and the attention maps overlaid on them (bottom). maps [V, h, w], images [H, W, 3]."""
+    views = len(images)
+    fig, axes = plt.subplots(2, views, figsize=(3.2 * views, 5), squeeze=False)
+    for view, image in enumerate(images):
+        image = np.asarray(image)
+        axes[0, view].imshow(image)
+        axes[0, view].set_title(f"view {view}")
+        axes[1, view].imshow(image)
+        axes[1, view].imshow(
+            maps[view], cmap="jet", alpha=0.5, extent=(0, image.shape[1], image.shape[0], 0), interpolation="bilinear"
+        )
+        axes[1, view].set_title(f"layer {layer}: view 1 -> view {view}")
+        for row in range(2):
+            axes[row, view].axis("off")
+    fig.suptitle(title or f"Global attention, layer {layer}")
+    fig.tight_layout()
+    return fig
+
+
+def backbone_pair_attention(backbone, images: torch.Tensor, layer: int) -> np.ndarray:
+    """Attention maps of a pair from the backbone's ``global_attention(images, layer)``.
+
+    images [1, 2, 3, H, W] preprocessed for the backbone. Needs ``backbone.global_attention``,
+    ``patch_size`` and ``num_special_tokens`` (see docs/architecture.md, backbone). -> [2, h, w].
+    """
+    if not hasattr(backbone, "global_attention"):
+        raise AttributeError(f"{type(backbone).__name__} has no global_attention(images, layer); cannot draw attention maps")
+    if images.ndim != 5 or images.shape[:2] != (1, 2):
+        raise ValueError(f"images must be [1, 2, 3, H, W], got {tuple(images.shape)}")
+    with torch.no_grad():
+        attention = backbone.global_attention(images, layer)
+    grid = (images.shape[-2] // backbone.patch_size, images.shape[-1] // backbone.patch_size)
+    return pair_attention_maps(attention.detach().cpu(), grid, backbone.num_special_tokens, num_views=2)

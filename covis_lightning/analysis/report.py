@@ -1,0 +1,222 @@
+"""Run analysis: read every predictions file under RUN_DIR, write PNGs and one markdown page.
+
+Output: ``RUN_DIR/analysis/{stage}_{figure}.png`` and ``RUN_DIR/analysis/report.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from covis_lightning.analysis import plots
+from covis_lightning.analysis.predictions import Predictions, find_predictions, load_predictions
+from covis_lightning.io import atomic_open, atomic_write_text
+from covis_lightning.metrics import BIN_NAMES, DifficultyIoU, GraphIoU
+
+logger = logging.getLogger(__name__)
+
+# Callable(predictions, graph index, view i, view j) -> (attention maps [2, h, w], images [2 x HxWx3]).
+AttentionSource = Callable[[Predictions, int, int, int], tuple[np.ndarray, list[np.ndarray]]]
+
+
+@dataclass
+class Report:
+    """What analyze_run wrote: the markdown page and every figure (name -> path)."""
+
+    page: Path
+    figures: dict[str, Path] = field(default_factory=dict)
+    metrics: dict[str, dict] = field(default_factory=dict)
+
+
+def stage_label(predictions: Predictions, path: Path) -> str:
+    """A short name for one predictions file: meta dataset/mode/stage, else its folder name."""
+    meta = predictions.meta
+    parts = [str(meta[key]) for key in ("dataset", "mode") if meta.get(key)]
+    parts.append(str(meta.get("stage") or path.parent.name))
+    return "_".join(parts).replace("/", "-").replace(" ", "-")
+
+
+def stage_metrics(predictions: Predictions, thresholds: int = 101) -> dict:
+    """Graph IoU (both protocols), calibration and difficulty for labelled pairs (empty dict if none)."""
+    labels = torch.from_numpy(predictions.labels)
+    if not torch.isfinite(labels).any():
+        return {}
+    probs, graph = torch.from_numpy(predictions.probs), torch.from_numpy(predictions.graph)
+    out: dict = {}
+    for protocol in ("per_graph", "pooled"):
+        metric = GraphIoU(protocol=protocol, thresholds=thresholds)
+        metric.update(probs, labels, graph)
+        out[protocol] = {key: value.numpy() for key, value in metric.compute().items()}
+    out["calibration"] = plots.calibration_summary(predictions.probs, predictions.labels)
+    if np.isfinite(predictions.overlap).any():
+        difficulty = DifficultyIoU(thresholds=thresholds)
+        difficulty.update(probs, labels, graph, torch.from_numpy(predictions.overlap))
+        out["difficulty"] = {key: value.numpy() for key, value in difficulty.compute().items()}
+    return out
+
+
+def load_view_images(paths: Sequence[str], roots: Sequence[Path]) -> list[np.ndarray] | None:
+    """Images of a graph's views; relative paths are tried against each root. None if any is missing."""
+    from PIL import Image
+
+    images = []
+    for raw in paths:
+        if not raw:
+            return None
+        candidates = [Path(raw)] if os.path.isabs(raw) else [root / raw for root in roots]
+        found = next((path for path in candidates if path.is_file()), None)
+        if found is None:
+            logger.warning("view image %s not found (tried %s); drawing the adjacency without images", raw, [str(c) for c in candidates])
+            return None
+        with Image.open(found) as image:
+            image.thumbnail((256, 256))
+            images.append(np.asarray(image.convert("RGB")))
+    return images
+
+
+def choose_graphs(predictions: Predictions, requested: Sequence[str] | None, count: int) -> list[int]:
+    """Requested graphs by name, else the ``count`` graphs with the most labelled pairs."""
+    if requested:
+        return [predictions.graph_index(name) for name in requested]
+    labelled = np.isfinite(predictions.labels)
+    sizes = np.bincount(predictions.graph[labelled], minlength=predictions.num_graphs)
+    return [int(index) for index in np.argsort(-sizes, kind="stable")[:count] if sizes[index] > 0]
+
+
+def analyze_run(
+    run_dir: str | os.PathLike,
+    data_root: str | os.PathLike | None = None,
+    graphs: Sequence[str] | None = None,
+    num_graphs: int = 2,
+    attention_pair: tuple[str, int, int] | None = None,
+    attention_layer: int = 17,
+    attention_source: AttentionSource | None = None,
+) -> Report:
+    """Analyse every ``predictions.npz`` under run_dir; returns what was written.
+
+    attention_pair (graph name, view i, view j) with an attention_source draws the attention
+    figure (the CLI builds a source from the backbone; tests pass a fake one).
+    """
+    run_dir = Path(run_dir)
+    files = find_predictions(run_dir)
+    if not files:
+        raise FileNotFoundError(f"{run_dir}: no predictions.npz found (expected RUN_DIR/<stage>/predictions.npz)")
+    out_dir = run_dir / "analysis"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = Report(page=out_dir / "report.md")
+    lines = [f"# Analysis of `{run_dir.name}`", ""]
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def save(fig, name: str) -> str:
+        path = out_dir / f"{name}.png"
+        with atomic_open(path, "wb") as handle:
+            fig.savefig(handle, format="png", dpi=110)
+        plots.plt.close(fig)
+        report.figures[name] = path
+        return path.name
+
+    for path in files:
+        predictions = load_predictions(path)
+        label = stage_label(predictions, path)
+        lines += [f"## {label}", "", f"`{path.relative_to(run_dir)}`: {predictions.num_pairs} pairs, {predictions.num_graphs} graphs.", ""]
+        metrics = stage_metrics(predictions)
+        report.metrics[label] = metrics
+        if not metrics:
+            lines += ["No labelled pairs: metrics and calibration skipped.", ""]
+        else:
+            lines += _metrics_table(metrics)
+            for protocol in ("per_graph", "pooled"):
+                curves[f"{label} ({protocol})"] = (metrics[protocol]["thresholds"], metrics[protocol]["curve"])
+            fig = plots.plot_calibration(predictions.probs, predictions.labels, metrics["calibration"], title=f"Calibration: {label}")
+            lines += [f"![calibration]({save(fig, f'{label}_calibration')})", ""]
+        if predictions.has_gate:
+            stats = plots.gate_statistics(predictions.gate, predictions.labels)
+            fig = plots.plot_gate_mass(stats, predictions.layers, title=f"MoE gate mass: {label}")
+            lines += [
+                f"Gating entropy (nats): positive {stats['entropy_pos']:.3f}, negative {stats['entropy_neg']:.3f}.", "",
+                f"![gate mass]({save(fig, f'{label}_gate_mass')})", "",
+            ]
+        if metrics:
+            tau = float(metrics["per_graph"]["tau_star"])
+            roots = [Path(data_root)] if data_root else []
+            roots.append(path.parent)
+            for index in choose_graphs(predictions, graphs, num_graphs):
+                truth, probs = predictions.graph_matrices(index)
+                images = load_view_images(predictions.view_paths_of(index), roots) if predictions.view_paths is not None else None
+                name = str(predictions.graph_names[index])
+                fig = plots.plot_adjacency(truth, probs, tau, images=images, title=f"{name} at tau*={tau:.2f}")
+                lines += [f"![adjacency {name}]({save(fig, f'{label}_adjacency_{name}'.replace('/', '-'))})", ""]
+        if attention_pair is not None and attention_source is not None:
+            graph_name, view_i, view_j = attention_pair
+            try:
+                index = predictions.graph_index(graph_name)
+            except KeyError:
+                index = None
+            if index is not None:
+                maps, images = attention_source(predictions, index, view_i, view_j)
+                fig = plots.plot_attention_maps(maps, images, attention_layer, title=f"{graph_name} views {view_i},{view_j}: layer {attention_layer}")
+                lines += [f"![attention]({save(fig, f'{label}_attention_L{attention_layer}')})", ""]
+
+    if curves:
+        lines += ["## IoU vs threshold", "", f"![iou curves]({save(plots.plot_iou_curves(curves), 'iou_curves')})", ""]
+    atomic_write_text(report.page, "\n".join(lines) + "\n")
+    logger.info("analysis of %s written to %s (%d figures)", run_dir, report.page, len(report.figures))
+    return report
+
+
+def _metrics_table(metrics: dict) -> list[str]:
+    per_graph, pooled, cal = metrics["per_graph"], metrics["pooled"], metrics["calibration"]
+    lines = [
+        "| protocol | IoU* | tau* | AUC |", "|---|---|---|---|",
+        *(f"| {name} | {float(m['iou_star']):.4f} | {float(m['tau_star']):.2f} | {float(m['auc']):.4f} |"
+          for name, m in (("per_graph", per_graph), ("pooled", pooled))),
+        "",
+        "| ECE | MCE | Brier | accuracy@0.5 | F1@0.5 | ROC-AUC | PR-AUC |", "|---|---|---|---|---|---|---|",
+        "| " + " | ".join(f"{cal[key]:.4f}" for key in ("ece", "mce", "brier", "accuracy", "f1", "roc_auc", "pr_auc")) + " |",
+        "",
+    ]
+    difficulty = metrics.get("difficulty")
+    if difficulty:
+        lines += ["| difficulty | bin | IoU* | AUC | count |", "|---|---|---|---|---|"]
+        for level, count_key in (("edge", "num_pairs"), ("graph", "num_graphs")):
+            for name in BIN_NAMES:
+                prefix = f"{level}_{name}"
+                lines.append(f"| {level} | {name} | {float(difficulty[f'{prefix}_iou_star']):.4f} | {float(difficulty[f'{prefix}_auc']):.4f} | {int(difficulty[f'{prefix}_{count_key}'])} |")
+        lines += ["", f"Unknown overlap: {int(difficulty['edge_unknown_overlap'])} pairs, {int(difficulty['graph_unknown_overlap'])} graphs (excluded from bins).", ""]
+    return lines
+
+
+def backbone_attention_source(backbone, data_root: str | os.PathLike | None = None, size: int = 518) -> AttentionSource:
+    """An AttentionSource that loads the pair's images and asks the backbone for its attention.
+
+    Uses ``covis_lightning.backbone.load_image`` / ``preprocess_image`` and
+    ``backbone.global_attention(images, layer)``; the layer is bound by the caller via
+    ``functools.partial``-style closure below.
+    """
+    from covis_lightning.backbone import load_image, preprocess_image  # imported late: optional at test time
+
+    def source(predictions: Predictions, graph: int, view_i: int, view_j: int, layer: int = 17):
+        paths = predictions.view_paths_of(graph)
+        if not paths:
+            raise ValueError(f"{predictions.source}: no view_paths stored, cannot load images for attention maps")
+        roots = ([Path(data_root)] if data_root else []) + [Path(predictions.source).parent]
+        tensors, images = [], []
+        for view in (view_i, view_j):
+            raw = paths[view]
+            candidates = [Path(raw)] if os.path.isabs(raw) else [root / raw for root in roots]
+            found = next((p for p in candidates if p.is_file()), None)
+            if found is None:
+                raise FileNotFoundError(f"view image {raw!r} not found under {[str(r) for r in roots]}")
+            tensor = preprocess_image(load_image(found), mode="square", size=size, patch_size=backbone.patch_size)
+            tensors.append(tensor)
+            images.append(tensor.permute(1, 2, 0).numpy())
+        maps = plots.backbone_pair_attention(backbone, torch.stack(tensors)[None], layer)
+        return maps, images
+
+    return source

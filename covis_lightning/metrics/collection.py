@@ -1,0 +1,119 @@
+"""Everything the LightningModule logs for a stage, behind one object with prefixed keys.
+
+Usage in a LightningModule::
+
+    self.val_metrics = build_eval_metrics("val")            # an nn.Module: moves with the model
+    # validation_step:
+    self.val_metrics.update(probs, labels, graph, overlap)   # [P] each; overlap optional
+    # on_validation_epoch_end:
+    self.log_dict(self.val_metrics.compute())                # scalars only, already DDP-synced
+    self.val_metrics.reset()
+
+compute() returns floats keyed ``{prefix}/{name}``; see ``scalar_keys`` and docs/architecture.md.
+``compute_full()`` also returns the curves and reliability data (for analysis / plots).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from covis_lightning.metrics.calibration import DEFAULT_CALIBRATION_BINS, CalibrationMetrics
+from covis_lightning.metrics.difficulty import BIN_NAMES, DifficultyIoU
+from covis_lightning.metrics.graph_iou import DEFAULT_THRESHOLDS, GraphIoU
+
+GRAPH_KEYS = ("iou_star", "tau_star", "auc")
+CALIBRATION_KEYS = ("ece", "mce", "brier", "accuracy", "f1", "accuracy_at_tau_star", "f1_at_tau_star", "roc_auc", "pr_auc")
+DIFFICULTY_KEYS = tuple(
+    f"{level}_{name}_{key}" for level in ("edge", "graph") for name in BIN_NAMES for key in ("iou_star", "auc")
+)
+
+
+class EvalMetrics(torch.nn.Module):
+    """Graph IoU (per_graph and pooled), calibration and (optionally) difficulty bins for one stage.
+
+    accuracy_at_tau_star / f1_at_tau_star use the per_graph protocol's tau* (the paper's headline
+    protocol). Difficulty keys are emitted only for bins that received pairs (or graphs), so a run
+    without overlap logs no difficulty keys rather than nans.
+    """
+
+    def __init__(
+        self,
+        prefix: str,
+        thresholds: int | Sequence[float] = DEFAULT_THRESHOLDS,
+        eps: float = 0.0,
+        n_bins: int = DEFAULT_CALIBRATION_BINS,
+        tau: float = 0.5,
+        difficulty: bool = True,
+    ) -> None:
+        super().__init__()
+        self.prefix = prefix.rstrip("/")
+        self.per_graph = GraphIoU(protocol="per_graph", thresholds=thresholds, eps=eps)
+        self.pooled = GraphIoU(protocol="pooled", thresholds=thresholds, eps=eps)
+        self.calibration = CalibrationMetrics(n_bins=n_bins, tau=tau, thresholds=thresholds)
+        self.difficulty = DifficultyIoU(thresholds=thresholds, eps=eps) if difficulty else None
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}/{name}" if self.prefix else name
+
+    def update(self, probs: Tensor, labels: Tensor, graph: Tensor, overlap: Tensor | None = None) -> None:
+        """probs, labels [P] float, graph [P] long, overlap [P] float (nan unknown) or None."""
+        probs, labels = probs.detach().float(), labels.detach().float()
+        self.per_graph.update(probs, labels, graph)
+        self.pooled.update(probs, labels, graph)
+        self.calibration.update(probs, labels)
+        if self.difficulty is not None:
+            if overlap is None:
+                overlap = torch.full_like(probs, float("nan"))
+            self.difficulty.update(probs, labels, graph, overlap.detach().float())
+
+    def compute_full(self) -> dict[str, dict]:
+        """Unprefixed nested results: {"per_graph", "pooled", "calibration", "difficulty"}."""
+        per_graph = self.per_graph.compute()
+        return {
+            "per_graph": per_graph,
+            "pooled": self.pooled.compute(),
+            "calibration": self.calibration.compute(tau_star=per_graph["tau_star"]),
+            "difficulty": self.difficulty.compute() if self.difficulty is not None else {},
+        }
+
+    def compute(self) -> dict[str, float]:
+        """Scalar results keyed ``{prefix}/...`` ready for ``LightningModule.log_dict``."""
+        full = self.compute_full()
+        out: dict[str, float] = {}
+        for protocol in ("per_graph", "pooled"):
+            for key in GRAPH_KEYS:
+                out[self.key(f"{key}_{protocol}")] = float(full[protocol][key])
+        for key in CALIBRATION_KEYS:
+            if key in full["calibration"]:
+                out[self.key(key)] = float(full["calibration"][key])
+        for key in DIFFICULTY_KEYS:
+            level, name = key.split("_")[:2]
+            count_key = f"{level}_{name}_num_pairs"
+            if full["difficulty"] and int(full["difficulty"][count_key]) > 0:
+                out[self.key(key)] = float(full["difficulty"][key])
+        return out
+
+    def reset(self) -> None:
+        self.per_graph.reset()
+        self.pooled.reset()
+        self.calibration.reset()
+        if self.difficulty is not None:
+            self.difficulty.reset()
+
+
+def build_eval_metrics(prefix: str, **kwargs) -> EvalMetrics:
+    """The metric object a LightningModule keeps per stage (prefix "val", "test", ...)."""
+    return EvalMetrics(prefix, **kwargs)
+
+
+def scalar_keys(prefix: str, difficulty: bool = True) -> list[str]:
+    """Every key ``EvalMetrics.compute`` can emit (difficulty keys only for non-empty bins)."""
+    names = [f"{key}_{protocol}" for protocol in ("per_graph", "pooled") for key in GRAPH_KEYS]
+    names += list(CALIBRATION_KEYS)
+    if difficulty:
+        names += list(DIFFICULTY_KEYS)
+    prefix = prefix.rstrip("/")
+    return [f"{prefix}/{name}" if prefix else name for name in names]

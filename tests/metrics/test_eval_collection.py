@@ -1,0 +1,41 @@
+"""build_eval_metrics: prefixed scalar keys, consistency with the single metrics."""
+
+import torch
+
+from covis_lightning.metrics import GraphIoU, build_eval_metrics, scalar_keys
+
+
+def synthetic(n=300, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    labels = (torch.rand(n, generator=gen) < 0.5).float()
+    probs = (0.6 * labels + 0.4 * torch.rand(n, generator=gen)).clamp(0, 1)
+    graph = torch.randint(0, 9, (n,), generator=gen)
+    overlap = torch.where(labels > 0, torch.rand(n, generator=gen), torch.zeros(n))
+    return probs, labels, graph, overlap
+
+
+def test_keys_and_values():
+    probs, labels, graph, overlap = synthetic()
+    metrics = build_eval_metrics("val")
+    metrics.update(probs, labels, graph, overlap)
+    out = metrics.compute()
+    assert set(out) <= set(scalar_keys("val"))
+    for key in ("val/iou_star_per_graph", "val/auc_per_graph", "val/iou_star_pooled", "val/auc_pooled", "val/ece", "val/accuracy_at_tau_star"):
+        assert key in out and isinstance(out[key], float)
+    reference = GraphIoU(protocol="per_graph")
+    reference.update(probs, labels, graph)
+    assert out["val/auc_per_graph"] == float(reference.compute()["auc"])
+    assert "val/edge_hard_iou_star" in out and "val/graph_easy_auc" in out
+
+
+def test_no_overlap_gives_no_difficulty_keys_and_reset_works():
+    probs, labels, graph, _ = synthetic()
+    metrics = build_eval_metrics("test/")
+    metrics.update(probs, labels, graph)
+    out = metrics.compute()
+    assert not any("edge_" in key or "graph_" in key for key in out)
+    assert all(key.startswith("test/") and "//" not in key for key in out)
+    first = out["test/auc_pooled"]
+    metrics.reset()
+    metrics.update(probs, 1 - labels, graph)
+    assert metrics.compute()["test/auc_pooled"] != first
