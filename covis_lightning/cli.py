@@ -1,0 +1,288 @@
+"""Command line: ``python -m covis_lightning {fit,validate,test,predict} -c experiments/X.yaml``.
+
+A LightningCLI over ``CoVisModel`` and ``CoVisionDataModule`` (no subclass mode) with:
+
+- config composition: a YAML file may say ``extends: [base.yaml, ...]``; ``main`` expands each
+  ``-c FILE`` into ``-c BASE... -c FILE`` (depth first, each file once, paths relative to the
+  file naming them, cycles rejected), so an experiment file states only its differences;
+- omegaconf parser mode (``${oc.env:COVIS_GIBSON_ROOT,data/covision/gvgg}`` works in any file);
+- ``data.mode -> model.mode`` linked, so the two can never disagree; seed 2026 by default;
+- ModelCheckpoint on ``val/auc_per_graph`` (max, save_last), Rich progress bar, CSVLogger by
+  default, optional early stopping (``early_stopping.patience``);
+- the resolved config saved into each run's own versioned log dir (never a collision) and
+  pushed into the W&B run config when a WandbLogger is used;
+- ``--ckpt_path``: head checkpoints hold no frozen backbone; the architecture fields of the
+  checkpoint's hparams are merged into the config, and an explicit config value that
+  disagrees with the checkpoint is one clear error naming the field.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import torch
+import yaml
+from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint, RichProgressBar
+from lightning.pytorch.callbacks.progress import ProgressBar
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
+from lightning.pytorch.loggers import CSVLogger
+
+from covis_lightning.io import atomic_write_text
+from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
+from covis_lightning.reliability import (ExactResume, SaveOnSignal, UnsafeCheckpointError, WandbResume, continue_wandb_run,
+                                         resolve_last_checkpoint, safe_torch_load)
+
+log = logging.getLogger(__name__)
+
+MONITOR = "val/auc_per_graph"
+LINKED_FROM_DATA = ("mode", "image_size")  # model fields the data decides, even with --ckpt_path
+DEFAULT_SEED = 2026
+
+
+class ConfigError(ValueError):
+    """A configuration problem reported as one line by ``main``."""
+
+
+# --------------------------------------------------------------------------- extends
+def _read_extends(path: Path) -> list[str]:
+    try:
+        content = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"config {path}: not valid YAML ({err})") from None
+    if not isinstance(content, dict):
+        return []
+    extends = content.get("extends") or []
+    if isinstance(extends, str):
+        extends = [extends]
+    if not isinstance(extends, list) or not all(isinstance(e, str) for e in extends):
+        raise ConfigError(f"config {path}: 'extends' must be a path or a list of paths, got {extends!r}")
+    return extends
+
+
+def expand_config_file(path: str | os.PathLike) -> list[str]:
+    """Config files to load for ``path``, bases first: ``[base1, base2, ..., path]``.
+
+    Depth first over ``extends``; a file reached twice (diamond) is loaded once, at its first
+    position, so a later base never re-overrides a value an earlier sibling set.
+    """
+    order: list[str] = []
+
+    def visit(file: Path, stack: tuple[Path, ...], named_by: Path | None) -> None:
+        if not file.is_file():
+            where = f" (named in 'extends' of {named_by})" if named_by else ""
+            raise ConfigError(f"config file {file} does not exist{where}")
+        real = file.resolve()
+        if real in stack:
+            chain = " -> ".join(str(p) for p in (*stack, real))
+            raise ConfigError(f"config 'extends' cycle: {chain}")
+        if str(real) in order:
+            return
+        for base in _read_extends(file):
+            visit((file.parent / base), (*stack, real), file)
+        order.append(str(real))
+
+    visit(Path(path), (), None)
+    return order
+
+
+def expand_args(args: list[str]) -> list[str]:
+    """Replace every ``-c FILE`` / ``--config FILE`` / ``--config=FILE`` by its expansion.
+
+    After the files ``--extends=null`` is added so the printed / saved config carries no
+    stale relative paths (only for -c given after the subcommand, where --extends exists).
+    """
+    out: list[str] = []
+    after_subcommand = False
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        value = None
+        if arg in ("-c", "--config") and i + 1 < len(args):
+            value, i = args[i + 1], i + 2
+        elif arg.startswith("--config="):
+            value, i = arg.split("=", 1)[1], i + 1
+        else:
+            if arg in LightningCLI.subcommands():
+                after_subcommand = True
+            out.append(arg)
+            i += 1
+            continue
+        if not Path(value).is_file():  # an inline YAML string or a typo: the parser reports it
+            out += ["--config", value]
+            continue
+        files = expand_config_file(value)
+        for file in files:
+            out += ["--config", file]
+        if after_subcommand and len(files) > 1:
+            out.append("--extends=null")
+    return out
+
+
+# --------------------------------------------------------------------------- config saving
+def _unique_path(folder: Path, name: str) -> Path:
+    path = folder / name
+    stem, suffix = os.path.splitext(name)
+    k = 1
+    while path.exists():
+        path = folder / f"{stem}.{k}{suffix}"
+        k += 1
+    return path
+
+
+class RunConfigSaver(SaveConfigCallback):
+    """Save the resolved config into the run's own (versioned) log dir; push it to W&B.
+
+    Unlike the stock callback it never refuses a run because a config.yaml exists: the
+    versioned dir is unique per run, and a dir without versions gets config.1.yaml etc.
+    """
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if self.already_saved:
+            return
+        log_dir = trainer.log_dir or trainer.default_root_dir  # collective: every rank calls it
+        if trainer.is_global_zero:
+            text = self.parser.dump(self.config, skip_none=False)
+            folder = Path(log_dir)
+            wandb_loggers = [lg for lg in trainer.loggers if type(lg).__name__ == "WandbLogger"]
+            for logger in wandb_loggers:
+                run = logger.experiment
+                run.config.update({"cli": yaml.safe_load(text)}, allow_val_change=True)
+                folder = Path(run.dir)  # the run's own files dir (synced by wandb)
+            folder.mkdir(parents=True, exist_ok=True)
+            path = _unique_path(folder, self.config_filename)
+            atomic_write_text(path, text)
+            log.info("config saved to %s", path)
+        self.already_saved = True
+
+
+# --------------------------------------------------------------------------- the CLI
+class CoVisCLI(LightningCLI):
+    """LightningCLI with Co-VGGT's links, defaults and checkpoint handling (see module doc)."""
+
+    def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        parser.add_argument(
+            "--extends", type=Optional[list[str]], default=None,
+            help="Base config files of this config (expanded by main(); ignored by the parser).",
+        )
+        parser.link_arguments("data.mode", "model.mode")
+        parser.link_arguments("data.image_size", "model.image_size")
+        parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        parser.set_defaults({
+            "checkpoint.monitor": MONITOR,
+            "checkpoint.mode": "max",
+            "checkpoint.save_last": True,
+            "checkpoint.filename": "best-epoch{epoch:03d}",
+            "checkpoint.auto_insert_metric_name": False,
+        })
+        parser.add_argument("--early_stopping.patience", type=Optional[int], default=None,
+                            help=f"Stop after this many validations without a better {MONITOR} (None = off).")
+        parser.add_argument("--early_stopping.min_delta", type=float, default=0.0)
+
+    def _parse_ckpt_path(self) -> None:
+        """Merge a checkpoint's hparams into the config (replaces Lightning's merge).
+
+        Architecture fields come from the checkpoint; an explicit config value that disagrees is
+        an error naming the field. Run-time fields (lr, predict_*, weights path, ...) keep an
+        explicit config value. ``mode`` always follows ``data.mode`` (a multiview-trained head
+        can be evaluated pairwise).
+        """
+        subcommand = self.config.get("subcommand")
+        if not subcommand:
+            return
+        ckpt_path = self.config[subcommand].get("ckpt_path")
+        if ckpt_path == "last":  # find the previous run's last.ckpt (Lightning looks in the new, empty run dir)
+            found = resolve_last_checkpoint(self.config[subcommand])
+            ckpt_path = self.config[subcommand]["ckpt_path"] = str(found) if found else None
+        if not ckpt_path or not Path(ckpt_path).is_file():
+            return
+        if subcommand == "fit":
+            continue_wandb_run(self.config[subcommand], ckpt_path)
+        try:
+            ckpt = safe_torch_load(ckpt_path, what="--ckpt_path")
+        except UnsafeCheckpointError as err:
+            raise ConfigError(str(err)) from None
+        saved = dict(ckpt.get("hyper_parameters") or {})
+        for private in ("_instantiator", "_class_path"):
+            saved.pop(private, None)
+        model_cfg = self.config[subcommand].model
+        defaults = self._subcommand_parsers[subcommand].get_defaults().model
+        backbone = saved.get("backbone", model_cfg.backbone)
+        for field, value in saved.items():
+            if field in LINKED_FROM_DATA or field not in model_cfg:
+                continue
+            current, default = model_cfg[field], defaults[field]
+            explicit = not same_hparam(field, current, default, backbone)
+            if field in ARCHITECTURE_FIELDS or field == "regression_weight":
+                if explicit and not same_hparam(field, current, value, backbone):
+                    raise ConfigError(
+                        f"--ckpt_path {ckpt_path} was trained with model.{field}={value!r}, but the config "
+                        f"sets model.{field}={current!r}; drop it from the config or use a matching checkpoint"
+                    )
+                model_cfg[field] = value
+            elif not explicit:
+                model_cfg[field] = value
+        if saved.get("mode") and saved["mode"] != model_cfg.mode:
+            log.info("checkpoint trained in %s mode, evaluated in %s mode", saved["mode"], model_cfg.mode)
+
+    def before_instantiate_classes(self) -> None:
+        subcommand = self.config.get("subcommand")
+        if subcommand is None:
+            return
+        cfg = self.config[subcommand]
+        if subcommand == "fit" and cfg.model.head == "zero_shot":
+            raise ConfigError(
+                "model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit"
+            )
+
+    def instantiate_trainer(self, **kwargs: Any):
+        cfg = self._get(self.config_init, "trainer", default={})
+        callbacks = list(cfg.get("callbacks") or [])
+        if cfg.get("enable_progress_bar") is not False and not any(isinstance(c, ProgressBar) for c in callbacks):
+            callbacks.append(RichProgressBar())
+        stopping = self._get(self.config_init, "early_stopping", default=None)
+        if stopping is not None and stopping.get("patience") is not None:
+            callbacks.append(EarlyStopping(monitor=MONITOR, mode="max", patience=stopping["patience"],
+                                           min_delta=stopping.get("min_delta", 0.0)))
+        # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.reliability)
+        callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
+        kwargs["callbacks"] = callbacks
+        return super().instantiate_trainer(**kwargs)
+
+
+def _datamodule_class():
+    from covis_lightning.data import CoVisionDataModule
+
+    return CoVisionDataModule
+
+
+def build_cli(args: list[str] | None, run: bool = True) -> CoVisCLI:
+    """The CLI object (``run=False`` only parses and instantiates; used by tests)."""
+    args = sys.argv[1:] if args is None else list(args)
+    mode = {"parser_mode": "omegaconf"}
+    return CoVisCLI(
+        CoVisModel,
+        _datamodule_class(),
+        save_config_callback=RunConfigSaver,
+        seed_everything_default=DEFAULT_SEED,
+        parser_kwargs={**mode, **{name: dict(mode) for name in LightningCLI.subcommands()}},
+        trainer_defaults={"logger": {"class_path": f"{CSVLogger.__module__}.CSVLogger",
+                                     "init_args": {"save_dir": "runs", "name": "covis"}}},
+        args=expand_args(args),
+        run=run,
+    )
+
+
+def main(args: list[str] | None = None) -> CoVisCLI:
+    """Run the CLI; a configuration problem exits with status 2 and one ``error:`` line."""
+    try:
+        return build_cli(args)
+    except ConfigError as err:
+        print(f"covis_lightning: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+__all__ = ["main", "build_cli", "CoVisCLI", "ConfigError", "expand_args", "expand_config_file", "RunConfigSaver"]

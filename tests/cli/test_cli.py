@@ -1,0 +1,247 @@
+"""The real CLI, end to end, on the synthetic fixture with the tiny backbone."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from covis_lightning.cli import expand_config_file, main
+
+
+def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", **model) -> Path:
+    """A complete small config for the synthetic fixture and the tiny backbone."""
+    config = {
+        "trainer": {
+            "accelerator": "cpu",
+            "devices": 1,
+            "max_epochs": 1,
+            "enable_progress_bar": False,
+            "enable_model_summary": False,
+            "log_every_n_steps": 1,
+            "logger": {"class_path": "lightning.pytorch.loggers.CSVLogger",
+                       "init_args": {"save_dir": str(tmp / "runs"), "name": "t"}},
+        },
+        "model": {"backbone": "tiny", "layers": "all", "proj_dim": 32, "num_queries": 2,
+                  "summary_heads": 2, "gradient_checkpointing": False, **model},
+        "data": {
+            "mode": mode,
+            "train_roots": [str(root.gibson_root)],
+            "split_file": str(root.gibson_split),
+            "image_size": 28,
+            "batch_size": 8,
+            "cache_dir": str(tmp / "cache"),
+        },
+    }
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv") as handle:
+        return list(csv.DictReader(handle))
+
+
+def last_value(rows: list[dict[str, str]], key: str) -> float:
+    values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+    assert values, f"{key} was never logged"
+    return values[-1]
+
+
+
+FAST = ["--trainer.limit_train_batches=2", "--trainer.limit_val_batches=2", "--trainer.limit_test_batches=2"]
+
+
+def only_version(runs: Path) -> Path:
+    versions = sorted(p for p in (runs / "t").iterdir() if p.name.startswith("version_"))
+    return versions[-1]
+
+
+@pytest.fixture()
+def trained(synthetic_root, cli_dir):
+    """One tiny pairwise fit (2 batches, 1 epoch) -> (config path, checkpoint path, run dir)."""
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+    main(["fit", "-c", str(cfg), *FAST])
+    run = only_version(cli_dir / "runs")
+    return cfg, run / "checkpoints" / "last.ckpt", run
+
+
+def test_fit_writes_head_only_checkpoint_config_and_val_predictions(trained):
+    cfg, ckpt, run = trained
+    state = torch.load(ckpt, weights_only=True)
+    assert state["state_dict"] and not any(k.startswith("backbone.") for k in state["state_dict"])
+    assert state["hyper_parameters"]["layers"] == "all"
+    assert (run / "config.yaml").is_file()
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["model"]["backbone"] == "tiny" and saved["data"]["mode"] == "pairwise"
+    assert (run / "val" / "predictions.npz").is_file()
+    rows = read_metrics(run)
+    assert 0.0 <= last_value(rows, "val/auc_per_graph") <= 1.0
+    gate_keys = [k for k in rows[0] if k.startswith("val/gate_pos/")]
+    assert len(gate_keys) == 4 and any(k.startswith("val/gate_neg/") for k in rows[0])
+
+
+def test_test_and_predict_from_checkpoint(trained, cli_dir):
+    cfg, ckpt, _ = trained
+    # A second run in the same folder must not collide on config.yaml.
+    main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
+    run = only_version(cli_dir / "runs")
+    assert (run / "config.yaml").is_file() and (run / "test" / "predictions.npz").is_file()
+    assert 0.0 <= last_value(read_metrics(run), "test/auc_per_graph") <= 1.0
+
+    out = cli_dir / "pred"
+    main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), f"--model.predict_dir={out}",
+          "--model.predict_budget=0.5"])
+    scores = sorted(out.rglob("scores.npy"))
+    assert scores, "predict wrote no score matrix"
+    folder = scores[0].parent
+    matrix = np.load(scores[0])
+    n = matrix.shape[0]
+    assert matrix.shape == (n, n) and np.allclose(matrix, matrix.T, equal_nan=True)
+    with open(folder / "edges.csv") as handle:
+        edges = list(csv.DictReader(handle))
+    assert list(edges[0]) == ["i", "j", "name_i", "name_j", "probability", "top_layer"]
+    assert len(edges) == n * (n - 1) // 2
+    assert all(1 <= int(e["top_layer"]) <= 4 for e in edges)
+    pairs = (folder / "pairs.txt").read_text().splitlines()
+    assert len(pairs) == int(np.ceil(0.5 * len(edges) - 1e-9))
+    names = {e["name_i"] for e in edges} | {e["name_j"] for e in edges}
+    assert all(len(line.split()) == 2 and set(line.split()) <= names for line in pairs)
+
+
+def test_checkpoint_that_disagrees_with_config_names_the_field(trained, capsys):
+    cfg, ckpt, _ = trained
+    with pytest.raises(SystemExit):
+        main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--model.pair_features=simple"])
+    assert "model.pair_features" in capsys.readouterr().err
+
+
+def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root, cli_dir):
+    cfg = write_config(cli_dir / "mv.yaml", synthetic_root, cli_dir, mode="multiview")
+    main(["fit", "-c", str(cfg), "--data.batch_size=2", *FAST])
+    ckpt = only_version(cli_dir / "runs") / "checkpoints" / "last.ckpt"
+    assert torch.load(ckpt, weights_only=True)["hyper_parameters"]["mode"] == "multiview"
+    main(["test", "-c", str(cfg), "--data.mode=pairwise", "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
+    run = only_version(cli_dir / "runs")
+    assert yaml.safe_load((run / "hparams.yaml").read_text())["mode"] == "pairwise"  # data.mode wins
+    assert 0.0 <= last_value(read_metrics(run), "test/auc_per_graph") <= 1.0
+
+
+def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir, capsys):
+    cfg = write_config(cli_dir / "zs.yaml", synthetic_root, cli_dir, head="zero_shot", layers="2-4",
+                       zero_shot_pooling="mean_max")
+    main(["validate", "-c", str(cfg), "--trainer.limit_val_batches=2"])
+    run = only_version(cli_dir / "runs")
+    assert 0.0 <= last_value(read_metrics(run), "val/auc_per_graph") <= 1.0
+    with pytest.raises(SystemExit):
+        main(["fit", "-c", str(cfg)])
+    assert "zero_shot" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra", [
+    ["--model.finetune_blocks=1", "--model.head=single", "--model.layers=4", "--model.lr=1e-5", "--model.weight_decay=1e-5"],
+    ["--model.regression_weight=0.5", "--model.scheduler=plateau", "--early_stopping.patience=2"],
+])
+def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, extra):
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+    main(["fit", "-c", str(cfg), *FAST, *extra])
+    run = only_version(cli_dir / "runs")
+    state = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    if "--model.finetune_blocks=1" in extra:
+        trained_backbone = [k for k in state if k.startswith("backbone.")]
+        assert trained_backbone and all(".3." in k for k in trained_backbone)  # only the last block
+    else:
+        assert any(k.startswith("head.regressor.") for k in state)
+        assert "train/mse_epoch" in read_metrics(run)[0]
+
+
+def test_fast_dev_run(synthetic_root, cli_dir):
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+    main(["fit", "-c", str(cfg), "--trainer.fast_dev_run=1"])
+
+
+def test_extends_composes_and_interpolates(synthetic_root, cli_dir, monkeypatch, capsys):
+    full = write_config(cli_dir / "full.yaml", synthetic_root, cli_dir)
+    base = cli_dir / "base"
+    base.mkdir()
+    (base / "data.yaml").write_text(yaml.safe_dump({"data": yaml.safe_load(full.read_text())["data"]}))
+    (base / "all.yaml").write_text(yaml.safe_dump({
+        "extends": ["data.yaml"],
+        "trainer": yaml.safe_load(full.read_text())["trainer"],
+        "model": yaml.safe_load(full.read_text())["model"],
+    }))
+    (cli_dir / "exp.yaml").write_text(
+        "extends: [base/all.yaml]\nmodel:\n  lr: ${oc.env:COVIS_TEST_LR,0.001}\n  pair_features: simple\n")
+    assert [p.split("/")[-1] for p in expand_config_file(cli_dir / "exp.yaml")] == ["data.yaml", "all.yaml", "exp.yaml"]
+    monkeypatch.setenv("COVIS_TEST_LR", "0.0042")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "-c", "exp.yaml", "-c", str(base / "data.yaml"), "--print_config"])
+    assert exit_info.value.code == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["model"]["lr"] == 0.0042 and printed["model"]["pair_features"] == "simple"
+    assert printed["model"]["backbone"] == "tiny" and printed["data"]["image_size"] == 28
+    assert printed["seed_everything"] == 2026  # model.mode is a link target (not printed)
+    main(["fit", "-c", "exp.yaml", "--trainer.fast_dev_run=1"])
+
+
+def test_extends_cycle_is_one_clear_error(cli_dir, capsys):
+    (cli_dir / "a.yaml").write_text("extends: [b.yaml]\n")
+    (cli_dir / "b.yaml").write_text("extends: a.yaml\n")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "-c", "a.yaml"])
+    assert exit_info.value.code == 2
+    assert "cycle" in capsys.readouterr().err
+    (cli_dir / "c.yaml").write_text("extends: [missing.yaml]\n")
+    with pytest.raises(SystemExit):
+        main(["fit", "-c", "c.yaml"])
+    err = capsys.readouterr().err
+    assert "missing.yaml" in err and "c.yaml" in err
+
+
+def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+    main(["fit", "-c", str(cfg), *FAST,
+          "--trainer.logger=lightning.pytorch.loggers.WandbLogger",
+          f"--trainer.logger.init_args.save_dir={cli_dir}", "--trainer.logger.init_args.project=covis-test"])
+    runs = list((cli_dir / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1
+    files = runs[0] / "files"
+    saved = yaml.safe_load((files / "config.yaml").read_text())
+    assert saved["model"]["backbone"] == "tiny"
+    wandb_config = yaml.safe_load((files / "config.yaml").read_text())
+    assert wandb_config
+    blob = b"".join(p.read_bytes() for p in runs[0].glob("*.wandb"))
+    assert b"val/auc_per_graph" in blob and b"cli" in blob  # logged metric and pushed config
+
+
+@pytest.mark.slow  # ~60 s on 2 shared cores
+def test_short_training_run_loss_falls(synthetic_root, cli_dir):
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, lr=3e-3)
+    main(["fit", "-c", str(cfg), "--trainer.max_epochs=4", "--trainer.limit_train_batches=3",
+          "--trainer.limit_val_batches=1", "--data.batch_size=16"])
+    rows = read_metrics(only_version(cli_dir / "runs"))
+    losses = [float(r["train/loss_epoch"]) for r in rows if r.get("train/loss_epoch")]
+    assert len(losses) == 4
+    assert losses[-1] < losses[0]
+
+
+@pytest.mark.slow  # ~60 s: spawns 2 gloo processes
+def test_ddp_two_processes_match_one_process(trained, cli_dir):
+    """Validation metrics are torchmetrics states summed over ranks: 2 gloo ranks == 1 process."""
+    cfg, ckpt, _ = trained
+    # The fixture's val set split evenly over 2 ranks (no DistributedSampler padding): 2 graphs
+    # per multiview batch, 1 batch per rank would be a different set; use pairwise, all pairs.
+    results = {}
+    for devices, strategy in ((1, "auto"), (2, "ddp_spawn")):
+        main(["validate", "-c", str(cfg), "--ckpt_path", str(ckpt), f"--trainer.devices={devices}",
+              f"--trainer.strategy={strategy}", "--model.save_predictions=false"])
+        results[devices] = read_metrics(only_version(cli_dir / "runs"))[-1]
+    for key in ("val/auc_per_graph", "val/iou_star_per_graph", "val/auc_pooled", "val/bce", "val/gate_pos/L04"):
+        assert float(results[2][key]) == pytest.approx(float(results[1][key]), abs=1e-6), key

@@ -1,0 +1,141 @@
+"""Unit tests of the head components on random token tensors (no backbone, no data)."""
+
+import pytest
+import torch
+
+from covis_lightning.model import (
+    CoVisHead,
+    ViewEmbedder,
+    gather_pair_features,
+    pair_cosine,
+    pair_feature_dim,
+    pair_features,
+    pool_tokens,
+    zero_shot_probability,
+)
+
+
+def n_params(*modules):
+    return sum(p.numel() for m in modules for p in m.parameters())
+
+
+def test_default_parameter_count_matches_the_paper():
+    embedder = ViewEmbedder(2048)
+    moe = CoVisHead(pair_feature_dim("full", embedder.out_dim), num_layers=24, kind="moe")
+    standard = CoVisHead(pair_feature_dim("full", embedder.out_dim), num_layers=24, kind="standard")
+    assert n_params(embedder.projector) == 525_056
+    assert n_params(embedder) - n_params(embedder.projector) == 528_640
+    assert n_params(moe.gate) == 2_097_665  # gate MLP; the shared LN is counted with the expert
+    assert n_params(moe.norm, moe.expert) == 4_342_785
+    assert n_params(embedder, moe) == 7_494_146
+    assert n_params(embedder, standard) == 5_396_481
+
+
+def test_regression_branch_adds_one_expert_sized_mlp():
+    embedder = ViewEmbedder(2048)
+    head = CoVisHead(8192, num_layers=24, regression=True)
+    assert n_params(head.regressor) == n_params(head.expert)
+    assert 11.5e6 < n_params(embedder, head) < 12.5e6  # "about 12M" (supplement)
+
+
+def test_embedder_shapes_and_token_count_independence():
+    torch.manual_seed(0)
+    embedder = ViewEmbedder(in_dim=32, proj_dim=16, num_queries=3, num_heads=4)
+    out = embedder(torch.randn(2, 3, 11, 32))
+    assert out.shape == (2, 3, 48)
+    assert embedder(torch.randn(1, 2, 7, 32)).shape == (1, 2, 48)
+    with pytest.raises(ValueError, match="32 channels"):
+        embedder(torch.randn(1, 2, 7, 31))
+
+
+def test_embedder_views_are_independent():
+    """A view's embedding depends on its own tokens only (attention is per view)."""
+    torch.manual_seed(0)
+    embedder = ViewEmbedder(in_dim=8, proj_dim=8, num_queries=2, num_heads=2).eval()
+    tokens = torch.randn(1, 2, 5, 8)
+    changed = tokens.clone()
+    changed[0, 1] = torch.randn(5, 8)
+    a, b = embedder(tokens), embedder(changed)
+    torch.testing.assert_close(a[0, 0], b[0, 0])
+    assert not torch.allclose(a[0, 1], b[0, 1])
+
+
+@pytest.mark.parametrize("kind,width", [("full", 4), ("simple", 2), ("product", 3), ("absolute", 3)])
+def test_pair_features_layout(kind, width):
+    e_i, e_j = torch.randn(5, 6), torch.randn(5, 6)
+    f = pair_features(e_i, e_j, kind)
+    assert f.shape == (5, width * 6) == (5, pair_feature_dim(kind, 6))
+    torch.testing.assert_close(f[:, :6], e_i)
+    torch.testing.assert_close(f[:, 6:12], e_j)
+    if kind in ("full", "absolute"):
+        torch.testing.assert_close(f[:, 12:18], (e_i - e_j).abs())
+    if kind in ("full", "product"):
+        torch.testing.assert_close(f[:, -6:], e_i * e_j)
+
+
+def test_pair_features_unknown_kind():
+    with pytest.raises(ValueError, match="pair_features"):
+        pair_features(torch.randn(1, 2), torch.randn(1, 2), "concat")
+    with pytest.raises(ValueError, match="pair_features"):
+        pair_feature_dim("concat", 2)
+
+
+def test_gather_pair_features_indexes_batch_and_views():
+    emb = torch.arange(2 * 3 * 2, dtype=torch.float32).reshape(2, 3, 2)
+    pairs = torch.tensor([[0, 0, 2], [1, 1, 2]])
+    f = gather_pair_features(emb, pairs, "simple")
+    torch.testing.assert_close(f, torch.cat([emb[[0, 1], [0, 1]], emb[[0, 1], [2, 2]]], dim=-1))
+
+
+def test_moe_head_mixture_is_a_convex_combination():
+    torch.manual_seed(0)
+    head = CoVisHead(feature_dim=16, num_layers=3, kind="moe").eval()
+    out = head(torch.randn(3, 7, 16))
+    assert out.logit.shape == (7,) and out.alpha.shape == (3, 7) == out.layer_logits.shape
+    torch.testing.assert_close(out.alpha.sum(0), torch.ones(7))
+    torch.testing.assert_close(out.logit, (out.alpha * out.layer_logits).sum(0))
+    assert out.strength_logit is None
+
+
+def test_standard_head_averages_layer_logits_and_single_needs_one_layer():
+    torch.manual_seed(0)
+    head = CoVisHead(feature_dim=16, num_layers=4, kind="standard").eval()
+    out = head(torch.randn(4, 5, 16))
+    torch.testing.assert_close(out.logit, out.layer_logits.mean(0))
+    assert head.gate is None
+    single = CoVisHead(feature_dim=16, num_layers=1, kind="single").eval()
+    out = single(torch.randn(1, 5, 16))
+    torch.testing.assert_close(out.logit, out.layer_logits[0])
+    with pytest.raises(ValueError, match="exactly one layer"):
+        CoVisHead(feature_dim=16, num_layers=2, kind="single")
+    with pytest.raises(ValueError, match=r"L=4"):
+        head(torch.randn(3, 5, 16))
+
+
+def test_regression_uses_the_same_gate():
+    torch.manual_seed(0)
+    head = CoVisHead(feature_dim=16, num_layers=3, kind="moe", regression=True).eval()
+    x = torch.randn(3, 4, 16)
+    out = head(x)
+    per_layer = head.regressor(head.norm(x)).squeeze(-1)
+    torch.testing.assert_close(out.strength_logit, (out.alpha * per_layer).sum(0))
+
+
+def test_zero_shot_pools_tokens_not_channels():
+    tokens = torch.randn(2, 3, 5, 4)
+    assert pool_tokens(tokens, "mean").shape == (2, 3, 4)
+    torch.testing.assert_close(pool_tokens(tokens, "mean"), tokens.mean(2))
+    both = pool_tokens(tokens, "mean_max")
+    assert both.shape == (2, 3, 8)
+    torch.testing.assert_close(both[..., 4:], tokens.amax(2))
+    with pytest.raises(ValueError, match="zero_shot_pooling"):
+        pool_tokens(tokens, "max")
+
+
+def test_zero_shot_probability_is_rescaled_mean_cosine():
+    emb = torch.tensor([[[1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]]])
+    pairs = torch.tensor([[0, 0, 1], [0, 0, 2], [0, 0, 3]])
+    cos = pair_cosine(emb, pairs)
+    torch.testing.assert_close(cos, torch.tensor([1.0, -1.0, 0.0]))
+    p = zero_shot_probability(torch.stack([cos, torch.zeros(3)]))
+    torch.testing.assert_close(p, torch.tensor([0.75, 0.25, 0.5]))
