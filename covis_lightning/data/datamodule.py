@@ -1,0 +1,250 @@
+"""`CoVisionDataModule`: Co-VisiON (or synthetic) graphs -> train/val/test/predict loaders.
+
+Which graphs go where:
+
+- protocol "research" (default): train/val from ``split_file`` (the real JSON schema), or,
+  without one, a seeded scene-disjoint split of the train roots (``train_ratio``, default
+  0.8 Gibson / 0.9 HM3D). test = the split's "test" list if it has one, else val.
+- protocol "benchmark": test = the official Gibson test list (20 base scenes, all
+  versions); train/val = the other graphs (split_file minus the test scenes, or a seeded
+  split of them).
+- cross-domain: ``val_roots`` given -> val = every graph of those roots and train = the
+  split file's train set (or every graph of the train roots); ``test_roots`` given -> test
+  = every graph of those roots (benchmark: their official test scenes).
+- predict: ``predict_folder`` (plain images, unlabelled: all pairs, or one graph of all
+  views in multiview mode); otherwise the test set.
+
+Batch size counts pairs in pairwise mode and graphs in multiview mode.
+"""
+
+from __future__ import annotations
+
+import glob
+import logging
+import os
+from pathlib import Path
+from typing import Literal
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from . import splits as sp
+from .datasets import Augment, FolderDataset, ImageLoader, MultiviewDataset, PairwiseDataset, SeededSampler, collate_graphs
+from .errors import DataFormatError
+from .overlap import OverlapReduce, PoseConvention
+from .reader import GraphRecord, OverlapSettings, find_images, load_index
+
+logger = logging.getLogger(__name__)
+
+
+def synthetic_kind(root: str) -> str:
+    """'hm3d' for roots that look like hvgg / hm3d / part* globs, else 'gibson'."""
+    parts = Path(root).parts
+    lowered = [p.lower() for p in parts]
+    if any(p in ("hvgg",) or "hm3d" in p or p.startswith("part") for p in lowered):
+        return "hm3d"
+    return "gibson"
+
+
+def _static_prefix(root: str) -> Path:
+    """The folder part of a root before its first glob component."""
+    out = []
+    for part in Path(root).parts:
+        if glob.has_magic(part):
+            break
+        out.append(part)
+    return Path(*out)
+
+
+class CoVisionDataModule(L.LightningDataModule):
+    """Co-VisiON data in the batch contract of docs/architecture.md (see module docstring)."""
+
+    def __init__(
+        self,
+        mode: Literal["pairwise", "multiview"] = "pairwise",
+        train_roots: list[str] | None = None,
+        val_roots: list[str] | None = None,
+        test_roots: list[str] | None = None,
+        split_file: str | None = None,
+        protocol: Literal["research", "benchmark"] = "research",
+        train_ratio: float | None = None,
+        split_missing: Literal["error", "warn"] = "error",
+        image_size: int = 518,
+        preprocess_mode: Literal["square", "crop", "pad"] = "square",
+        patch_size: int = 14,
+        batch_size: int = 32,
+        eval_batch_size: int | None = None,
+        num_workers: int = 0,
+        persistent_workers: bool = False,
+        pin_memory: bool = False,
+        max_pairs_per_graph: int | None = None,
+        swap_pairs: bool = False,
+        hflip: bool = False,
+        color_jitter: float = 0.0,
+        seed: int = 2026,
+        cache_dir: str | None = None,
+        predict_folder: str | None = None,
+        synthetic_if_missing: bool = False,
+        synthetic_size: int = 64,
+        skip_bad_graphs: bool = False,
+        compute_overlap: bool = True,
+        overlap_stride: int = 2,
+        overlap_reduce: OverlapReduce = "mean",
+        pose_convention: PoseConvention = PoseConvention(),
+    ):
+        super().__init__()
+        if mode not in ("pairwise", "multiview"):
+            raise ValueError(f"mode must be 'pairwise' or 'multiview', got {mode!r}")
+        if protocol not in ("research", "benchmark"):
+            raise ValueError(f"protocol must be 'research' or 'benchmark', got {protocol!r}")
+        if not train_roots and not predict_folder:
+            raise ValueError("CoVisionDataModule needs train_roots (or predict_folder for predict only)")
+        self.save_hyperparameters(logger=False)
+        self.mode = mode
+        self.train_roots, self.val_roots, self.test_roots = train_roots or [], val_roots, test_roots
+        self.split_file, self.protocol, self.train_ratio, self.split_missing = split_file, protocol, train_ratio, split_missing
+        self.batch_size, self.eval_batch_size = batch_size, eval_batch_size or batch_size
+        self.num_workers, self.persistent_workers, self.pin_memory = num_workers, persistent_workers, pin_memory
+        self.max_pairs_per_graph, self.seed, self.cache_dir = max_pairs_per_graph, seed, cache_dir
+        self.predict_folder, self.synthetic_if_missing, self.synthetic_size = predict_folder, synthetic_if_missing, synthetic_size
+        self.skip_bad_graphs, self.overlap_reduce = skip_bad_graphs, overlap_reduce
+        self.augment = Augment(swap_pairs=swap_pairs, hflip=hflip, color_jitter=color_jitter)
+        self.loader = ImageLoader(size=image_size, mode=preprocess_mode, patch_size=patch_size)
+        self.overlap_settings = OverlapSettings(compute=compute_overlap, stride=overlap_stride, convention=pose_convention)
+        self.graphs: dict[str, list[GraphRecord]] = {}
+        self.datasets: dict[str, object] = {}
+
+    # ------------------------------------------------------------------ preparation
+    def prepare_data(self) -> None:
+        if self.synthetic_if_missing:
+            self._make_missing_synthetic_roots()
+
+    def _make_missing_synthetic_roots(self) -> None:
+        for root in [*self.train_roots, *(self.val_roots or []), *(self.test_roots or [])]:
+            text = os.path.expanduser(root)
+            if glob.glob(text) if glob.has_magic(text) else os.path.isdir(text):
+                continue
+            from .synthetic import SyntheticConfig, generate_gibson_root, generate_hm3d_root
+
+            kind = synthetic_kind(text)
+            target = _static_prefix(text)
+            logger.info("dataset root %s is missing: generating a synthetic %s root at %s", root, kind, target)
+            config = SyntheticConfig(seed=self.seed, width=self.synthetic_size, height=self.synthetic_size)
+            make = generate_hm3d_root if kind == "hm3d" else generate_gibson_root
+            entries = make(target, config, {}, {})
+            if self.split_file and not os.path.exists(self.split_file) and root in self.train_roots:
+                ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[kind]
+                sp.write_split(self.split_file, sp.make_split(entries, ratio, self.seed, kind, source="covis_lightning.data.synthetic"))
+
+    def _index(self, roots: list[str]) -> dict[str, GraphRecord]:
+        return load_index(roots, self.cache_dir, self.overlap_settings, self.skip_bad_graphs)
+
+    # ------------------------------------------------------------------ splits
+    def _generated_split(self, pool: dict[str, GraphRecord]) -> tuple[list[str], list[str]]:
+        types = [g.dataset for g in pool.values()]
+        dataset_type = max(set(types), key=types.count)
+        ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[dataset_type]
+        entries = [{"scene_version": g.scene_version, "split_id": g.floor, "base_scene": g.base_scene} for g in pool.values()]
+        split = sp.make_split(entries, ratio, self.seed, dataset_type)
+        return sp.names_of(split, "train"), sp.names_of(split, "val")
+
+    def resolve_splits(self) -> dict[str, list[GraphRecord]]:
+        """Graph lists for train / val / test under the configured protocol (see module doc)."""
+        if not self.train_roots:
+            return {}
+        train_index = self._index(self.train_roots)
+        val_index = self._index(self.val_roots) if self.val_roots else None
+        test_index = self._index(self.test_roots) if self.test_roots else None
+        split = sp.load_split(self.split_file) if self.split_file else None
+        source = f"split file {self.split_file}"
+        out: dict[str, list[str]] = {}
+
+        if self.protocol == "benchmark":
+            bases = {n: g.base_scene for n, g in (test_index or train_index).items()}
+            test_names = sp.benchmark_test_names(test_index or train_index, bases, self.split_missing)
+            test_bases = set(sp.BENCHMARK_GIBSON_TEST_SCENES)
+            pool = {n: g for n, g in train_index.items() if g.base_scene not in test_bases}
+            if split is not None:
+                train = sp.resolve(split.sets["train"], train_index, source, self.split_missing)
+                val = sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing)
+                dropped = [n for n in train + val if n not in pool]
+                if dropped:
+                    logger.warning("%s: dropping %d graph(s) of benchmark test scenes from train/val", source, len(dropped))
+                train, val = [n for n in train if n in pool], [n for n in val if n in pool]
+            else:
+                train, val = self._generated_split(pool) if pool else ([], [])
+            out = {"train": train, "val": val, "test": test_names}
+        else:
+            if split is not None:
+                train = sp.resolve(split.sets["train"], train_index, source, self.split_missing)
+                val = sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing) if val_index is None else []
+                test = sp.resolve(split.sets["test"], train_index, source, self.split_missing) if "test" in split.sets else val
+            elif val_index is not None:
+                train, val, test = list(train_index), [], []
+            else:
+                train, val = self._generated_split(train_index)
+                test = val
+            out = {"train": train, "val": val, "test": test}
+
+        indexes = {"train": train_index, "val": train_index, "test": train_index}
+        if val_index is not None:
+            out["val"], indexes["val"] = list(val_index), val_index
+            if test_index is None and self.protocol == "research":
+                out["test"], indexes["test"] = list(val_index), val_index
+        if test_index is not None:
+            indexes["test"] = test_index
+            if self.protocol == "research":
+                out["test"] = list(test_index)
+        return {k: [indexes[k][n] for n in names] for k, names in out.items()}
+
+    # ------------------------------------------------------------------ datasets
+    def _dataset(self, graphs: list[GraphRecord], train: bool):
+        augment = self.augment if train else Augment()
+        if self.mode == "pairwise":
+            return PairwiseDataset(graphs, self.loader, augment, self.overlap_reduce)
+        cap = self.max_pairs_per_graph if train else None
+        return MultiviewDataset(graphs, self.loader, augment, self.overlap_reduce, cap)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.synthetic_if_missing:
+            self._make_missing_synthetic_roots()  # no-op when prepare_data already ran
+        if stage == "predict" and self.predict_folder:
+            files = find_images(self.predict_folder)
+            self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=Path(self.predict_folder).name)
+            return
+        if not self.graphs:
+            self.graphs = self.resolve_splits()
+        for name in ("train", "val", "test"):
+            if name in self.graphs:
+                self.datasets[name] = self._dataset(self.graphs[name], train=(name == "train"))
+        if stage == "predict":
+            self.datasets["predict"] = self.datasets["test"]
+        needed = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}.get(stage or "fit", ())
+        for name in needed:
+            if len(self.datasets.get(name, ())) == 0:
+                raise DataFormatError(f"the {name} set is empty (roots {self.train_roots}, split {self.split_file}, protocol {self.protocol})")
+
+    # ------------------------------------------------------------------ loaders
+    def _loader(self, dataset, batch_size: int, shuffle: bool) -> DataLoader:
+        return DataLoader(
+            dataset,
+            batch_size=batch_size,
+            sampler=SeededSampler(len(dataset), self.seed, shuffle=True) if shuffle else None,
+            shuffle=False,
+            collate_fn=collate_graphs,
+            num_workers=self.num_workers,
+            persistent_workers=self.persistent_workers and self.num_workers > 0,
+            pin_memory=self.pin_memory,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.datasets["train"], self.batch_size, shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.datasets["val"], self.eval_batch_size, shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.datasets["test"], self.eval_batch_size, shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader(self.datasets["predict"], self.eval_batch_size, shuffle=False)

@@ -1,0 +1,291 @@
+"""Datasets and the collate that serve the batch contract (docs/architecture.md).
+
+A sample is one graph-shaped dict (S views); `collate_graphs` stacks B samples:
+
+    images      [B, S, 3, H, W] float32 in [0, 1]   (S = max views; zero padding)
+    pairs       [P, 3] int64 (b, i, j), i < j index images[b]
+    label       [P] float32 in {0, 1} (nan when unlabelled)
+    strength    [P] float32 rel_mat value, else the label (nan when unlabelled)
+    overlap     [P] float32 co-visible fraction from depth + pose (nan when unknown)
+    graph       [P] int64 global graph id (index into the dataset's graph list)
+    view_index  [B, S] int64 view number inside its graph, -1 for padding
+    view_valid  [B, S] bool
+    graph_name  list[str] (B), view_names list[list[str]] (B lists of the real views, unpadded)
+
+Randomness (swap, flip, jitter, pair subsampling) comes only from the per-sample seed
+that `SeededSampler` hands over with the index, so it is reproducible and independent of
+worker count; asked for with a plain int index, a sample has no augmentation.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from ..backbone.preprocess import load_image, preprocess_image
+from .overlap import OverlapReduce, reduce_fractions
+from .reader import GraphRecord
+
+
+@dataclass(frozen=True)
+class Augment:
+    """Training-time options, all off by default."""
+
+    swap_pairs: bool = False  # pairwise: present (j, i) instead of (i, j) half the time
+    hflip: bool = False  # flip all views of a sample together (co-visibility is unchanged)
+    color_jitter: float = 0.0  # max relative brightness/contrast/saturation change per view
+
+    @property
+    def any(self) -> bool:
+        return self.swap_pairs or self.hflip or self.color_jitter > 0
+
+
+def color_jitter(image: torch.Tensor, strength: float, gen: torch.Generator) -> torch.Tensor:
+    """Random brightness, contrast and saturation in [1 - s, 1 + s]; image [3, H, W] in [0, 1]."""
+    b, c, s = (1.0 + strength * (2 * torch.rand(3, generator=gen) - 1)).tolist()
+    image = image * b
+    mean = image.mean()
+    image = (image - mean) * c + mean
+    gray = (0.299 * image[0] + 0.587 * image[1] + 0.114 * image[2]).unsqueeze(0)
+    image = (image - gray) * s + gray
+    return image.clamp_(0.0, 1.0)
+
+
+class ImageLoader:
+    """Path -> preprocessed [3, H, W]; errors from `load_image` name the file."""
+
+    def __init__(self, size: int = 518, mode: str = "square", patch_size: int = 14):
+        self.size, self.mode, self.patch_size = size, mode, patch_size
+
+    def __call__(self, path: str | os.PathLike) -> torch.Tensor:
+        return preprocess_image(load_image(path), mode=self.mode, size=self.size, patch_size=self.patch_size)
+
+
+def _split_index(item) -> tuple[int, int | None]:
+    if isinstance(item, (tuple, list)):
+        return int(item[0]), int(item[1])
+    return int(item), None
+
+
+class _GraphDataset(Dataset):
+    def __init__(
+        self,
+        graphs: Sequence[GraphRecord],
+        loader: ImageLoader,
+        augment: Augment = Augment(),
+        overlap_reduce: OverlapReduce = "mean",
+    ):
+        self.graphs = list(graphs)
+        self.loader = loader
+        self.augment = augment
+        self.overlap_reduce = overlap_reduce
+        self._overlap = [
+            reduce_fractions(np.asarray(g.fractions), overlap_reduce) if g.fractions is not None else None
+            for g in self.graphs
+        ]
+
+    def _pair_values(self, g: int, pair_ids: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        graph = self.graphs[g]
+        label = torch.tensor([graph.labels[p] for p in pair_ids], dtype=torch.float32)
+        if graph.strength is not None:
+            strength = torch.tensor([graph.strength[p] for p in pair_ids], dtype=torch.float32)
+        else:
+            strength = label.clone()
+        ov = self._overlap[g]
+        overlap = (
+            torch.tensor(ov[list(pair_ids)], dtype=torch.float32) if ov is not None else torch.full((len(pair_ids),), math.nan)
+        )
+        return label, strength, overlap
+
+    def _images(self, graph: GraphRecord, views: Sequence[int], gen: torch.Generator | None) -> torch.Tensor:
+        images = torch.stack([self.loader(graph.view_path(k)) for k in views])
+        if gen is not None:
+            if self.augment.hflip and torch.rand(1, generator=gen).item() < 0.5:
+                images = images.flip(-1)
+            if self.augment.color_jitter > 0:
+                images = torch.stack([color_jitter(im, self.augment.color_jitter, gen) for im in images])
+        return images
+
+    def label_counts(self) -> tuple[int, int]:
+        """(positives, pairs) over the pairs this dataset serves."""
+        raise NotImplementedError
+
+
+class PairwiseDataset(_GraphDataset):
+    """One labelled pair per sample (S = 2): every pair of every graph."""
+
+    def __init__(self, graphs, loader, augment=Augment(), overlap_reduce="mean"):
+        super().__init__(graphs, loader, augment, overlap_reduce)
+        self.items = [(g, p) for g, graph in enumerate(self.graphs) for p in range(len(graph.pairs))]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def label_counts(self) -> tuple[int, int]:
+        return sum(self.graphs[g].labels[p] for g, p in self.items), len(self.items)
+
+    def __getitem__(self, item) -> dict:
+        index, seed = _split_index(item)
+        g, p = self.items[index]
+        graph = self.graphs[g]
+        gen = torch.Generator().manual_seed(seed) if (seed is not None and self.augment.any) else None
+        i, j = graph.pairs[p]
+        views = [i, j]
+        if gen is not None and self.augment.swap_pairs and torch.rand(1, generator=gen).item() < 0.5:
+            views = [j, i]
+        label, strength, overlap = self._pair_values(g, [p])
+        return {
+            "images": self._images(graph, views, gen),
+            "pairs": torch.tensor([[0, 1]], dtype=torch.int64),
+            "label": label,
+            "strength": strength,
+            "overlap": overlap,
+            "graph_id": g,
+            "view_index": torch.tensor(views, dtype=torch.int64),
+            "graph_name": graph.name,
+            "view_names": [graph.views[k] for k in views],
+        }
+
+
+class MultiviewDataset(_GraphDataset):
+    """One graph per sample: all N views and all (or at most max_pairs_per_graph) pairs."""
+
+    def __init__(self, graphs, loader, augment=Augment(), overlap_reduce="mean", max_pairs_per_graph: int | None = None):
+        super().__init__(graphs, loader, augment, overlap_reduce)
+        if max_pairs_per_graph is not None and max_pairs_per_graph < 1:
+            raise ValueError(f"max_pairs_per_graph must be >= 1 or None, got {max_pairs_per_graph}")
+        self.max_pairs_per_graph = max_pairs_per_graph
+
+    def __len__(self) -> int:
+        return len(self.graphs)
+
+    def label_counts(self) -> tuple[int, int]:
+        return sum(sum(g.labels) for g in self.graphs), sum(len(g.labels) for g in self.graphs)
+
+    def __getitem__(self, item) -> dict:
+        index, seed = _split_index(item)
+        graph = self.graphs[index]
+        gen = torch.Generator().manual_seed(seed) if seed is not None else None
+        pair_ids = list(range(len(graph.pairs)))
+        cap = self.max_pairs_per_graph
+        if cap is not None and len(pair_ids) > cap:
+            # a different subset each epoch when seeded; the first `cap` pairs otherwise
+            chosen = torch.randperm(len(pair_ids), generator=gen)[:cap] if gen is not None else torch.arange(cap)
+            pair_ids = sorted(chosen.tolist())
+        label, strength, overlap = self._pair_values(index, pair_ids)
+        views = list(range(graph.num_views))
+        return {
+            "images": self._images(graph, views, gen if self.augment.any else None),
+            "pairs": torch.tensor([graph.pairs[p] for p in pair_ids], dtype=torch.int64).reshape(-1, 2),
+            "label": label,
+            "strength": strength,
+            "overlap": overlap,
+            "graph_id": index,
+            "view_index": torch.arange(graph.num_views, dtype=torch.int64),
+            "graph_name": graph.name,
+            "view_names": list(graph.views),
+        }
+
+
+class FolderDataset(Dataset):
+    """A plain folder of images, unlabelled: all pairs (pairwise) or one graph of all views."""
+
+    def __init__(self, files: Sequence[str | os.PathLike], loader: ImageLoader, mode: str = "pairwise", name: str = "folder"):
+        self.files = [str(f) for f in files]
+        self.loader, self.mode, self.name = loader, mode, name
+        n = len(self.files)
+        self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+    def __len__(self) -> int:
+        return len(self.pairs) if self.mode == "pairwise" else 1
+
+    def __getitem__(self, item) -> dict:
+        index, _ = _split_index(item)
+        if self.mode == "pairwise":
+            views = list(self.pairs[index])
+            pairs = torch.tensor([[0, 1]], dtype=torch.int64)
+        else:
+            views = list(range(len(self.files)))
+            pairs = torch.tensor(self.pairs, dtype=torch.int64).reshape(-1, 2)
+        nan = torch.full((len(pairs),), math.nan)
+        return {
+            "images": torch.stack([self.loader(self.files[k]) for k in views]),
+            "pairs": pairs,
+            "label": nan.clone(),
+            "strength": nan.clone(),
+            "overlap": nan.clone(),
+            "graph_id": 0,
+            "view_index": torch.tensor(views, dtype=torch.int64),
+            "graph_name": self.name,
+            "view_names": [os.path.basename(self.files[k]) for k in views],
+        }
+
+
+def collate_graphs(samples: Sequence[dict]) -> dict:
+    """Stack samples of different view counts into one padded batch (see module docstring)."""
+    if not samples:
+        raise ValueError("collate_graphs got an empty batch")
+    shapes = {tuple(s["images"].shape[1:]) for s in samples}
+    if len(shapes) > 1:
+        raise ValueError(
+            f"views of one batch have different preprocessed shapes {sorted(shapes)} "
+            f"(graphs {[s['graph_name'] for s in samples]}); use preprocess_mode='square' or 'pad'"
+        )
+    max_views = max(s["images"].shape[0] for s in samples)
+    c, h, w = shapes.pop()
+    batch = len(samples)
+    images = torch.zeros(batch, max_views, c, h, w, dtype=samples[0]["images"].dtype)
+    view_index = torch.full((batch, max_views), -1, dtype=torch.int64)
+    view_valid = torch.zeros(batch, max_views, dtype=torch.bool)
+    pairs, graph = [], []
+    for b, s in enumerate(samples):
+        n = s["images"].shape[0]
+        images[b, :n] = s["images"]
+        view_index[b, :n] = s["view_index"]
+        view_valid[b, :n] = True
+        p = s["pairs"]
+        pairs.append(torch.cat([torch.full((len(p), 1), b, dtype=torch.int64), p], dim=1))
+        graph.append(torch.full((len(p),), int(s["graph_id"]), dtype=torch.int64))
+    return {
+        "images": images,
+        "pairs": torch.cat(pairs),
+        "label": torch.cat([s["label"] for s in samples]),
+        "strength": torch.cat([s["strength"] for s in samples]),
+        "overlap": torch.cat([s["overlap"] for s in samples]),
+        "graph": torch.cat(graph),
+        "view_index": view_index,
+        "view_valid": view_valid,
+        "graph_name": [s["graph_name"] for s in samples],
+        "view_names": [list(s["view_names"]) for s in samples],
+    }
+
+
+class SeededSampler(Sampler):
+    """Yields (index, sample_seed): a permutation (or identity) and per-sample seeds.
+
+    Both depend only on (seed, epoch); Lightning calls `set_epoch` each epoch (and restores
+    the epoch on resume), so order and augmentation are reproducible with any worker count.
+    """
+
+    def __init__(self, length: int, seed: int = 2026, shuffle: bool = True):
+        self.length, self.seed, self.shuffle = length, seed, shuffle
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __iter__(self):
+        gen = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        order = torch.randperm(self.length, generator=gen) if self.shuffle else torch.arange(self.length)
+        seeds = torch.randint(0, 2**62, (self.length,), generator=gen)
+        for k in order.tolist():
+            yield (k, int(seeds[k]))

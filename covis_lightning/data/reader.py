@@ -1,0 +1,433 @@
+"""Reader for the Co-VisiON on-disk layout, with a cached index.
+
+Layout (see docs/architecture.md, data section)::
+
+    gvgg[-K]/temp/More_vis/{Scene}-{v}/{floor}/saved_obs/          Gibson
+    hvgg/part{a..l}/temp/More_vis/{id}.basis/{floor}/saved_obs/    HM3D
+
+A root is any folder holding ``temp/More_vis``, ``More_vis`` or parts ``*/temp/More_vis``
+(or a ``More_vis`` folder itself); a root may be a glob. One graph = one
+(scene_version, floor) whose ``saved_obs`` has ``GroundTruth.csv``.
+
+Bad-input policy (each message names the file):
+- ``saved_obs`` without GroundTruth.csv: graph skipped, warning.
+- CSV rows with a non-numeric label (a stray second header): row skipped, warning.
+- label outside {0, 1}, a row naming a missing image, an incomplete upper triangle,
+  conflicting duplicate rows, views not numbered 0..N-1, views of different sizes,
+  an unreadable image header: `DataFormatError` (stop), or, with ``skip_bad_graphs``,
+  a warning and the graph skipped.
+- malformed optional files (rel_mat.npy, saved_dep.npy, saved_pose.npy): warning, the
+  file is ignored (strength falls back to the label, overlap is unknown).
+- a root that does not exist or holds no graph: `DataFormatError`.
+
+The index of a root is cached as JSON (``index-<hash of root path>.json`` in the cache
+dir), keyed by a fingerprint of the stat (mtime, size) of every ``saved_obs`` folder (its
+mtime changes when files are added or removed), GroundTruth.csv and the optional .npy
+files, plus the reader version and the overlap settings. A changed dataset re-indexes;
+an image rewritten in place under the same name is not detected.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import hashlib
+import json
+import logging
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+from PIL import Image
+
+from ..io import atomic_write_json
+from . import overlap as ov
+from .errors import DataFormatError
+from .splits import base_scene_of
+
+logger = logging.getLogger(__name__)
+
+INDEX_VERSION = 1
+CSV_NAME = "GroundTruth.csv"
+OPTIONAL_FILES = ("rel_mat.npy", "saved_dep.npy", "saved_pose.npy")
+VIEW_PATTERN = re.compile(r"^best_color_(\d+)\.png$")
+EXPECTED_HEADER = ["image_1", "image_2", "label"]
+
+
+def natural_key(name: str) -> list:
+    """Sort key that orders embedded numbers numerically: view_10 after view_9."""
+    return [int(tok) if tok.isdigit() else tok for tok in re.split(r"(\d+)", name)]
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("COVIS_CACHE_DIR", Path.home() / ".cache" / "covis_lightning")) / "index"
+
+
+@dataclass
+class GraphRecord:
+    """One (scene_version, floor) graph.
+
+    pairs: [(i, j)] with i < j in row-major order (the full upper triangle, N(N-1)/2);
+    labels [P] in {0, 1}; strength [P] rel_mat[i, j] or None; fractions [P] of
+    (f_ij, f_ji) co-visible fractions from depth + pose, or None.
+    """
+
+    name: str
+    dataset: str
+    scene_version: str
+    base_scene: str
+    floor: str
+    obs_dir: str
+    views: list[str]
+    size: tuple[int, int]  # (width, height) of every view
+    pairs: list[tuple[int, int]]
+    labels: list[int]
+    strength: list[float] | None = None
+    fractions: list[tuple[float, float]] | None = None
+
+    @property
+    def num_views(self) -> int:
+        return len(self.views)
+
+    def view_path(self, k: int) -> str:
+        return os.path.join(self.obs_dir, self.views[k])
+
+    def to_json(self, root: str) -> dict:
+        d = asdict(self)
+        d["obs_dir"] = os.path.relpath(self.obs_dir, root)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict, root: str) -> "GraphRecord":
+        d = dict(d)
+        d["obs_dir"] = os.path.join(root, d["obs_dir"])
+        d["size"] = tuple(d["size"])
+        d["pairs"] = [tuple(p) for p in d["pairs"]]
+        if d.get("fractions") is not None:
+            d["fractions"] = [tuple(f) for f in d["fractions"]]
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class OverlapSettings:
+    """Whether and how per-pair co-visible fractions are computed while indexing."""
+
+    compute: bool = True
+    stride: int = 2  # source-pixel subsampling (targets are read at full resolution)
+    convention: ov.PoseConvention = field(default_factory=ov.PoseConvention)
+
+    def key(self) -> str:
+        return f"{self.compute}|{self.stride}|{self.convention.key()}"
+
+
+# ----------------------------------------------------------------------------- discovery
+def expand_roots(roots: Sequence[str | os.PathLike] | str) -> list[Path]:
+    """Roots or glob patterns -> existing folders (sorted per pattern, duplicates removed)."""
+    if isinstance(roots, (str, os.PathLike)):
+        roots = [roots]
+    out: list[Path] = []
+    for root in roots:
+        text = os.path.expanduser(os.fspath(root))
+        if glob.has_magic(text):
+            matches = sorted(Path(p) for p in glob.glob(text) if os.path.isdir(p))
+            if not matches:
+                raise DataFormatError(f"dataset root pattern {text!r} matches no folder")
+            out.extend(matches)
+        elif os.path.isdir(text):
+            out.append(Path(text))
+        else:
+            raise DataFormatError(f"dataset root not found: {text}")
+    seen, unique = set(), []
+    for p in out:
+        key = os.path.realpath(p)
+        if key not in seen:
+            seen.add(key)
+            unique.append(p.resolve())
+    return unique
+
+
+def more_vis_dirs(root: Path) -> list[Path]:
+    """The More_vis folders of a root (itself, temp/More_vis, More_vis, or parts */temp/More_vis)."""
+    if root.name == "More_vis":
+        return [root]
+    for candidate in (root / "temp" / "More_vis", root / "More_vis"):
+        if candidate.is_dir():
+            return [candidate]
+    return sorted((p for p in root.glob("*/temp/More_vis") if p.is_dir()), key=lambda p: natural_key(str(p)))
+
+
+def graph_dirs(root: Path) -> list[tuple[str, str, Path]]:
+    """(scene_dir_name, floor, saved_obs path) of every candidate graph under a root."""
+    found = []
+    for mv in more_vis_dirs(root):
+        for scene in sorted(os.scandir(mv), key=lambda e: natural_key(e.name)):
+            if not scene.is_dir():
+                continue
+            for floor in sorted(os.scandir(scene.path), key=lambda e: natural_key(e.name)):
+                obs = Path(floor.path) / "saved_obs"
+                if floor.is_dir() and obs.is_dir():
+                    found.append((scene.name, floor.name, obs))
+    return found
+
+
+def fingerprint(root: Path, settings: OverlapSettings) -> str:
+    """Cheap change detector: stats of saved_obs folders, CSVs and optional .npy files."""
+    h = hashlib.sha256(f"v{INDEX_VERSION}|{settings.key()}".encode())
+    for scene, floor, obs in graph_dirs(root):
+        for path in (obs, obs / CSV_NAME, *(obs / f for f in OPTIONAL_FILES)):
+            try:
+                st = path.stat()
+                h.update(f"{path.relative_to(root)}|{st.st_mtime_ns}|{st.st_size}\n".encode())
+            except FileNotFoundError:
+                h.update(f"{path.relative_to(root)}|-\n".encode())
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------- parsing
+def _parse_label(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def read_ground_truth(csv_path: Path, views: list[str]) -> tuple[list[tuple[int, int]], list[int]]:
+    """Parse GroundTruth.csv against the view list; returns row-major (pairs, labels)."""
+    index = {name: k for k, name in enumerate(views)}
+    n = len(views)
+    labels: dict[tuple[int, int], int] = {}
+    skipped = []
+    with open(csv_path, newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    if not rows or [c.strip() for c in rows[0]] != EXPECTED_HEADER:
+        raise DataFormatError(f"{csv_path}: header must be {','.join(EXPECTED_HEADER)}, got {rows[0] if rows else 'an empty file'}")
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != 3:
+            raise DataFormatError(f"{csv_path} line {line}: expected 3 columns image_1,image_2,label, got {row}")
+        value = _parse_label(row[2].strip())
+        if value is None:
+            skipped.append((line, row[2]))
+            continue
+        if value not in (0.0, 1.0):
+            raise DataFormatError(f"{csv_path} line {line}: label {row[2]!r} is not 0 or 1")
+        ends = []
+        for cell in row[:2]:
+            base = os.path.basename(cell.strip().replace("\\", "/"))
+            if base not in index:
+                raise DataFormatError(f"{csv_path} line {line}: names image {cell.strip()!r}, which is not in {csv_path.parent}")
+            ends.append(index[base])
+        i, j = min(ends), max(ends)
+        if i == j:
+            raise DataFormatError(f"{csv_path} line {line}: pairs an image with itself ({row[0]})")
+        if (i, j) in labels and labels[(i, j)] != int(value):
+            raise DataFormatError(f"{csv_path} line {line}: pair ({views[i]}, {views[j]}) has conflicting labels")
+        labels[(i, j)] = int(value)
+    if skipped:
+        logger.warning(
+            "%s: skipped %d row(s) with a non-numeric label, e.g. line %d: %r",
+            csv_path, len(skipped), skipped[0][0], skipped[0][1],
+        )
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    missing = [p for p in pairs if p not in labels]
+    if missing:
+        examples = ", ".join(f"({views[i]}, {views[j]})" for i, j in missing[:3])
+        raise DataFormatError(
+            f"{csv_path}: {len(missing)} of {len(pairs)} pairs of the upper triangle have no label, e.g. {examples}"
+        )
+    return pairs, [labels[p] for p in pairs]
+
+
+def list_views(obs: Path) -> list[str]:
+    """best_color_k.png names in numeric order; they must be numbered 0..N-1."""
+    numbered = []
+    for entry in os.scandir(obs):
+        m = VIEW_PATTERN.match(entry.name)
+        if m:
+            numbered.append((int(m.group(1)), entry.name))
+    numbered.sort()
+    numbers = [k for k, _ in numbered]
+    if numbers != list(range(len(numbers))):
+        gaps = sorted(set(range(max(numbers, default=-1) + 1)) - set(numbers))
+        raise DataFormatError(f"{obs}: views must be best_color_0..N-1 (per-view arrays are indexed by k); missing {gaps[:5]}")
+    return [name for _, name in numbered]
+
+
+def read_view_sizes(obs: Path, views: list[str]) -> tuple[int, int]:
+    """Read image headers; all views of a graph must have one size. Returns (W, H)."""
+    sizes = []
+    for name in views:
+        path = obs / name
+        try:
+            with Image.open(path) as img:
+                sizes.append(img.size)
+        except Exception as exc:  # PIL raises several types for bad headers
+            raise DataFormatError(f"cannot read image header of {path}: {exc}") from None
+    first = sizes[0]
+    for name, size in zip(views, sizes):
+        if size != first:
+            raise DataFormatError(
+                f"{obs}: views have different sizes: {views[0]} is {first[0]}x{first[1]}, {name} is {size[0]}x{size[1]}"
+            )
+    return first
+
+
+def _load_optional(path: Path) -> np.ndarray | None:
+    if not path.is_file():
+        return None
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as exc:
+        logger.warning("ignoring unreadable %s: %s", path, exc)
+        return None
+
+
+def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings) -> GraphRecord | None:
+    """Parse one saved_obs folder; None (with a warning) when it has no GroundTruth.csv."""
+    csv_path = obs / CSV_NAME
+    if not csv_path.is_file():
+        logger.warning("skipping graph %s: no %s", obs, CSV_NAME)
+        return None
+    dataset = "hm3d" if scene_dir.endswith(".basis") else "gibson"
+    scene_version = scene_dir[: -len(".basis")] if dataset == "hm3d" else scene_dir
+    views = list_views(obs)
+    if len(views) < 2:
+        raise DataFormatError(f"{obs}: a graph needs at least 2 views (best_color_k.png), found {len(views)}")
+    pairs, labels = read_ground_truth(csv_path, views)
+    size = read_view_sizes(obs, views)
+    n = len(views)
+
+    strength = None
+    rel = _load_optional(obs / "rel_mat.npy")
+    if rel is not None:
+        if rel.shape == (n, n) and np.isfinite(rel).all():
+            strength = [float(rel[i, j]) for i, j in pairs]
+        else:
+            logger.warning("ignoring %s: shape %s or values do not fit %d views", obs / "rel_mat.npy", rel.shape, n)
+
+    fractions = None
+    if settings.compute:
+        depth = _load_optional(obs / "saved_dep.npy")
+        pose = _load_optional(obs / "saved_pose.npy")
+        if depth is not None and pose is not None:
+            if depth.ndim == 4 and depth.shape[-1] == 1:
+                depth = depth[..., 0]
+            need = max(settings.convention.yaw_index, *settings.convention.position_indices) + 1
+            if depth.ndim != 3 or depth.shape[0] != n or pose.ndim != 2 or pose.shape[0] != n or pose.shape[1] < need:
+                logger.warning(
+                    "ignoring depth/pose of %s: shapes %s and %s do not fit %d views (pose needs >= %d columns)",
+                    obs, depth.shape, pose.shape, n, need,
+                )
+            else:
+                fr = ov.pair_fractions(depth, pose, pairs, settings.convention, settings.stride)
+                fractions = [(float(a), float(b)) for a, b in fr]
+
+    return GraphRecord(
+        name=f"{scene_version}/{floor}",
+        dataset=dataset,
+        scene_version=scene_version,
+        base_scene=base_scene_of(scene_version, dataset),
+        floor=floor,
+        obs_dir=str(obs),
+        views=views,
+        size=tuple(size),
+        pairs=pairs,
+        labels=labels,
+        strength=strength,
+        fractions=fractions,
+    )
+
+
+def build_root_index(root: Path, settings: OverlapSettings, skip_bad_graphs: bool = False) -> list[GraphRecord]:
+    graphs = []
+    for scene_dir, floor, obs in graph_dirs(root):
+        try:
+            record = read_graph(scene_dir, floor, obs, settings)
+        except DataFormatError as exc:
+            if not skip_bad_graphs:
+                raise
+            logger.warning("skipping bad graph (skip_bad_graphs=True): %s", exc)
+            continue
+        if record is not None:
+            graphs.append(record)
+    return graphs
+
+
+# ----------------------------------------------------------------------------- cache
+def cache_file(cache_dir: Path, root: Path) -> Path:
+    return cache_dir / f"index-{hashlib.sha1(str(root).encode()).hexdigest()[:16]}.json"
+
+
+def load_root(
+    root: Path,
+    cache_dir: str | os.PathLike | None = None,
+    settings: OverlapSettings = OverlapSettings(),
+    skip_bad_graphs: bool = False,
+    use_cache: bool = True,
+) -> list[GraphRecord]:
+    """Graphs of one root, from the cache when its fingerprint still matches."""
+    root = Path(root).resolve()
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    key = fingerprint(root, settings)
+    path = cache_file(cache_dir, root)
+    if use_cache and path.is_file():
+        try:
+            cached = json.loads(path.read_text(encoding="utf-8"))
+            if cached.get("fingerprint") == key and cached.get("skip_bad_graphs") == skip_bad_graphs:
+                logger.debug("index of %s loaded from %s", root, path)
+                return [GraphRecord.from_json(g, str(root)) for g in cached["graphs"]]
+            logger.info("dataset %s changed since it was indexed; re-indexing", root)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            logger.warning("ignoring unreadable index cache %s: %s", path, exc)
+    graphs = build_root_index(root, settings, skip_bad_graphs)
+    if not graphs:
+        raise DataFormatError(
+            f"dataset root {root} holds no graph: expected "
+            f"[part*/]temp/More_vis/<scene>/<floor>/saved_obs/{CSV_NAME}"
+        )
+    if use_cache:
+        atomic_write_json(path, {
+            "version": INDEX_VERSION,
+            "root": str(root),
+            "fingerprint": key,
+            "skip_bad_graphs": skip_bad_graphs,
+            "graphs": [g.to_json(str(root)) for g in graphs],
+        })
+    return graphs
+
+
+def load_index(
+    roots: Sequence[str | os.PathLike] | str,
+    cache_dir: str | os.PathLike | None = None,
+    settings: OverlapSettings = OverlapSettings(),
+    skip_bad_graphs: bool = False,
+    use_cache: bool = True,
+) -> dict[str, GraphRecord]:
+    """All graphs of several roots (or globs), keyed by name 'Adrian-1/0', in root order.
+
+    A graph name found in two roots keeps the first and logs a warning.
+    """
+    graphs: dict[str, GraphRecord] = {}
+    for root in expand_roots(roots):
+        for g in load_root(root, cache_dir, settings, skip_bad_graphs, use_cache):
+            if g.name in graphs:
+                logger.warning("graph %s appears in %s and %s; keeping the first", g.name, graphs[g.name].obs_dir, g.obs_dir)
+                continue
+            graphs[g.name] = g
+    return graphs
+
+
+def find_images(folder: str | os.PathLike, extensions: Iterable[str] = (".png", ".jpg", ".jpeg", ".bmp", ".webp")) -> list[Path]:
+    """Image files of a plain folder, in natural (numeric) order."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataFormatError(f"predict folder not found: {folder}")
+    exts = {e.lower() for e in extensions}
+    files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in exts), key=lambda p: natural_key(p.name))
+    if len(files) < 2:
+        raise DataFormatError(f"predict folder {folder} needs at least 2 images ({', '.join(sorted(exts))}), found {len(files)}")
+    return files

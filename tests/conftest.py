@@ -1,0 +1,46 @@
+"""Shared test fixtures.
+
+`synthetic_root` builds ONE tiny synthetic Co-VisiON dataset per test session (a few
+seconds) in the real on-disk layout; tests must treat it as read-only (copy it when a
+test needs to modify files).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from covis_lightning.data.synthetic import SyntheticConfig, SyntheticDataset, generate_dataset
+
+SYNTHETIC_TEST_CONFIG = SyntheticConfig(
+    seed=2026,
+    gibson_scenes=6,
+    gibson_versions=2,
+    hm3d_scenes=4,
+    hm3d_parts=2,
+    max_floors=2,
+    min_views=4,
+    max_views=7,
+    width=48,
+    height=48,
+)
+
+
+@pytest.fixture(scope="session")
+def synthetic_root(tmp_path_factory) -> SyntheticDataset:
+    """A tiny synthetic dataset, generated once per session. Read-only.
+
+    Returns `covis_lightning.data.synthetic.SyntheticDataset` with:
+
+    - ``out``: the folder holding everything;
+    - ``gibson_root``: ``out/gvgg`` (Gibson layout ``temp/More_vis/Synth00k-{1,2}/{floor}/saved_obs``;
+      6 base scenes x 2 versions x 1-2 floors, 4-7 views of 48x48 px);
+    - ``hm3d_root``: ``out/hvgg`` with parts ``parta``, ``partb`` (pass ``f"{hm3d_root}/part*"``
+      as a root; 4 scenes ``{id}.basis``, 1-2 floors);
+    - ``gibson_split`` / ``hm3d_split``: split JSONs in the real schema (0.8 / 0.9, seed 2026);
+    - ``fractions`` / ``labels``: dicts graph name ("Synth000-1/0") -> exact co-visible
+      fractions [P, 2] and labels [P], pairs in row-major i<j order.
+
+    Use with e.g. ``CoVisionDataModule(train_roots=[str(synthetic_root.gibson_root)],
+    split_file=str(synthetic_root.gibson_split), image_size=28, cache_dir=str(tmp_path))``.
+    """
+    return generate_dataset(tmp_path_factory.mktemp("synthetic"), SYNTHETIC_TEST_CONFIG)
