@@ -1,0 +1,217 @@
+"""Backbone benchmark (a script, not a test): time, peak memory and GFLOP/s per forward.
+
+    python benchmarks/backbone.py                 # tiny presets + vggt-1b at 224/518 px
+    python benchmarks/backbone.py --skip-1b       # tiny presets and the reuse sweep only
+    python benchmarks/backbone.py --repeats 3     # best of 3 instead of 1 for the 1B runs
+
+Rows: tiny presets; vggt-1b (random weights) at 224 and 518 px with 2 frames; the
+early-exit cost of layers 1-12 vs all at 518 px; reuse vs naive pair scoring for
+N = 4, 8, 16 views; and the forward's GFLOP/s next to a large fp32 matmul measured in
+the same run. The reuse sweep uses a "1B-shaped" config (DINOv2 depth 24 + 24 frame/24
+global blocks, like vggt-1b, at width 128) so 120 pairs fit in minutes on a laptop CPU;
+the FLOP share of the patch stage, which is what reuse saves, is the same as vggt-1b's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import re
+import time
+
+import torch
+
+from covis_lightning.backbone import build_aggregator
+from covis_lightning.backbone.dinov2 import DinoV2
+
+
+# ----------------------------------------------------------------------- memory
+def _reset_peak_rss() -> bool:
+    try:  # Linux: writing 5 resets VmHWM (the peak resident set) of this process
+        with open("/proc/self/clear_refs", "w") as handle:
+            handle.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _rss_mb(field: str) -> float:
+    with open("/proc/self/status") as handle:
+        match = re.search(rf"^{field}:\s+(\d+) kB", handle.read(), re.M)
+    return int(match.group(1)) / 1024 if match else float("nan")
+
+
+# ------------------------------------------------------------------------ flops
+def _block_flops(tokens: int, seq: int, dim: int, mlp_ratio: float = 4.0) -> float:
+    """One pre-norm block on `tokens` tokens split into sequences of length `seq`."""
+    linear = 2 * tokens * dim * dim * (4 + 2 * mlp_ratio)
+    attention = 4 * tokens * seq * dim  # QK^T and AV
+    return linear + attention
+
+
+def aggregator_flops(model, frames: int, height: int, width: int, deepest: int, patch_stage=True) -> float:
+    """Matmul FLOPs of one forward of `frames` frames (B = 1) up to layer `deepest`."""
+    c, p = model.embed_dim, model.patch_size
+    n_patch = (height // p) * (width // p)
+    total = 0.0
+    if patch_stage:
+        total += 2 * frames * n_patch * c * 3 * p * p
+        if isinstance(model.patch_embed, DinoV2):
+            seq = 1 + model.num_register_tokens + n_patch
+            total += len(model.patch_embed.blocks) * _block_flops(frames * seq, seq, c)
+    seq = model.num_special_tokens + n_patch
+    per_layer = _block_flops(frames * seq, seq, c) + _block_flops(frames * seq, frames * seq, c)
+    return total + deepest * per_layer
+
+
+# ------------------------------------------------------------------------ timing
+def _best_time(fn, repeats: int) -> tuple[float, float]:
+    """(best seconds, peak RSS growth in MB over the calls)."""
+    base = _rss_mb("VmRSS")
+    can_reset = _reset_peak_rss()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    peak = _rss_mb("VmHWM") - base if can_reset else float("nan")
+    return best, peak
+
+
+def matmul_gflops(n: int = 4096, repeats: int = 3) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b  # warm up
+    seconds, _ = _best_time(lambda: a @ b, repeats)
+    return 2 * n**3 / seconds / 1e9
+
+
+def _forward(model, images, layers):
+    with torch.inference_mode():
+        for _ in model.iter_layers(images, layers):
+            pass
+
+
+def _row(table, name, model, frames, size, layers, deepest, repeats, matmul=None):
+    """Time one configuration. With ``matmul=None`` the matmul rate is measured right
+    before and after the forward, so a shared, loaded CPU slows both alike."""
+    images = torch.rand(1, frames, 3, size, size)
+    _forward(model, images, "1")  # warm-up (allocator, kernels)
+    before = matmul_gflops(repeats=2) if matmul is None else matmul
+    seconds, peak = _best_time(lambda: _forward(model, images, layers), repeats)
+    if matmul is None:
+        matmul = (before + matmul_gflops(repeats=2)) / 2
+    flops = aggregator_flops(model, frames, size, size, deepest)
+    rate = flops / seconds / 1e9
+    table.append((name, f"{size}", str(frames), layers, f"{seconds:.3f}", f"{peak:.0f}",
+                  f"{flops / 1e9:.1f}", f"{rate:.1f}", f"{matmul:.1f}", f"{100 * rate / matmul:.0f}%"))
+    return seconds
+
+
+def _print_table(title, header, rows):
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
+    print(f"\n## {title}")
+    print("| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |")
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    for row in rows:
+        print("| " + " | ".join(str(x).ljust(w) for x, w in zip(row, widths)) + " |")
+
+
+def reuse_sweep(views_list, size, repeats, chunk_size=8):
+    """Naive and reuse both batch `chunk_size` pairs per call, so the ratio isolates the
+    reuse of the patch stage (not batching effects)."""
+    torch.manual_seed(0)
+    model = build_aggregator(
+        "vggt-1b", embed_dim=128, num_heads=4, patch_embed_dims=(128, 24, 4), img_size=size
+    ).eval()
+    rows = []
+    for n in views_list:
+        views = torch.rand(n, 3, size, size)
+        pairs = torch.tensor(list(itertools.combinations(range(n), 2)))
+
+        def naive():
+            with torch.inference_mode():
+                for begin in range(0, len(pairs), chunk_size):
+                    images = views[pairs[begin : begin + chunk_size]]  # [p, 2, 3, H, W]
+                    for _ in model.iter_layers(images, "all"):
+                        pass
+
+        def reuse():
+            with torch.inference_mode():
+                for _ in model.iter_pair_layers(views, pairs, "all", chunk_size=chunk_size):
+                    pass
+
+        # Alternate the two so that load from other processes hits both alike.
+        t_naive = t_reuse = float("inf")
+        for _ in range(repeats):
+            t_naive = min(t_naive, _best_time(naive, 1)[0])
+            t_reuse = min(t_reuse, _best_time(reuse, 1)[0])
+        n_pairs = len(pairs)
+        rows.append((str(n), str(n_pairs), f"{t_naive:.2f}", f"{t_reuse:.2f}", f"{t_reuse / t_naive:.2f}x",
+                     f"{reuse_flop_ratio(model, n, n_pairs, size):.2f}x"))
+    return rows
+
+
+def reuse_flop_ratio(model, n_views, n_pairs, size):
+    """FLOPs(reuse) / FLOPs(naive) for all pairs of n_views views."""
+    patch = aggregator_flops(model, 1, size, size, 0)
+    rest = aggregator_flops(model, 2, size, size, model.depth, patch_stage=False)
+    return (n_views * patch + n_pairs * rest) / (n_pairs * (2 * patch + rest))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=1, help="best-of repeats for the vggt-1b rows")
+    parser.add_argument("--skip-1b", action="store_true", help="skip the vggt-1b rows (3.6 GB, minutes)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[224, 518])
+    parser.add_argument("--reuse-views", type=int, nargs="+", default=[4, 8, 16])
+    parser.add_argument("--reuse-size", type=int, default=224)
+    parser.add_argument("--reuse-repeats", type=int, default=2)
+    args = parser.parse_args()
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, cpu count {os.cpu_count()}, "
+          f"load average {os.getloadavg()[0]:.1f} (other processes skew every figure)")
+    matmul = matmul_gflops()
+    print(f"fp32 matmul 4096^3: {matmul:.1f} GFLOP/s")
+    header = ("model", "px", "frames", "layers", "seconds", "peak MB", "GFLOP", "GFLOP/s",
+              "matmul GFLOP/s", "of matmul")
+    rows = []
+    for preset in ("tiny", "tiny-dinov2"):
+        torch.manual_seed(0)
+        model = build_aggregator(preset).eval()
+        _row(rows, preset, model, 2, 56, "all", model.depth, 20, matmul)
+
+    if not args.skip_1b:
+        torch.manual_seed(0)
+        start = time.perf_counter()
+        model = build_aggregator("vggt-1b").eval()
+        print(f"vggt-1b built with random weights in {time.perf_counter() - start:.1f} s")
+        times = {}
+        for size in args.sizes:
+            times[size] = _row(rows, "vggt-1b", model, 2, size, "all", 24, args.repeats)
+        big = max(args.sizes)
+        early = _row(rows, "vggt-1b", model, 2, big, "1-12", 12, args.repeats)
+        flop_ratio = aggregator_flops(model, 2, big, big, 12) / aggregator_flops(model, 2, big, big, 24)
+        _print_table("forward cost (B = 1)", header, rows)
+        print(f"\nearly exit at layer 12 / all at {big} px: {early / times[big]:.2f}x time "
+              f"({flop_ratio:.2f}x FLOPs; target <= 0.70x)")
+        share = 1 - aggregator_flops(model, 2, big, big, 24, patch_stage=False) / aggregator_flops(
+            model, 2, big, big, 24)
+        print(f"patch (DINOv2) stage share of the vggt-1b FLOPs at {big} px: {100 * share:.0f}%")
+        print("vggt-1b reuse FLOP ratio at 518 px: " + ", ".join(
+            f"N={n}: {reuse_flop_ratio(model, n, n * (n - 1) // 2, big):.2f}x" for n in args.reuse_views))
+        del model
+    else:
+        _print_table("forward cost (B = 1)", header, rows)
+
+    reuse_rows = reuse_sweep(args.reuse_views, args.reuse_size, args.reuse_repeats)
+    _print_table(
+        f"pair scoring, all pairs of N views, 1B-shaped config (width 128) at {args.reuse_size} px, "
+        "8 pairs per call",
+        ("N", "pairs", "naive s", "reuse s", "reuse/naive", "FLOP ratio"), reuse_rows,
+    )
+    print("target: reuse/naive <= 0.75x at N = 8")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+"""Transformer building blocks shared by the DINOv2 stage and the frame/global blocks.
+
+Module and parameter names follow the released VGGT code so that its state dict loads
+strictly (``norm1``, ``attn.qkv``, ``attn.q_norm``, ``ls1.gamma``, ``mlp.fc1`` ...).
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .rope import Rope
+
+
+class LayerScale(nn.Module):
+    """Per-channel residual scaling ``x * gamma``."""
+
+    def __init__(self, dim: int, init_values: float) -> None:
+        super().__init__()
+        self.gamma = nn.Parameter(torch.full((dim,), float(init_values)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.gamma
+
+
+class Mlp(nn.Module):
+    """fc1 -> exact GELU -> fc2."""
+
+    def __init__(self, dim: int, hidden: int, bias: bool = True) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden, bias=bias)
+        self.fc2 = nn.Linear(hidden, dim, bias=bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class Attention(nn.Module):
+    """Multi-head self-attention with a fused qkv projection, optional qk-norm and 2D RoPE.
+
+    x [B, N, C] -> [B, N, C]. Attention runs through ``F.scaled_dot_product_attention``
+    (scale 1/sqrt(head_dim), no mask) so the fused CPU/GPU kernels apply.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        qkv_bias: bool = True,
+        proj_bias: bool = True,
+        qk_norm: bool = False,
+        norm_eps: float = 1e-5,
+    ) -> None:
+        super().__init__()
+        if dim % num_heads != 0:
+            raise ValueError(f"embed_dim {dim} is not divisible by num_heads {num_heads}")
+        self.num_heads = num_heads
+        self.head_dim = dim // num_heads
+        self.qkv = nn.Linear(dim, dim * 3, bias=qkv_bias)
+        self.q_norm = nn.LayerNorm(self.head_dim, eps=norm_eps) if qk_norm else nn.Identity()
+        self.k_norm = nn.LayerNorm(self.head_dim, eps=norm_eps) if qk_norm else nn.Identity()
+        self.proj = nn.Linear(dim, dim, bias=proj_bias)
+        # Set by Aggregator.global_attention: when True the head-averaged probabilities
+        # of the next call are kept in ``captured_probs`` [B, N, N].
+        self.capture_probs = False
+        self.captured_probs: Optional[torch.Tensor] = None
+
+    def _qkv(self, x: torch.Tensor, rope: Optional[Rope]):
+        B, N, C = x.shape
+        # [B, N, 3, H, D] -> [3, B, H, N, D]: views only, no copy.
+        qkv = self.qkv(x).reshape(B, N, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv.unbind(0)
+        q, k = self.q_norm(q), self.k_norm(k)
+        if rope is not None:
+            q, k = rope.apply(q), rope.apply(k)
+        return q, k, v
+
+    def forward(self, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
+        B, N, C = x.shape
+        q, k, v = self._qkv(x, rope)
+        if self.capture_probs:
+            scores = (q.float() @ k.float().transpose(-2, -1)) * (self.head_dim ** -0.5)
+            self.captured_probs = scores.softmax(dim=-1).mean(dim=1)
+        out = F.scaled_dot_product_attention(q, k, v)
+        return self.proj(out.transpose(1, 2).reshape(B, N, C))
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block: x += ls1(attn(norm1 x)); x += ls2(mlp(norm2 x)).
+
+    x [B, N, C] -> [B, N, C]. ``init_values`` None/0 drops LayerScale (as the released code).
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        mlp_ratio: float = 4.0,
+        qkv_bias: bool = True,
+        proj_bias: bool = True,
+        ffn_bias: bool = True,
+        init_values: Optional[float] = None,
+        qk_norm: bool = False,
+        norm_eps: float = 1e-5,
+    ) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim, eps=norm_eps)
+        # q/k norms use eps 1e-5 in the aggregator blocks (DINOv2 has none).
+        self.attn = Attention(dim, num_heads, qkv_bias, proj_bias, qk_norm, norm_eps=1e-5)
+        self.ls1 = LayerScale(dim, init_values) if init_values else nn.Identity()
+        self.norm2 = nn.LayerNorm(dim, eps=norm_eps)
+        self.mlp = Mlp(dim, int(dim * mlp_ratio), bias=ffn_bias)
+        self.ls2 = LayerScale(dim, init_values) if init_values else nn.Identity()
+
+    @staticmethod
+    def _residual(x: torch.Tensor, update: torch.Tensor, scale: nn.Module) -> torch.Tensor:
+        # x + update * gamma in one pass (one memory sweep instead of two).
+        if isinstance(scale, LayerScale):
+            return torch.addcmul(x, update, scale.gamma)
+        return x + update
+
+    def forward(self, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
+        x = self._residual(x, self.attn(self.norm1(x), rope), self.ls1)
+        return self._residual(x, self.mlp(self.norm2(x)), self.ls2)

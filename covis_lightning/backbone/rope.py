@@ -1,0 +1,59 @@
+"""2D rotary position embedding of the VGGT frame/global blocks.
+
+Head dim D: the first D/2 channels rotate with the patch ROW, the last D/2 with the
+COLUMN. Each half uses D/4 frequencies ``inv_freq_i = freq^(-2i/(D/2))`` duplicated to
+D/2 channels, with the rotate-half convention ``x*cos + cat(-x2, x1)*sin`` inside the
+half. Patches sit at (row+1, col+1); the special tokens at (0, 0).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def token_positions(num_special: int, grid_h: int, grid_w: int, device=None) -> torch.Tensor:
+    """(row, col) of one frame's tokens: [num_special + h*w, 2] int64, specials at (0, 0)."""
+    rows = torch.arange(grid_h, device=device).repeat_interleave(grid_w) + 1
+    cols = torch.arange(grid_w, device=device).repeat(grid_h) + 1
+    pos = torch.stack((rows, cols), dim=-1)
+    return torch.cat((torch.zeros(num_special, 2, dtype=pos.dtype, device=device), pos), dim=0)
+
+
+class Rope:
+    """Precomputed cos/sin [N, D] for one token layout; ``apply(x [..., N, D])``.
+
+    Computed once per forward and shared by all blocks (the released code recomputes the
+    same values per block). The angle = position * inv_freq in fp32, exactly as there.
+    """
+
+    def __init__(self, positions: torch.Tensor, head_dim: int, freq: float) -> None:
+        if head_dim % 4 != 0:
+            raise ValueError(f"2D RoPE needs a head dim divisible by 4, got {head_dim}")
+        half = head_dim // 2
+        inv_freq = 1.0 / (freq ** (torch.arange(0, half, 2, device=positions.device).float() / half))
+        parts_cos, parts_sin = [], []
+        for axis in (0, 1):
+            angles = positions[:, axis].float()[:, None] * inv_freq[None, :]
+            angles = torch.cat((angles, angles), dim=-1)
+            parts_cos.append(angles.cos())
+            parts_sin.append(angles.sin())
+        self.cos = torch.cat(parts_cos, dim=-1)  # [N, D]
+        sin = torch.cat(parts_sin, dim=-1)
+        # rotate-half = cat(-x2, x1) = (swap of the two quarters) * (-1, +1): fold the sign
+        # into sin (exact) so apply() needs one copy (the swap) and one fused multiply-add.
+        sign = torch.ones(2, 2, 1, device=sin.device)
+        sign[:, 0] = -1.0
+        self.sin = (sin.unflatten(-1, (2, 2, head_dim // 4)) * sign).flatten(-3)
+        self.quarter = head_dim // 4
+
+    def repeat(self, times: int) -> "Rope":
+        """The same table for ``times`` frames concatenated frame-major (global blocks)."""
+        out = Rope.__new__(Rope)
+        out.cos, out.sin, out.quarter = self.cos.repeat(times, 1), self.sin.repeat(times, 1), self.quarter
+        return out
+
+    def apply(self, x: torch.Tensor) -> torch.Tensor:
+        """x [..., N, D] -> rotated x, same shape and dtype."""
+        swapped = x.unflatten(-1, (2, 2, self.quarter)).flip(-2).flatten(-3)  # (x2, x1) per half
+        cos, sin = self.cos.to(x.dtype), self.sin.to(x.dtype)
+        return torch.addcmul(x * cos, swapped, sin)

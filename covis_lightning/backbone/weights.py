@@ -1,0 +1,159 @@
+"""Loading VGGT aggregator weights from .safetensors, .pt or a Hugging Face hub id."""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections import Counter
+from pathlib import Path
+from typing import Union
+
+import torch
+from torch import nn
+
+logger = logging.getLogger(__name__)
+
+PREFIX = "aggregator."
+HUB_FILES = ("model.safetensors", "model.pt")
+_MAX_LISTED = 20
+
+
+class WeightLoadError(ValueError):
+    """The checkpoint does not fit the module (missing / unexpected / mis-shaped keys)."""
+
+
+def _listing(title: str, names: list[str]) -> str:
+    shown = ", ".join(names[:_MAX_LISTED])
+    more = f" ... and {len(names) - _MAX_LISTED} more" if len(names) > _MAX_LISTED else ""
+    return f"  {title} ({len(names)}): {shown}{more}"
+
+
+def _resolve(source: Union[str, os.PathLike]) -> Path:
+    path = Path(source).expanduser()
+    if path.exists():
+        return path
+    text = os.fspath(source)
+    looks_like_hub_id = text.count("/") == 1 and not text.startswith((".", "/", "~")) and not path.suffix
+    if not looks_like_hub_id:
+        raise FileNotFoundError(f"weights file not found: {text}")
+    try:
+        from huggingface_hub import hf_hub_download
+    except ImportError:
+        raise ImportError(
+            f"loading {text!r} from the Hugging Face hub needs huggingface_hub: "
+            "pip install huggingface_hub (or pip install covis_lightning[hub]), "
+            "or pass a local .safetensors / .pt path"
+        ) from None
+    try:  # its home moved between huggingface_hub releases
+        from huggingface_hub.errors import EntryNotFoundError
+    except ImportError:
+        from huggingface_hub.utils import EntryNotFoundError
+    for filename in HUB_FILES:
+        try:
+            return Path(hf_hub_download(repo_id=text, filename=filename))
+        except EntryNotFoundError:
+            continue
+    raise FileNotFoundError(f"hub repo {text!r} has none of {HUB_FILES}")
+
+
+def _read_safetensors(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
+    """Read only the tensors ``wanted(key)`` accepts (the heads are never materialised)."""
+    from safetensors import safe_open
+
+    tensors, skipped = {}, Counter()
+    with safe_open(os.fspath(path), framework="pt", device="cpu") as handle:
+        keys = list(handle.keys())
+        use_prefix = any(key.startswith(PREFIX) for key in keys)
+        for key in keys:
+            name = wanted(key, use_prefix)
+            if name is None:
+                skipped[key.split(".", 1)[0]] += 1
+            else:
+                tensors[name] = handle.get_tensor(key)
+    return tensors, skipped
+
+
+def _read_torch(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
+    from covis_lightning.reliability import UnsafeCheckpointError, safe_torch_load
+
+    try:
+        try:
+            obj = safe_torch_load(path, what="weights file", mmap=True)
+        except RuntimeError:  # legacy (non-zip) files cannot be memory-mapped
+            obj = safe_torch_load(path, what="weights file")
+    except UnsafeCheckpointError as err:  # a pickle that would run code: one clear error
+        raise WeightLoadError(str(err)) from None
+    for wrapper in ("model", "state_dict"):
+        if isinstance(obj, dict) and isinstance(obj.get(wrapper), dict):
+            obj = obj[wrapper]
+            break
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise WeightLoadError(f"{path}: expected a state dict of tensors (flat or under 'model'/'state_dict')")
+    use_prefix = any(key.startswith(PREFIX) for key in obj)
+    tensors, skipped = {}, Counter()
+    for key, value in obj.items():
+        name = wanted(key, use_prefix)
+        if name is None:
+            skipped[key.split(".", 1)[0]] += 1
+        else:
+            tensors[name] = value
+    return tensors, skipped
+
+
+def _wanted(key: str, use_prefix: bool):
+    """Module key for a checkpoint key, or None to skip it.
+
+    A full VGGT checkpoint has ``aggregator.*`` plus head keys; a bare aggregator state
+    dict (as saved from this module) has no prefix and is used whole.
+    """
+    if not use_prefix:
+        return key
+    return key[len(PREFIX):] if key.startswith(PREFIX) else None
+
+
+def load_aggregator_weights(module: nn.Module, source: Union[str, os.PathLike]) -> dict:
+    """Strictly load aggregator weights into ``module``; returns a small report dict.
+
+    ``source``: a local ``.safetensors``, a local ``.pt``/``.pth`` (flat, or wrapped under
+    "model"/"state_dict"; read with ``weights_only=True``), or a hub id such as
+    ``"facebook/VGGT-1B"`` (needs huggingface_hub). Only ``aggregator.*`` keys are used;
+    the skipped head keys are logged with their count. Missing, unexpected and mis-shaped
+    keys raise ONE ``WeightLoadError`` listing all of them. A module built on the meta
+    device is materialised by the load (assign=True).
+    """
+    path = _resolve(source)
+    if path.suffix == ".safetensors":
+        tensors, skipped = _read_safetensors(path, _wanted)
+    else:
+        tensors, skipped = _read_torch(path, _wanted)
+    if skipped:
+        detail = ", ".join(f"{prefix}.*: {n}" for prefix, n in sorted(skipped.items()))
+        logger.info("%s: skipped %d non-aggregator keys (%s)", path, sum(skipped.values()), detail)
+
+    expected = module.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    mis_shaped = sorted(
+        f"{key} (checkpoint {tuple(tensors[key].shape)}, module {tuple(expected[key].shape)})"
+        for key in set(expected) & set(tensors)
+        if tuple(tensors[key].shape) != tuple(expected[key].shape)
+    )
+    if missing or unexpected or mis_shaped:
+        lines = [f"weights {path} do not fit the aggregator:"]
+        if missing:
+            lines.append(_listing("missing keys", missing))
+        if unexpected:
+            lines.append(_listing("unexpected keys", unexpected))
+        if mis_shaped:
+            lines.append(_listing("shape mismatches", mis_shaped))
+        raise WeightLoadError("\n".join(lines))
+
+    on_meta = any(p.is_meta for p in module.parameters())
+    if on_meta:
+        # Keep each parameter's dtype; assign=True turns the meta tensors into real ones.
+        tensors = {k: v.to(expected[k].dtype) for k, v in tensors.items()}
+    module.load_state_dict(tensors, strict=True, assign=on_meta)
+    if on_meta and hasattr(module, "reset_buffers"):
+        module.reset_buffers()
+    logger.info("%s: loaded %d aggregator tensors", path, len(tensors))
+    return {"source": os.fspath(path), "loaded": len(tensors), "skipped": sum(skipped.values())}
