@@ -197,6 +197,8 @@ class CoVisCLI(LightningCLI):
         if ckpt_path == "last":  # find the previous run's last.ckpt (Lightning looks in the new, empty run dir)
             found = resolve_last_checkpoint(self.config[subcommand])
             ckpt_path = self.config[subcommand]["ckpt_path"] = str(found) if found else None
+        if ckpt_path and not Path(ckpt_path).is_file() and _is_local_path(ckpt_path):
+            raise ConfigError(f"--ckpt_path {ckpt_path}: no such checkpoint file")
         if not ckpt_path or not Path(ckpt_path).is_file():
             return
         if subcommand == "fit":
@@ -205,6 +207,9 @@ class CoVisCLI(LightningCLI):
             ckpt = safe_torch_load(ckpt_path, what="--ckpt_path")
         except UnsafeCheckpointError as err:
             raise ConfigError(str(err)) from None
+        except Exception as err:  # truncated / not a torch file: name it instead of a deep zip-reader error
+            raise ConfigError(f"--ckpt_path {ckpt_path}: not a readable checkpoint "
+                              f"({str(err).split('. ')[0] if str(err) else type(err).__name__})") from None
         saved = dict(ckpt.get("hyper_parameters") or {})
         for private in ("_instantiator", "_class_path"):
             saved.pop(private, None)
@@ -227,6 +232,16 @@ class CoVisCLI(LightningCLI):
                 model_cfg[field] = value
         if saved.get("mode") and saved["mode"] != model_cfg.mode:
             log.info("checkpoint trained in %s mode, evaluated in %s mode", saved["mode"], model_cfg.mode)
+
+    def instantiate_classes(self) -> None:
+        # A model / data argument the constructors reject is a config error: report the constructor's
+        # message (it names the field) as one line instead of a traceback through jsonargparse.
+        try:
+            super().instantiate_classes()
+        except ValueError as err:
+            if isinstance(err, input_error_types()):
+                raise
+            raise ConfigError(str(err)) from err
 
     def before_instantiate_classes(self) -> None:
         subcommand = self.config.get("subcommand")
@@ -251,6 +266,11 @@ class CoVisCLI(LightningCLI):
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
         kwargs["callbacks"] = callbacks
         return super().instantiate_trainer(**kwargs)
+
+
+def _is_local_path(ckpt_path: str) -> bool:
+    """False for Lightning's special values ("best", "last", "hpc", "registry...") and URLs."""
+    return ckpt_path not in ("best", "last", "hpc") and not ckpt_path.startswith("registry") and "://" not in ckpt_path
 
 
 def _datamodule_class():
@@ -280,9 +300,20 @@ def main(args: list[str] | None = None) -> CoVisCLI:
     """Run the CLI; a configuration problem exits with status 2 and one ``error:`` line."""
     try:
         return build_cli(args)
-    except ConfigError as err:
+    except input_error_types() as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)
+        if os.environ.get("COVIS_DEBUG"):
+            raise
         print(f"covis_lightning: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def input_error_types() -> tuple[type[BaseException], ...]:
+    """Errors that describe bad user input (config, data, images, weights), never a bug."""
+    from covis_lightning.backbone.preprocess import ImageLoadError
+    from covis_lightning.backbone.weights import WeightLoadError
+    from covis_lightning.data.errors import DataFormatError
+
+    return (ConfigError, DataFormatError, ImageLoadError, WeightLoadError, UnsafeCheckpointError)
 
 
 __all__ = ["main", "build_cli", "CoVisCLI", "ConfigError", "expand_args", "expand_config_file", "RunConfigSaver"]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -243,7 +244,7 @@ def load_predictions(path: str | os.PathLike) -> Predictions:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
-    except (ValueError, OSError) as err:  # not a zip / pickled object arrays
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:  # not a zip / truncated / pickled object arrays
         raise PredictionsFormatError(f"{path}: not a readable predictions .npz ({err})") from err
     return validate(arrays, str(path))
 

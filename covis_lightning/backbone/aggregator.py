@@ -338,11 +338,18 @@ PRESETS: dict[str, dict] = {
         aa_order=("frame", "global"), aa_block_size=1, patch_embed="dinov2_vits14_reg",
         patch_embed_dims=(64, 2, 4),
     ),
+    # 24 layers like vggt-1b but tiny width: every paper layer range ("14-24", "19-24", ...)
+    # and fine-tuning depth is valid, and it still builds and runs in milliseconds (config tests).
+    "tiny-24": dict(
+        img_size=28, patch_size=14, embed_dim=32, depth=24, num_heads=2, mlp_ratio=2.0,
+        num_register_tokens=4, qk_norm=True, rope_freq=100.0, init_values=0.01,
+        aa_order=("frame", "global"), aa_block_size=1, patch_embed="conv",
+    ),
 }
 
 
 def build_aggregator(preset: str = "vggt-1b", weights=None, **overrides) -> Aggregator:
-    """Build an :class:`Aggregator` from a preset ("vggt-1b", "tiny", "tiny-dinov2").
+    """Build an :class:`Aggregator` from a preset ("vggt-1b", "tiny", "tiny-dinov2", "tiny-24").
 
     ``overrides`` replace preset fields (e.g. ``depth=2``). With ``weights`` (a path or
     hub id, see :func:`load_aggregator_weights`) the module is built on the meta device

@@ -33,6 +33,7 @@ from .datasets import Augment, FolderDataset, ImageLoader, MultiviewDataset, Pai
 from .errors import DataFormatError
 from .overlap import OverlapReduce, PoseConvention
 from .reader import GraphRecord, OverlapSettings, find_images, load_index
+from ..reliability import eval_sampler
 
 logger = logging.getLogger(__name__)
 
@@ -229,7 +230,8 @@ class CoVisionDataModule(L.LightningDataModule):
         return DataLoader(
             dataset,
             batch_size=batch_size,
-            sampler=SeededSampler(len(dataset), self.seed, shuffle=True) if shuffle else None,
+            # eval under DDP: each sample on exactly one rank (no padding duplicates; covis_lightning.reliability)
+            sampler=SeededSampler(len(dataset), self.seed, shuffle=True) if shuffle else eval_sampler(dataset, self.trainer),
             shuffle=False,
             collate_fn=collate_graphs,
             num_workers=self.num_workers,

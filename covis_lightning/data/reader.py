@@ -162,14 +162,18 @@ def more_vis_dirs(root: Path) -> list[Path]:
 def graph_dirs(root: Path) -> list[tuple[str, str, Path]]:
     """(scene_dir_name, floor, saved_obs path) of every candidate graph under a root."""
     found = []
-    for mv in more_vis_dirs(root):
-        for scene in sorted(os.scandir(mv), key=lambda e: natural_key(e.name)):
-            if not scene.is_dir():
-                continue
-            for floor in sorted(os.scandir(scene.path), key=lambda e: natural_key(e.name)):
-                obs = Path(floor.path) / "saved_obs"
-                if floor.is_dir() and obs.is_dir():
-                    found.append((scene.name, floor.name, obs))
+    try:
+        for mv in more_vis_dirs(root):
+            for scene in sorted(os.scandir(mv), key=lambda e: natural_key(e.name)):
+                if not scene.is_dir():
+                    continue
+                for floor in sorted(os.scandir(scene.path), key=lambda e: natural_key(e.name)):
+                    obs = Path(floor.path) / "saved_obs"
+                    if floor.is_dir() and obs.is_dir():
+                        found.append((scene.name, floor.name, obs))
+    except OSError as err:  # e.g. ELOOP from a symbolic-link loop: name the path, not a deep traceback
+        raise DataFormatError(f"dataset root {root}: cannot read {err.filename}: {err.strerror} "
+                              "(a symbolic-link loop or a broken link?)") from None
     return found
 
 

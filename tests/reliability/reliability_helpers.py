@@ -1,0 +1,132 @@
+"""Helpers for the reliability suite: tiny configs on the synthetic fixture, CLI runs in-process
+and in subprocesses, and readers for what a run leaves on disk.
+
+Every run here uses the tiny backbone at 28 px and a hand-made split with few pairs so a fit is a
+few seconds; the validation graph has an ODD pair count (15) so DDP padding would show up.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+import yaml
+from lightning.pytorch import Callback
+
+REPO = Path(__file__).resolve().parents[2]
+
+# 6 + 6 + 6 + 10 = 28 training pairs; 15 validation pairs (odd on purpose).
+TRAIN_GRAPHS = [("Synth003-2", "0"), ("Synth004-2", "0"), ("Synth005-2", "0"), ("Synth004-1", "0")]
+VAL_GRAPHS = [("Synth003-1", "0")]
+VAL_PAIRS = 15
+
+
+def write_split(path: Path, train=TRAIN_GRAPHS, val=VAL_GRAPHS) -> Path:
+    def entries(graphs):
+        return [{"scene_version": s, "split_id": f} for s, f in graphs]
+
+    path.write_text(json.dumps({"info": {"dataset_type": "gibson", "source": "tests/reliability"},
+                                "train": entries(train), "val": entries(val)}))
+    return path
+
+
+def tiny_config(root, tmp: Path, *, name: str = "r", split: Path | None = None, model: dict | None = None,
+                data: dict | None = None, trainer: dict | None = None) -> dict:
+    """A complete config dict for the synthetic fixture and the tiny backbone (CPU, 1 device)."""
+    split = split or write_split(tmp / "split.json")
+    return {
+        "seed_everything": 7,
+        "trainer": {
+            "accelerator": "cpu", "devices": 1, "max_epochs": 2,
+            "enable_progress_bar": False, "enable_model_summary": False, "log_every_n_steps": 1,
+            "num_sanity_val_steps": 0,
+            "default_root_dir": str(tmp / "runs"),
+            "logger": {"class_path": "lightning.pytorch.loggers.CSVLogger",
+                       "init_args": {"save_dir": str(tmp / "runs"), "name": name}},
+            **(trainer or {}),
+        },
+        "model": {"backbone": "tiny", "layers": "all", "proj_dim": 16, "num_queries": 2, "summary_heads": 2,
+                  "gradient_checkpointing": False, "lr": 3e-3, **(model or {})},
+        "data": {"mode": "pairwise", "train_roots": [str(root.gibson_root)] if root else [], "split_file": str(split),
+                 "image_size": 28, "batch_size": 4, "cache_dir": str(tmp / "cache"),
+                 "swap_pairs": True, "hflip": True, "color_jitter": 0.2, **(data or {})},
+    }
+
+
+def write_yaml(path: Path, config: dict) -> Path:
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
+def run_dirs(runs: Path, name: str = "r") -> list[Path]:
+    folder = runs / name
+    return sorted((p for p in folder.iterdir() if p.name.startswith("version_")), key=lambda p: int(p.name.split("_")[1])) if folder.is_dir() else []
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv") as handle:
+        return list(csv.DictReader(handle))
+
+
+def final_val_metrics(run_dir: Path) -> dict[str, float]:
+    """The last logged value of every val/* column of a CSVLogger run."""
+    out: dict[str, float] = {}
+    for row in read_metrics(run_dir):
+        for key, value in row.items():
+            if key.startswith("val/") and value not in (None, ""):
+                out[key] = float(value)
+    return out
+
+
+def trained_tensors(ckpt: Path) -> dict[str, torch.Tensor]:
+    return torch.load(ckpt, weights_only=True, map_location="cpu")["state_dict"]
+
+
+def assert_same_tensors(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), f"tensor {key} differs"
+
+
+def subprocess_env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update({"PYTHONHASHSEED": "0", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled", **extra})
+    env.pop("PYTEST_CURRENT_TEST", None)
+    return env
+
+
+def cli_subprocess(args: list[str], cwd: Path, timeout: float = 120, **env: str) -> subprocess.CompletedProcess:
+    """``python -m covis_lightning ARGS`` as a user runs it (a fresh interpreter)."""
+    return subprocess.run([sys.executable, "-m", "covis_lightning", *args], cwd=cwd, env=subprocess_env(**env),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+class KillAtStep(Callback):
+    """Test-only callback (used from a subprocess): SIGKILL its own process when training step
+    ``step`` starts, i.e. after the checkpoints of earlier steps were written and before this step's
+    update lands anywhere. A real kill, at a point that does not depend on timing."""
+
+    def __init__(self, step: int):
+        self.step = step
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if trainer.global_step == self.step:
+            os.kill(os.getpid(), 9)
+
+
+class SignalAtStep(Callback):
+    """Test-only callback: send ``signal_name`` to its own process when training step ``step`` starts."""
+
+    def __init__(self, step: int, signal_name: str = "SIGTERM"):
+        self.step, self.signal_name = step, signal_name
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if trainer.global_step == self.step:
+            import signal
+
+            os.kill(os.getpid(), getattr(signal, self.signal_name))

@@ -1,0 +1,167 @@
+"""Atomic outputs: an interrupted write leaves the previous file intact and no truncated or temporary
+file behind; readers check what they load (format version, shapes) and refuse a damaged file."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from covis_lightning import io as cio
+from covis_lightning.analysis.predictions import PREDICTIONS_VERSION, load_predictions, save_predictions
+from covis_lightning.data import CoVisionDataModule
+from covis_lightning.model.predict_writer import GraphScoreCollector
+from covis_lightning.sfm.pairs_io import read_pairs, write_pairs
+from reliability_helpers import REPO, write_split
+
+
+class Interrupted(Exception):
+    """Stands in for a crash (or a kill) in the middle of a write."""
+
+
+def _no_temp_files(folder: Path) -> None:
+    leftovers = [p.name for p in folder.rglob("*") if p.name.endswith(".tmp")]
+    assert not leftovers, leftovers
+
+
+def _predictions(path: Path, probs) -> None:
+    n = len(probs)
+    save_predictions(path, probs=np.asarray(probs, np.float32), labels=np.zeros(n, np.float32), graph=np.zeros(n, np.int64),
+                     view_i=np.zeros(n, np.int64), view_j=np.arange(1, n + 1), graph_names={0: "G/0"})
+
+
+def test_interrupted_text_write_keeps_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "report.md"
+    cio.atomic_write_text(path, "old report\n")
+
+    real_fdopen = cio.os.fdopen
+
+    class HalfThenCrash:  # a file handle that writes half the text, then dies
+        def __init__(self, *args, **kwargs):
+            self.handle = real_fdopen(*args, **kwargs)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.handle.close()
+
+        def write(self, text):
+            self.handle.write(text[: len(text) // 2])
+            self.handle.flush()
+            raise Interrupted
+
+    monkeypatch.setattr(cio.os, "fdopen", HalfThenCrash)
+    with pytest.raises(Interrupted):
+        cio.atomic_write_text(path, "new report " * 1000)
+    monkeypatch.undo()
+    assert path.read_text() == "old report\n"
+    _no_temp_files(tmp_path)
+
+
+def test_interrupted_predictions_write_keeps_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "val" / "predictions.npz"
+    _predictions(path, [0.1, 0.9])
+
+    def crash(handle, **arrays):
+        handle.write(b"PK\x03\x04 half a zip")
+        raise Interrupted
+
+    monkeypatch.setattr(cio.np, "savez", crash)
+    with pytest.raises(Interrupted):
+        _predictions(path, [0.5, 0.5, 0.5])
+    monkeypatch.undo()
+    np.testing.assert_array_equal(load_predictions(path).probs, np.array([0.1, 0.9], np.float32))
+    _no_temp_files(tmp_path)
+
+
+def test_interrupted_score_matrix_write_keeps_old_scores(tmp_path, monkeypatch):
+    """predict writes scores.npy / edges.csv / pairs.txt per graph; a crash keeps the previous ones."""
+    old = np.eye(3, dtype=np.float32)
+    target = tmp_path / "G" / "0" / "scores.npy"
+    cio.atomic_save_npy(target, old)
+
+    def crash(handle, array, allow_pickle=False):
+        handle.write(b"\x93NUMPY half")
+        raise Interrupted
+
+    monkeypatch.setattr(cio.np, "save", crash)
+    collector = GraphScoreCollector()
+    collector.graphs["G/0"] = {"names": {0: "a", 1: "b", 2: "c"},
+                               "edges": {(0, 1): (0.9, -1), (0, 2): (0.1, -1), (1, 2): (0.5, -1)}}
+    with pytest.raises(Interrupted):
+        collector.write(tmp_path, policy="topk_percent", budget=0.5)
+    monkeypatch.undo()
+    np.testing.assert_array_equal(np.load(target), old)
+    _no_temp_files(tmp_path)
+
+
+def test_interrupted_pairs_file_write_keeps_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "pairs.txt"
+    write_pairs(path, [("a.png", "b.png")])
+    monkeypatch.setattr(cio.os, "replace", lambda *a: (_ for _ in ()).throw(Interrupted()))
+    with pytest.raises(Interrupted):
+        write_pairs(path, [("a.png", "c.png"), ("b.png", "c.png")])
+    monkeypatch.undo()
+    assert read_pairs(path) == [("a.png", "b.png")]
+    _no_temp_files(tmp_path)
+
+
+def test_predictions_reader_checks_version_and_shapes(tmp_path):
+    path = tmp_path / "p.npz"
+    _predictions(path, [0.2, 0.7])
+    arrays = dict(np.load(path, allow_pickle=False))
+    bad_version = dict(arrays, version=np.asarray(PREDICTIONS_VERSION + 1))
+    np.savez(tmp_path / "v.npz", **bad_version)
+    with pytest.raises(ValueError, match="version"):
+        load_predictions(tmp_path / "v.npz")
+    bad_shape = dict(arrays, labels=np.zeros(5, np.float32))
+    np.savez(tmp_path / "s.npz", **bad_shape)
+    with pytest.raises(ValueError, match="labels has 5 entries"):
+        load_predictions(tmp_path / "s.npz")
+
+
+def test_damaged_index_cache_is_rebuilt_not_trusted(synthetic_root, tmp_path, caplog):
+    split = write_split(tmp_path / "split.json")
+    cache = tmp_path / "cache"
+
+    def graphs():
+        dm = CoVisionDataModule(train_roots=[str(synthetic_root.gibson_root)], split_file=str(split),
+                                image_size=28, cache_dir=str(cache))
+        dm.setup("fit")
+        return {g.name: (g.pairs, g.labels) for g in dm.graphs["train"]}
+
+    clean = graphs()
+    [index] = list(cache.glob("*.json"))
+    index.write_text(index.read_text()[:100])  # a truncated index (e.g. from a tool without atomic writes)
+    with caplog.at_level("WARNING"):
+        assert graphs() == clean
+    assert any("index cache" in r.getMessage() for r in caplog.records)
+    json.loads(index.read_text())  # rewritten whole
+
+
+# Writers that are allowed to write in place, and why.
+IN_PLACE_OK = {
+    "covis_lightning/io.py": "the atomic helpers themselves",
+    "covis_lightning/data/synthetic.py": "writes inside a temporary root that is renamed into place at the end",
+    "covis_lightning/reliability.py": "mentions torch.save in a message only",
+}
+WRITE_CALL = re.compile(r"\bnp\.save[z]?\(|\btorch\.save\(|\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\(")
+
+
+def test_no_in_place_writes_in_the_package():
+    """Every output goes through covis_lightning.io (temp name + os.replace)."""
+    offenders = []
+    for path in sorted((REPO / "covis_lightning").rglob("*.py")):
+        rel = path.relative_to(REPO).as_posix()
+        if rel in IN_PLACE_OK:
+            continue
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            if WRITE_CALL.search(line) and "atomic_open" not in line and not line.strip().startswith("#"):
+                offenders.append(f"{rel}:{number}: {line.strip()}")
+    # savefig into an atomic_open handle is atomic: accept it when the previous line opens one
+    offenders = [o for o in offenders if "savefig(handle" not in o]
+    assert not offenders, "\n".join(offenders)

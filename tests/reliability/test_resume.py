@@ -1,0 +1,108 @@
+"""Resume after a crash: a fit SIGKILLed mid-epoch and restarted with ``--ckpt_path last`` ends with
+exactly the metrics and weights of an uninterrupted run; SIGTERM saves a checkpoint at once."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from covis_lightning.cli import main
+from covis_lightning.reliability import resolve_last_checkpoint
+from reliability_helpers import (REPO, assert_same_tensors, cli_subprocess, final_val_metrics, run_dirs,
+                                 subprocess_env, tiny_config, trained_tensors, write_yaml)
+
+# 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
+# kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and
+# step 11 is lost. Both runs' last.ckpt is then written at step 14, the final weights.
+EVERY = ["--checkpoint.every_n_train_steps=2"]
+
+
+def test_sigkill_mid_epoch_then_ckpt_path_last_equals_uninterrupted(synthetic_root, tmp_path):
+    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="resume"))
+    kill = write_yaml(tmp_path / "kill.yaml", {"trainer": {"callbacks": [
+        {"class_path": "reliability_helpers.KillAtStep", "init_args": {"step": 11}}]}})
+    pythonpath = f"{REPO / 'tests' / 'reliability'}"
+
+    killed = cli_subprocess(["fit", "-c", str(cfg), "-c", str(kill), *EVERY], cwd=tmp_path, PYTHONPATH=pythonpath)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    first = run_dirs(tmp_path / "runs", "resume")[-1]
+    saved = torch.load(first / "checkpoints" / "last.ckpt", weights_only=True)
+    assert saved["global_step"] == 10 and saved["epoch"] == 1  # mid-epoch, as intended
+
+    main(["fit", "-c", str(cfg), *EVERY, "--ckpt_path", "last"])
+    resumed = run_dirs(tmp_path / "runs", "resume")[-1]
+    assert resumed != first
+
+    main(["fit", "-c", str(cfg), *EVERY, "--trainer.logger.init_args.name=straight"])
+    straight = run_dirs(tmp_path / "runs", "straight")[-1]
+
+    got, want = final_val_metrics(resumed), final_val_metrics(straight)
+    assert want and got == want
+    assert torch.load(resumed / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 14
+    assert_same_tensors(trained_tensors(resumed / "checkpoints" / "last.ckpt"),
+                        trained_tensors(straight / "checkpoints" / "last.ckpt"))
+
+
+def test_ckpt_path_last_without_an_earlier_run_starts_from_scratch(synthetic_root, tmp_path):
+    config = tiny_config(synthetic_root, tmp_path, name="fresh")
+    assert resolve_last_checkpoint(config) is None
+
+
+def test_sigterm_saves_last_checkpoint_at_the_next_step(synthetic_root, tmp_path):
+    """A plain SIGTERM (preemption) mid-epoch: last.ckpt is written at once, the fit stops early."""
+    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="term",
+                                                         trainer={"max_epochs": 50}))
+    proc = subprocess.Popen([sys.executable, "-m", "covis_lightning", "fit", "-c", str(cfg)], cwd=tmp_path,
+                            env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        metrics = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            dirs = run_dirs(tmp_path / "runs", "term")
+            if dirs and (dirs[-1] / "checkpoints").is_dir():  # epoch 0 validated: training is running
+                metrics = dirs[-1]
+                break
+            time.sleep(0.2)
+        assert metrics is not None, "fit never reached its first checkpoint"
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    state = torch.load(metrics / "checkpoints" / "last.ckpt", weights_only=True)
+    assert state["epoch"] < 49, "SIGTERM did not stop the fit"
+    assert "received SIGTERM" in out
+    # the saved step is a step boundary inside an epoch or at its end, never a half-applied update
+    assert state["global_step"] >= 7
+
+
+def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
+    """SaveOnSignal(signals=["SIGUSR1"]) in trainer.callbacks: the step in flight finishes, last.ckpt
+    holds it, and the fit stops (SystemExit, like Lightning's own SIGTERM exit)."""
+    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="usr1", trainer={
+        "max_epochs": 3,
+        "callbacks": [{"class_path": "covis_lightning.reliability.SaveOnSignal", "init_args": {"signals": ["SIGUSR1"]}},
+                      {"class_path": "reliability_helpers.SignalAtStep", "init_args": {"step": 3, "signal_name": "SIGUSR1"}}]}))
+    previous = signal.getsignal(signal.SIGUSR1)
+    with pytest.raises(SystemExit):
+        main(["fit", "-c", str(cfg)])
+    assert signal.getsignal(signal.SIGUSR1) == previous  # handler restored
+    state = torch.load(run_dirs(tmp_path / "runs", "usr1")[-1] / "checkpoints" / "last.ckpt", weights_only=True)
+    assert state["global_step"] == 4 and state["epoch"] == 0  # step 3 finished, mid-epoch
+
+
+def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_path):
+    """Two experiments share one logger folder: 'last' picks the run of the SAME data/architecture."""
+    ours = tiny_config(synthetic_root, tmp_path, name="shared", trainer={"max_epochs": 1, "limit_train_batches": 1},
+                       model={"pair_features": "full"})
+    other = tiny_config(synthetic_root, tmp_path, name="shared", trainer={"max_epochs": 1, "limit_train_batches": 1},
+                        model={"pair_features": "simple"})
+    main(["fit", "-c", str(write_yaml(tmp_path / "ours.yaml", ours))])
+    ours_run = run_dirs(tmp_path / "runs", "shared")[-1]
+    main(["fit", "-c", str(write_yaml(tmp_path / "other.yaml", other))])  # newer, but another experiment
+    assert resolve_last_checkpoint(ours) == ours_run / "checkpoints" / "last.ckpt"

@@ -1,0 +1,103 @@
+"""Safe loading: a checkpoint or weights file that would run code when unpickled is refused with one
+clear message (and the code never runs); a head checkpoint whose architecture disagrees with the
+config fails naming the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from covis_lightning.backbone import build_aggregator, load_aggregator_weights
+from covis_lightning.cli import main
+from covis_lightning.model import CoVisModel
+
+
+class _WritesMarker:
+    """Unpickling this object calls ``open(marker, "w")``: a stand-in for arbitrary code."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _malicious_checkpoint(path: Path, marker: Path, base: dict | None = None) -> Path:
+    payload = dict(base or {"state_dict": {}, "hyper_parameters": {}})
+    payload["payload"] = _WritesMarker(marker)
+    torch.save(payload, path)
+    return path
+
+
+def _cli_error(capsys, args: list[str]) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err  # ONE line, no traceback
+    return err[0]
+
+
+def test_the_marker_payload_really_runs_code_when_unpickled_unsafely(tmp_path):
+    """Guards the test itself: the payload is live (weights_only=False would create the marker)."""
+    marker = tmp_path / "pwned"
+    path = _malicious_checkpoint(tmp_path / "evil.ckpt", marker)
+    torch.load(path, weights_only=False)
+    assert marker.exists()
+
+
+def test_cli_refuses_a_code_running_checkpoint(trained_run, tmp_path, capsys):
+    marker = tmp_path / "pwned"
+    base = torch.load(trained_run.ckpt, weights_only=True)
+    evil = _malicious_checkpoint(tmp_path / "evil.ckpt", marker, base)
+    message = _cli_error(capsys, ["validate", "-c", str(trained_run.cfg), "--ckpt_path", str(evil)])
+    assert str(evil) in message and "refused" in message and "io.open" in message
+    assert not marker.exists()
+
+
+def test_module_load_from_checkpoint_refuses_a_code_running_checkpoint(trained_run, tmp_path):
+    marker = tmp_path / "pwned"
+    base = torch.load(trained_run.ckpt, weights_only=True)
+    evil = _malicious_checkpoint(tmp_path / "evil.ckpt", marker, base)
+    with pytest.raises(Exception) as err:
+        CoVisModel.load_from_checkpoint(evil, weights_only=True)
+    assert "weights_only" in str(err.value) or "refused" in str(err.value)
+    assert not marker.exists()
+
+
+def test_backbone_weights_refuse_a_code_running_file(tmp_path):
+    marker = tmp_path / "pwned"
+    module = build_aggregator("tiny")
+    evil = _malicious_checkpoint(tmp_path / "evil.pt", marker, {"model": dict(module.state_dict())})
+    with pytest.raises(ValueError) as err:
+        load_aggregator_weights(module, evil)
+    assert str(evil) in str(err.value) and "refused" in str(err.value)
+    assert not marker.exists()
+
+
+def test_safetensors_weights_load(tmp_path):
+    from safetensors.torch import save_file
+
+    source = build_aggregator("tiny")
+    path = tmp_path / "w.safetensors"
+    save_file({f"aggregator.{k}": v.contiguous() for k, v in source.state_dict().items()}, str(path))
+    target = build_aggregator("tiny")
+    report = load_aggregator_weights(target, path)
+    assert report["loaded"] > 0
+    for key, value in source.state_dict().items():
+        assert torch.equal(target.state_dict()[key], value), key
+
+
+@pytest.mark.parametrize("field,value", [("layers", "2-4"), ("pair_features", "simple"), ("head", "standard")])
+def test_head_checkpoint_with_other_architecture_names_the_field(trained_run, capsys, field, value):
+    message = _cli_error(capsys, ["validate", "-c", str(trained_run.cfg), "--ckpt_path", str(trained_run.ckpt),
+                                  f"--model.{field}={value}"])
+    assert f"model.{field}" in message and str(trained_run.ckpt) in message
+
+
+def test_trainer_checkpoints_load_with_weights_only(trained_run):
+    """Everything a fit writes into a .ckpt is loadable by the restricted unpickler."""
+    state = torch.load(trained_run.ckpt, weights_only=True)
+    assert {"state_dict", "hyper_parameters", "optimizer_states", "loops", "callbacks"} <= set(state)
