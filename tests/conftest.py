@@ -7,7 +7,19 @@ test needs to modify files).
 
 from __future__ import annotations
 
-import pytest
+import os
+
+# One intra-op thread per test process (and per spawned DDP rank / CLI subprocess, which
+# inherit the variable). The test models are tiny: with 2 OpenMP threads on a shared 2-core
+# machine every small op waits for a descheduled thread (measured: a tiny-24 forward takes
+# 2.7 s with 2 threads under load vs 0.018 s with 1), and DDP ranks oversubscribe the cores.
+os.environ["OMP_NUM_THREADS"] = "1"
+os.environ["MKL_NUM_THREADS"] = "1"
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
 
 from covis_lightning.data.synthetic import SyntheticConfig, SyntheticDataset, generate_dataset
 
