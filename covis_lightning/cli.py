@@ -9,6 +9,8 @@ A LightningCLI over ``CoVisModel`` and ``CoVisionDataModule`` (no subclass mode)
 - ``data.mode -> model.mode`` linked, so the two can never disagree; seed 2026 by default;
 - ModelCheckpoint on ``val/auc_per_graph`` (max, save_last), Rich progress bar, CSVLogger by
   default, optional early stopping (``early_stopping.patience``);
+- ``test`` with ``model.save_predictions`` adds ``AnalysisReport``: RUN_DIR/analysis/ gets the
+  figures and report.md (``--analysis.report=false`` turns it off);
 - the resolved config saved into each run's own versioned log dir (never a collision) and
   pushed into the W&B run config when a WandbLogger is used;
 - ``--ckpt_path``: head checkpoints hold no frozen backbone; the architecture fields of the
@@ -31,6 +33,7 @@ from lightning.pytorch.callbacks.progress import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.loggers import CSVLogger
 
+from covis_lightning.analysis.callback import AnalysisReport
 from covis_lightning.io import atomic_write_text
 from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
 from covis_lightning.reliability import (ExactResume, SaveOnSignal, UnsafeCheckpointError, WandbResume, continue_wandb_run,
@@ -181,6 +184,11 @@ class CoVisCLI(LightningCLI):
         parser.add_argument("--early_stopping.patience", type=Optional[int], default=None,
                             help=f"Stop after this many validations without a better {MONITOR} (None = off).")
         parser.add_argument("--early_stopping.min_delta", type=float, default=0.0)
+        parser.add_argument("--analysis.report", type=bool, default=True,
+                            help="test: write RUN_DIR/analysis/ (figures + report.md) from the saved predictions "
+                                 "(covis_lightning.analysis.AnalysisReport; needs model.save_predictions).")
+        parser.add_argument("--analysis.num_graphs", type=int, default=2,
+                            help="test: how many graphs (the largest) get an adjacency figure with their images.")
 
     def _parse_ckpt_path(self) -> None:
         """Merge a checkpoint's hparams into the config (replaces Lightning's merge).
@@ -262,6 +270,11 @@ class CoVisCLI(LightningCLI):
         if stopping is not None and stopping.get("patience") is not None:
             callbacks.append(EarlyStopping(monitor=MONITOR, mode="max", patience=stopping["patience"],
                                            min_delta=stopping.get("min_delta", 0.0)))
+        analysis = self._get(self.config_init, "analysis", default=None) or {}
+        saves_predictions = bool(getattr(getattr(self, "model", None), "hparams", {}).get("save_predictions", False))
+        if (self.subcommand == "test" and analysis.get("report", True) and saves_predictions
+                and not any(isinstance(c, AnalysisReport) for c in callbacks)):
+            callbacks.append(AnalysisReport(num_graphs=analysis.get("num_graphs", 2)))
         # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.reliability)
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
         kwargs["callbacks"] = callbacks

@@ -1,16 +1,19 @@
-# Embedded demo: no download, a few minutes on 2 CPU cores.
+# Embedded demo: no download, a few minutes on 2 CPU cores (figures: docs/demo.md).
 #   python -m covis_lightning fit -c experiments/demo.yaml
 # Trains a small Co-VGGT head (MoE over all 4 layers) on a tiny randomly initialised VGGT-style
-# backbone, on procedurally generated indoor scenes written to data/synthetic/ on first use
-# (the real Co-VisiON layout). Validation scenes are disjoint from training scenes.
-# Baselines on the same validation scenes:
+# backbone, on procedurally generated indoor houses written to data/demo/ on first use (the real
+# Co-VisiON layout; ~30 s). Validation houses are disjoint from training houses.
+# Baselines on the same validation graphs:
 #   python -m covis_lightning validate -c experiments/demo.yaml --model.head zero_shot
+# (all-positive: IoU* = AUC = the mean positive rate of the validation graphs; docs/demo.md).
+# Test stage + report (RUN_DIR/analysis/report.md with figures):
+#   python -m covis_lightning test -c experiments/demo.yaml --ckpt_path runs/demo/version_0/checkpoints/last.ckpt
 seed_everything: 2026
 trainer:
   accelerator: cpu
   devices: 1
-  max_epochs: 20
-  log_every_n_steps: 5
+  max_epochs: 10          # ~10-15 s per epoch on 2 idle cores; the best epoch (val AUC) is checkpointed
+  log_every_n_steps: 20
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
@@ -25,17 +28,24 @@ model:
   proj_dim: 64            # the paper's 256 / 8 queries is ~7.5M parameters; 64 / 4 trains fast on CPU
   num_queries: 4
   summary_heads: 4
-  lr: 3.0e-3
+  lr: 1.0e-3              # 3e-3 makes val AUC swing from epoch to epoch on this small set
   weight_decay: 1.0e-4
-  gradient_checkpointing: false
+  scheduler: plateau      # lr x0.3 after an epoch without a better val AUC: steadier late epochs
+  plateau_patience: 1
+  plateau_factor: 0.3
+  gradient_checkpointing: false   # nothing to save on a frozen tiny backbone; checkpointing only costs time
 data:
   mode: pairwise
-  train_roots: [data/synthetic/gvgg]
-  split_file: data/synthetic/splits/demo_gibson.json
+  train_roots: [data/demo/gvgg]
+  split_file: data/demo/splits/demo_gibson.json   # scene-disjoint 80/20, written with the root
   synthetic_if_missing: true
-  synthetic_size: 64
+  synthetic_size: 64      # rendered at 64 px, fed at image_size 56 (4 x 4 patches of 14 px)
+  synthetic_options:      # covis_lightning.data.synthetic.SyntheticConfig fields
+    gibson_scenes: 80     # 80 houses x 2 camera samplings x 1-2 floors: ~220 graphs, ~3.6k pairs
+    gibson_versions: 2    # -> ~45 validation graphs (16 houses), enough for a meaningful comparison
   image_size: 56
   batch_size: 32
-  cache_dir: data/synthetic/cache
+  num_workers: 0          # images are tiny; worker processes cost more than they save on 2 cores
+  cache_dir: data/demo/cache
   swap_pairs: true
   hflip: true

@@ -50,7 +50,10 @@ def plot_gate_mass(stats: Mapping, layers: Sequence[int], title: str = "MoE gate
     ax.set_xlabel("layer")
     ax.set_ylabel("mean gate weight")
     ax.set_title(title)
-    ax.legend(title="class (gating entropy, nats)")
+    # headroom above the tallest bar so the legend never hides a bar (a uniform gate fills the axes)
+    top = np.nanmax(np.concatenate([np.atleast_1d(stats["mean_pos"]), np.atleast_1d(stats["mean_neg"]), [0.0]]))
+    ax.set_ylim(0, (top if np.isfinite(top) and top > 0 else 1.0) * 1.45)
+    ax.legend(title="class (gating entropy, nats)", loc="upper center", ncol=2, fontsize="small")
     fig.tight_layout()
     return fig
 
@@ -77,7 +80,7 @@ def plot_calibration(probs: np.ndarray, labels: np.ndarray, summary: Mapping, ti
     filled = rel["count"] > 0
     ax_rel.bar(centers[filled], rel["accuracy"][filled], width[filled], edgecolor="black", alpha=0.7, label="positive rate")
     ax_rel.plot([0, 1], [0, 1], "k--", label="perfect calibration")
-    ax_rel.plot(rel["confidence"][filled], rel["accuracy"][filled], "o-", color="tab:orange", label="bin mean confidence")
+    ax_rel.plot(rel["confidence"][filled], rel["accuracy"][filled], "o-", color="tab:orange", label="(bin mean confidence, positive rate)")
     ax_rel.set(xlim=(0, 1), ylim=(0, 1), xlabel="predicted probability", ylabel="fraction positive", title="reliability diagram")
     ax_rel.legend(fontsize=7, loc="upper left")
     probs, labels = np.asarray(probs), np.asarray(labels)

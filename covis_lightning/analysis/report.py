@@ -148,7 +148,9 @@ def analyze_run(
             roots.append(path.parent)
             for index in choose_graphs(predictions, graphs, num_graphs):
                 truth, probs = predictions.graph_matrices(index)
-                images = load_view_images(predictions.view_paths_of(index), roots) if predictions.view_paths is not None else None
+                # view_paths rows are padded with "" to the largest graph: keep this graph's views only
+                paths = predictions.view_paths_of(index)[: truth.shape[0]]
+                images = load_view_images(paths, roots) if paths else None
                 name = str(predictions.graph_names[index])
                 fig = plots.plot_adjacency(truth, probs, tau, images=images, title=f"{name} at tau*={tau:.2f}")
                 lines += [f"![adjacency {name}]({save(fig, f'{label}_adjacency_{name}'.replace('/', '-'))})", ""]

@@ -23,7 +23,7 @@ import glob
 import logging
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import lightning as L
 from torch.utils.data import DataLoader
@@ -87,6 +87,7 @@ class CoVisionDataModule(L.LightningDataModule):
         predict_folder: str | None = None,
         synthetic_if_missing: bool = False,
         synthetic_size: int = 64,
+        synthetic_options: dict[str, Any] | None = None,
         skip_bad_graphs: bool = False,
         compute_overlap: bool = True,
         overlap_stride: int = 2,
@@ -108,6 +109,9 @@ class CoVisionDataModule(L.LightningDataModule):
         self.num_workers, self.persistent_workers, self.pin_memory = num_workers, persistent_workers, pin_memory
         self.max_pairs_per_graph, self.seed, self.cache_dir = max_pairs_per_graph, seed, cache_dir
         self.predict_folder, self.synthetic_if_missing, self.synthetic_size = predict_folder, synthetic_if_missing, synthetic_size
+        self.synthetic_options = dict(synthetic_options or {})
+        if self.synthetic_options:
+            self._synthetic_config()  # a misspelt option fails now, not after indexing
         self.skip_bad_graphs, self.overlap_reduce = skip_bad_graphs, overlap_reduce
         self.augment = Augment(swap_pairs=swap_pairs, hflip=hflip, color_jitter=color_jitter)
         self.loader = ImageLoader(size=image_size, mode=preprocess_mode, patch_size=patch_size)
@@ -125,17 +129,34 @@ class CoVisionDataModule(L.LightningDataModule):
             text = os.path.expanduser(root)
             if glob.glob(text) if glob.has_magic(text) else os.path.isdir(text):
                 continue
-            from .synthetic import SyntheticConfig, generate_gibson_root, generate_hm3d_root
+            from .synthetic import generate_gibson_root, generate_hm3d_root
 
             kind = synthetic_kind(text)
             target = _static_prefix(text)
             logger.info("dataset root %s is missing: generating a synthetic %s root at %s", root, kind, target)
-            config = SyntheticConfig(seed=self.seed, width=self.synthetic_size, height=self.synthetic_size)
+            config = self._synthetic_config()
             make = generate_hm3d_root if kind == "hm3d" else generate_gibson_root
             entries = make(target, config, {}, {})
             if self.split_file and not os.path.exists(self.split_file) and root in self.train_roots:
                 ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[kind]
                 sp.write_split(self.split_file, sp.make_split(entries, ratio, self.seed, kind, source="covis_lightning.data.synthetic"))
+
+    def _synthetic_config(self):
+        """SyntheticConfig for generated roots: seed and synthetic_size, then synthetic_options.
+
+        ``synthetic_options`` are SyntheticConfig fields (e.g. gibson_scenes, max_views); a
+        field it names wins over synthetic_size / seed.
+        """
+        from dataclasses import fields
+
+        from .synthetic import SyntheticConfig
+
+        known = {f.name for f in fields(SyntheticConfig)}
+        unknown = sorted(set(self.synthetic_options) - known)
+        if unknown:
+            raise ValueError(f"data.synthetic_options: unknown field(s) {unknown}; SyntheticConfig has {sorted(known)}")
+        base = {"seed": self.seed, "width": self.synthetic_size, "height": self.synthetic_size}
+        return SyntheticConfig(**{**base, **self.synthetic_options})
 
     def _index(self, roots: list[str]) -> dict[str, GraphRecord]:
         return load_index(roots, self.cache_dir, self.overlap_settings, self.skip_bad_graphs)

@@ -11,6 +11,7 @@ A sample is one graph-shaped dict (S views); `collate_graphs` stacks B samples:
     view_index  [B, S] int64 view number inside its graph, -1 for padding
     view_valid  [B, S] bool
     graph_name  list[str] (B), view_names list[list[str]] (B lists of the real views, unpadded)
+    view_paths  list[list[str]] (B lists: the image file of each real view; for reports)
 
 Randomness (swap, flip, jitter, pair subsampling) comes only from the per-sample seed
 that `SeededSampler` hands over with the index, so it is reproducible and independent of
@@ -150,6 +151,7 @@ class PairwiseDataset(_GraphDataset):
             "view_index": torch.tensor(views, dtype=torch.int64),
             "graph_name": graph.name,
             "view_names": [graph.views[k] for k in views],
+            "view_paths": [graph.view_path(k) for k in views],
         }
 
 
@@ -190,6 +192,7 @@ class MultiviewDataset(_GraphDataset):
             "view_index": torch.arange(graph.num_views, dtype=torch.int64),
             "graph_name": graph.name,
             "view_names": list(graph.views),
+            "view_paths": [graph.view_path(k) for k in views],
         }
 
 
@@ -224,6 +227,7 @@ class FolderDataset(Dataset):
             "view_index": torch.tensor(views, dtype=torch.int64),
             "graph_name": self.name,
             "view_names": [os.path.basename(self.files[k]) for k in views],
+            "view_paths": [self.files[k] for k in views],
         }
 
 
@@ -263,6 +267,8 @@ def collate_graphs(samples: Sequence[dict]) -> dict:
         "view_valid": view_valid,
         "graph_name": [s["graph_name"] for s in samples],
         "view_names": [list(s["view_names"]) for s in samples],
+        # optional in a sample (hand-made batches): an empty list then
+        "view_paths": [list(s.get("view_paths", ())) for s in samples],
     }
 
 

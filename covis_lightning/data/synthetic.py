@@ -12,7 +12,9 @@ A base scene is a house: 1..max_floors floors, each a grid of rooms with walls, 
 (a spanning tree of doors, so the floor is connected, plus some extra doors), and
 furniture-like boxes; every surface has its own procedural texture (checker, stripes, blobs,
 dots, plus multi-scale value noise: corners and blobs for SIFT), and each room its own wall
-and floor palette, so views of one room look related and views of different rooms do not.
+and floor palette, so views of one room look related and views of different rooms do not;
+the four walls of a room share its main colour but differ in pattern, so views facing
+different walls (mostly not co-visible) do not look the same.
 Versions of a Gibson-like scene are different camera samplings of the same house, as in the
 real data. Cameras stand at human height (1.5 m) with a yaw that is a random multiple of
 30 degrees. RGB and z-depth come from vectorised ray casting against axis-aligned boxes and
@@ -98,7 +100,7 @@ class FloorScene:
     x_edges: np.ndarray  # [rx + 1] room grid lines along x
     z_edges: np.ndarray  # [rz + 1]
     ceiling: float
-    wall_material: np.ndarray  # [rooms]
+    wall_material: np.ndarray  # [rooms, 4] one per wall side: +x, -x, +z, -z (see wall_side)
     floor_material: np.ndarray  # [rooms]
     ceiling_material: np.ndarray  # [rooms]
     materials: Materials
@@ -267,11 +269,21 @@ def make_floor(rng: np.random.Generator) -> FloorScene:
             furniture.append(box)
             n_furniture += 1
 
-    materials = _random_materials(rng, 3 * rooms + n_furniture)
+    materials = _random_materials(rng, 3 * rooms + n_furniture + 3 * rooms)
     # ceilings: pale and low-contrast, as real ceilings are
     ceil_ids = np.arange(2 * rooms, 3 * rooms)
     materials.color1[ceil_ids] = 0.75 + 0.2 * materials.color1[ceil_ids]
     materials.color2[ceil_ids] = 0.6 + 0.3 * materials.color1[ceil_ids]
+    # Four walls per room. The room's wall material (id = room) is side 0; sides 1-3 (the extra
+    # ids after the furniture) keep its main colour but get their own pattern, second colour and
+    # noise: a room still looks like one room, yet two views facing different walls of it look
+    # different, as their labels (mostly negative) say. One colour for all walls made
+    # back-to-back views of a room look identical while not co-visible.
+    extra = 3 * rooms + n_furniture + np.arange(3 * rooms).reshape(rooms, 3)
+    wall_ids = np.concatenate([np.arange(rooms)[:, None], extra], axis=1)
+    base = np.repeat(np.arange(rooms), 3)
+    jitter = rng.uniform(0.9, 1.1, (3 * rooms, 3))
+    materials.color1[extra.ravel()] = np.clip(materials.color1[base] * jitter, 0, 1)
     return FloorScene(
         box_lo=np.asarray(lo, dtype=np.float64),
         box_hi=np.asarray(hi, dtype=np.float64),
@@ -279,7 +291,7 @@ def make_floor(rng: np.random.Generator) -> FloorScene:
         x_edges=x_edges,
         z_edges=z_edges,
         ceiling=ceiling,
-        wall_material=np.arange(rooms),
+        wall_material=wall_ids,
         floor_material=np.arange(rooms, 2 * rooms),
         ceiling_material=ceil_ids,
         materials=materials,
@@ -329,6 +341,16 @@ def cast_rays(scene: FloorScene, origin: np.ndarray, dirs: np.ndarray, chunk: in
     return t_out, box_out, axis_out
 
 
+def wall_side(dirs: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Which wall of its room a ray hits: 0 +x, 1 -x, 2 +z, 3 -z (from the ray direction).
+
+    dirs [R, 3], axis [R] normal axis of the hit face; a horizontal face (door lintel) takes the
+    ray's dominant horizontal direction.
+    """
+    along_x = np.where(axis == 1, np.abs(dirs[:, 0]) >= np.abs(dirs[:, 2]), axis == 0)
+    return np.where(along_x, np.where(dirs[:, 0] > 0, 0, 1), np.where(dirs[:, 2] > 0, 2, 3))
+
+
 def render_view(scene: FloorScene, position: np.ndarray, yaw_deg: float, width: int, height: int, hfov_deg: float = 90.0):
     """RGB uint8 [H, W, 3], z-depth float32 [H, W] and surface points [H*W, 3] of one camera."""
     conv = ov.PoseConvention(hfov_deg=hfov_deg)
@@ -342,9 +364,10 @@ def render_view(scene: FloorScene, position: np.ndarray, yaw_deg: float, width: 
     back = points - 0.03 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     room = scene.room_of(back[:, 0], back[:, 2])
     box_mat = scene.box_material[np.maximum(box, 0)]
+    wall = scene.wall_material[room, wall_side(dirs, axis)]
     material = np.where(
         box == -1, scene.floor_material[room],
-        np.where(box == -2, scene.ceiling_material[room], np.where(box_mat < 0, scene.wall_material[room], box_mat)),
+        np.where(box == -2, scene.ceiling_material[room], np.where(box_mat < 0, wall, box_mat)),
     )
     a = np.where(axis == 0, points[:, 2], points[:, 0])
     b = np.where(axis == 1, points[:, 2], points[:, 1])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import os
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -36,6 +37,14 @@ def _pair_rows(batch: dict, out: Any, layers: list[int]) -> dict[str, np.ndarray
     bl = b.tolist()
     name_i = [view_names[x][y] if view_names else str(int(v)) for x, y, v in zip(bl, i.tolist(), gi.tolist())]
     name_j = [view_names[x][y] if view_names else str(int(v)) for x, y, v in zip(bl, j.tolist(), gj.tolist())]
+    view_paths = batch.get("view_paths") or [[] for _ in range(int(batch["images"].shape[0]))]
+
+    def path_of(x: int, y: int) -> str:  # "" when the batch carries no image paths
+        row = view_paths[x]
+        return os.path.abspath(row[y]) if y < len(row) and row[y] else ""
+
+    path_i = [path_of(x, y) for x, y in zip(bl, i.tolist())]
+    path_j = [path_of(x, y) for x, y in zip(bl, j.tolist())]
     alpha = out.alpha.detach().float().cpu().T.numpy()  # [P, L]
     layer_ids = np.asarray(layers, dtype=np.int64)
     p = int(pairs.shape[0])
@@ -53,6 +62,8 @@ def _pair_rows(batch: dict, out: Any, layers: list[int]) -> dict[str, np.ndarray
         "j": gj.numpy().astype(np.int64),
         "name_i": np.asarray(name_i, dtype=str),
         "name_j": np.asarray(name_j, dtype=str),
+        "path_i": np.asarray(path_i, dtype=str),
+        "path_j": np.asarray(path_j, dtype=str),
         "prob": out.prob.detach().float().cpu().numpy(),
         "logit": out.logit.detach().float().cpu().numpy(),
         "label": column("label"),
@@ -98,9 +109,21 @@ class PredictionCollector:
         save_predictions(
             path, probs=rows["prob"], labels=rows["label"], graph=rows["graph"], view_i=rows["i"], view_j=rows["j"],
             graph_names=names, gate=rows["alpha"] if gated else None, layers=layers, overlap=rows["overlap"],
-            layer_probs=rows["layer_probs"], meta=meta,
+            layer_probs=rows["layer_probs"], view_paths=_view_path_table(rows, sorted(names)), meta=meta,
         )
         return path
+
+
+def _view_path_table(rows: dict[str, np.ndarray], graph_ids: list[int]) -> list[list[str]] | None:
+    """view_paths [G, V] for save_predictions (graphs in sorted id order); None without paths."""
+    if "path_i" not in rows or not (np.char.str_len(rows["path_i"]) > 0).any():
+        return None
+    table: dict[int, dict[int, str]] = {g: {} for g in graph_ids}
+    for key_view, key_path in (("i", "path_i"), ("j", "path_j")):
+        for g, view, path in zip(rows["graph"].tolist(), rows[key_view].tolist(), rows[key_path].tolist()):
+            if path:
+                table[int(g)][int(view)] = path
+    return [[views.get(v, "") for v in range(max(views, default=-1) + 1)] for views in (table[g] for g in graph_ids)]
 
 
 def graph_folder(root: Path, graph_name: str) -> Path:

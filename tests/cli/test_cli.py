@@ -10,11 +10,16 @@ import pytest
 import torch
 import yaml
 
+from covis_lightning.analysis import load_predictions
 from covis_lightning.cli import expand_config_file, main
 
 
-def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", **model) -> Path:
-    """A complete small config for the synthetic fixture and the tiny backbone."""
+def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", cache: Path | None = None, **model) -> Path:
+    """A complete small config for the synthetic fixture and the tiny backbone.
+
+    ``cache``: the index cache folder (pass the session ``index_cache`` so the fixture roots
+    are indexed once per session); default ``tmp / "cache"``.
+    """
     config = {
         "trainer": {
             "accelerator": "cpu",
@@ -22,6 +27,7 @@ def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", **model) -
             "max_epochs": 1,
             "enable_progress_bar": False,
             "enable_model_summary": False,
+            "num_sanity_val_steps": 0,  # the tests check real validation epochs only
             "log_every_n_steps": 1,
             "logger": {"class_path": "lightning.pytorch.loggers.CSVLogger",
                        "init_args": {"save_dir": str(tmp / "runs"), "name": "t"}},
@@ -34,7 +40,7 @@ def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", **model) -
             "split_file": str(root.gibson_split),
             "image_size": 28,
             "batch_size": 8,
-            "cache_dir": str(tmp / "cache"),
+            "cache_dir": str(cache or tmp / "cache"),
         },
     }
     path.write_text(yaml.safe_dump(config))
@@ -61,13 +67,30 @@ def only_version(runs: Path) -> Path:
     return versions[-1]
 
 
+@pytest.fixture(scope="session")
+def trained_checkpoint(synthetic_root, index_cache, tmp_path_factory) -> tuple[Path, Path]:
+    """ONE tiny pairwise fit (2 batches, 1 epoch) per session -> (checkpoint path, run dir).
+
+    Read-only for the tests: they evaluate the checkpoint in their own folders.
+    """
+    folder = tmp_path_factory.mktemp("trained")
+    cfg = write_config(folder / "cfg.yaml", synthetic_root, folder, cache=index_cache)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(folder)
+        main(["fit", "-c", str(cfg), *FAST])
+    run = only_version(folder / "runs")
+    return run / "checkpoints" / "last.ckpt", run
+
+
 @pytest.fixture()
-def trained(synthetic_root, cli_dir):
-    """One tiny pairwise fit (2 batches, 1 epoch) -> (config path, checkpoint path, run dir)."""
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
-    main(["fit", "-c", str(cfg), *FAST])
-    run = only_version(cli_dir / "runs")
-    return cfg, run / "checkpoints" / "last.ckpt", run
+def trained(trained_checkpoint, synthetic_root, cli_dir, index_cache):
+    """(config path in this test's folder, shared checkpoint, shared fit run dir).
+
+    The config matches the one the checkpoint was trained with, but logs under cli_dir/runs.
+    """
+    ckpt, run = trained_checkpoint
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
+    return cfg, ckpt, run
 
 
 def test_fit_writes_head_only_checkpoint_config_and_val_predictions(trained):
@@ -87,15 +110,24 @@ def test_fit_writes_head_only_checkpoint_config_and_val_predictions(trained):
 
 def test_test_and_predict_from_checkpoint(trained, cli_dir):
     cfg, ckpt, _ = trained
-    # A second run in the same folder must not collide on config.yaml.
     main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
     run = only_version(cli_dir / "runs")
     assert (run / "config.yaml").is_file() and (run / "test" / "predictions.npz").is_file()
     assert 0.0 <= last_value(read_metrics(run), "test/auc_per_graph") <= 1.0
+    # test adds the AnalysisReport callback: report + adjacency figures with the views' images
+    predictions = load_predictions(run / "test" / "predictions.npz")
+    assert predictions.view_paths is not None
+    used = {(int(g), int(v)) for g, a, b in zip(predictions.graph, predictions.view_i, predictions.view_j) for v in (a, b)}
+    assert all(Path(predictions.view_paths[g, v]).is_file() for g, v in used)
+    report = (run / "analysis" / "report.md").read_text()
+    assert "adjacency" in report and list((run / "analysis").glob("*adjacency*.png"))
 
     out = cli_dir / "pred"
+    # A second run in the same folder must not collide on config.yaml.
     main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), f"--model.predict_dir={out}",
           "--model.predict_budget=0.5"])
+    second = only_version(cli_dir / "runs")
+    assert second != run and (second / "config.yaml").is_file() and (run / "config.yaml").is_file()
     scores = sorted(out.rglob("scores.npy"))
     assert scores, "predict wrote no score matrix"
     folder = scores[0].parent
@@ -120,8 +152,8 @@ def test_checkpoint_that_disagrees_with_config_names_the_field(trained, capsys):
     assert "model.pair_features" in capsys.readouterr().err
 
 
-def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root, cli_dir):
-    cfg = write_config(cli_dir / "mv.yaml", synthetic_root, cli_dir, mode="multiview")
+def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root, cli_dir, index_cache):
+    cfg = write_config(cli_dir / "mv.yaml", synthetic_root, cli_dir, mode="multiview", cache=index_cache)
     main(["fit", "-c", str(cfg), "--data.batch_size=2", *FAST])
     ckpt = only_version(cli_dir / "runs") / "checkpoints" / "last.ckpt"
     assert torch.load(ckpt, weights_only=True)["hyper_parameters"]["mode"] == "multiview"
@@ -131,8 +163,8 @@ def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root,
     assert 0.0 <= last_value(read_metrics(run), "test/auc_per_graph") <= 1.0
 
 
-def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir, capsys):
-    cfg = write_config(cli_dir / "zs.yaml", synthetic_root, cli_dir, head="zero_shot", layers="2-4",
+def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir, index_cache, capsys):
+    cfg = write_config(cli_dir / "zs.yaml", synthetic_root, cli_dir, cache=index_cache, head="zero_shot", layers="2-4",
                        zero_shot_pooling="mean_max")
     main(["validate", "-c", str(cfg), "--trainer.limit_val_batches=2"])
     run = only_version(cli_dir / "runs")
@@ -146,8 +178,8 @@ def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir
     ["--model.finetune_blocks=1", "--model.head=single", "--model.layers=4", "--model.lr=1e-5", "--model.weight_decay=1e-5"],
     ["--model.regression_weight=0.5", "--model.scheduler=plateau", "--early_stopping.patience=2"],
 ])
-def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, extra):
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, index_cache, extra):
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
     main(["fit", "-c", str(cfg), *FAST, *extra])
     run = only_version(cli_dir / "runs")
     state = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
@@ -159,13 +191,13 @@ def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, extra):
         assert "train/mse_epoch" in read_metrics(run)[0]
 
 
-def test_fast_dev_run(synthetic_root, cli_dir):
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+def test_fast_dev_run(synthetic_root, cli_dir, index_cache):
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
     main(["fit", "-c", str(cfg), "--trainer.fast_dev_run=1"])
 
 
-def test_extends_composes_and_interpolates(synthetic_root, cli_dir, monkeypatch, capsys):
-    full = write_config(cli_dir / "full.yaml", synthetic_root, cli_dir)
+def test_extends_composes_and_interpolates(synthetic_root, cli_dir, index_cache, monkeypatch, capsys):
+    full = write_config(cli_dir / "full.yaml", synthetic_root, cli_dir, cache=index_cache)
     base = cli_dir / "base"
     base.mkdir()
     (base / "data.yaml").write_text(yaml.safe_dump({"data": yaml.safe_load(full.read_text())["data"]}))
@@ -202,14 +234,17 @@ def test_extends_cycle_is_one_clear_error(cli_dir, capsys):
     assert "missing.yaml" in err and "c.yaml" in err
 
 
-def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, monkeypatch):
-    pytest.importorskip("wandb")
+def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, index_cache, monkeypatch):
+    wandb = pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir)
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
     main(["fit", "-c", str(cfg), *FAST,
           "--trainer.logger=lightning.pytorch.loggers.WandbLogger",
           f"--trainer.logger.init_args.save_dir={cli_dir}", "--trainer.logger.init_args.project=covis-test"])
+    # In a CLI process wandb's exit hook finishes the run; in-process the records are flushed
+    # to the .wandb file only when the run finishes (under load they may not be there yet).
+    wandb.finish()
     runs = list((cli_dir / "wandb").glob("offline-run-*"))
     assert len(runs) == 1
     files = runs[0] / "files"
@@ -222,8 +257,8 @@ def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, mon
 
 
 @pytest.mark.slow  # ~60 s on 2 shared cores
-def test_short_training_run_loss_falls(synthetic_root, cli_dir):
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, lr=3e-3)
+def test_short_training_run_loss_falls(synthetic_root, cli_dir, index_cache):
+    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache, lr=3e-3)
     main(["fit", "-c", str(cfg), "--trainer.max_epochs=4", "--trainer.limit_train_batches=3",
           "--trainer.limit_val_batches=1", "--data.batch_size=16"])
     rows = read_metrics(only_version(cli_dir / "runs"))

@@ -189,6 +189,18 @@ def test_synthetic_if_missing_generates_roots(tmp_path):
     assert split.is_file() and len(dm.datasets["train"]) > 0 and {g.dataset for g in dm.graphs["val"]} == {"hm3d"}
 
 
+def test_synthetic_options_size_the_generated_root(tmp_path):
+    root = tmp_path / "small" / "gvgg"
+    options = {"gibson_scenes": 3, "gibson_versions": 1, "max_floors": 1, "min_views": 3, "max_views": 3}
+    dm = CoVisionDataModule(train_roots=[str(root)], split_file=str(tmp_path / "small" / "split.json"), synthetic_if_missing=True,
+                            synthetic_size=24, synthetic_options=options, image_size=SIZE, cache_dir=str(tmp_path / "c"))
+    dm.prepare_data()
+    assert len(list(root.rglob("GroundTruth.csv"))) == 3  # 3 scenes x 1 version x 1 floor
+    assert all(len(list(p.parent.glob("best_color_*.png"))) == 3 for p in root.rglob("GroundTruth.csv"))
+    with pytest.raises(ValueError, match="synthetic_options.*gibson_scene"):
+        CoVisionDataModule(train_roots=[str(root)], synthetic_options={"gibson_scene": 3})
+
+
 def test_collate_rejects_mixed_shapes():
     a = {"images": torch.zeros(2, 3, 28, 28), "pairs": torch.tensor([[0, 1]]), "label": torch.zeros(1), "strength": torch.zeros(1),
          "overlap": torch.zeros(1), "graph_id": 0, "view_index": torch.arange(2), "graph_name": "a", "view_names": ["x", "y"]}
