@@ -2,7 +2,7 @@
 #   python -m covis_lightning fit -c experiments/demo.yaml
 # Trains a small Co-VGGT head (MoE over all 4 layers) on a tiny randomly initialised VGGT-style
 # backbone, on procedurally generated indoor houses written to data/demo/ on first use (the real
-# Co-VisiON layout; ~30 s). Validation houses are disjoint from training houses.
+# Co-VisiON layout; ~2 min, once). Validation houses are disjoint from training houses.
 # Baselines on the same validation graphs:
 #   python -m covis_lightning validate -c experiments/demo.yaml --model.head zero_shot
 # (all-positive: IoU* = AUC = the mean positive rate of the validation graphs; docs/demo.md).
@@ -12,7 +12,7 @@ seed_everything: 2026
 trainer:
   accelerator: cpu
   devices: 1
-  max_epochs: 10          # ~10-15 s per epoch on 2 idle cores; the best epoch (val AUC) is checkpointed
+  max_epochs: 8           # ~35 s per epoch on 2 cores; the best epoch (val AUC) is checkpointed
   log_every_n_steps: 20
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
@@ -41,8 +41,8 @@ data:
   synthetic_if_missing: true
   synthetic_size: 64      # rendered at 64 px, fed at image_size 56 (4 x 4 patches of 14 px)
   synthetic_options:      # covis_lightning.data.synthetic.SyntheticConfig fields
-    gibson_scenes: 80     # 80 houses x 2 camera samplings x 1-2 floors: ~220 graphs, ~3.6k pairs
-    gibson_versions: 2    # -> ~45 validation graphs (16 houses), enough for a meaningful comparison
+    gibson_scenes: 240    # 240 houses x 2 camera samplings x 1-2 floors: ~700 graphs, ~11k pairs
+    gibson_versions: 2    # -> ~146 validation graphs (48 houses); 80 houses overfit (docs/demo.md)
   image_size: 56
   batch_size: 32
   num_workers: 0          # images are tiny; worker processes cost more than they save on 2 cores

@@ -29,7 +29,7 @@ def all_positive(predictions) -> dict:
     return {key: float(value) for key, value in metric.compute().items() if key in ("iou_star", "auc")}
 
 
-@pytest.mark.slow  # about 1-2 minutes on 2 idle cores (dataset generation + 4 epochs)
+@pytest.mark.slow  # about 4 minutes on 2 cores (dataset generation + 4 epochs)
 def test_shortened_demo_beats_all_positive(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     shutil.copy(DEMO, tmp_path / "demo.yaml")
@@ -44,8 +44,8 @@ def test_shortened_demo_beats_all_positive(tmp_path, monkeypatch):
     assert predictions.num_graphs >= 8  # enough held-out graphs for the comparison to mean something
     baseline = all_positive(predictions)
     assert 0.0 < baseline["auc"] < 1.0
-    # IoU* beats the all-positive graph clearly; the IoU-threshold AUC does not yet (docs/demo.md)
+    # Both IoU* and the IoU-threshold AUC beat the all-positive graph clearly (docs/demo.md)
     best_iou = max(float(r["val/iou_star_per_graph"]) for r in rows)
-    assert best_iou > baseline["iou_star"] + 0.03
-    assert 0.0 < float(best["val/auc_per_graph"]) < 1.0
+    assert best_iou > baseline["iou_star"] + 0.05
+    assert float(best["val/auc_per_graph"]) > baseline["auc"] + 0.02
     assert np.isfinite(predictions.probs).all()
