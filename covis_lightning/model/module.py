@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -31,6 +32,10 @@ from covis_lightning.model.predict_writer import GraphScoreCollector, Prediction
 from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
 
 log = logging.getLogger(__name__)
+
+# A frozen backbone is in eval mode on purpose (no dropout, fixed statistics); Lightning's
+# "N module(s) in eval mode at the start of training" warning would mislead every user.
+warnings.filterwarnings("ignore", message=r".*module\(s\) in eval mode at the start of training.*")
 
 # Hyper-parameters that define the trained tensors: a checkpoint must agree on them.
 ARCHITECTURE_FIELDS = (
