@@ -73,6 +73,7 @@ class SaveOnSignal(Callback):
         self.signals = tuple(signals)
         self.filename = filename
         self.received: str | None = None
+        self._saved = False
         self._previous: dict[int, Any] = {}
 
     def _handler(self, signum, frame) -> None:
@@ -93,6 +94,12 @@ class SaveOnSignal(Callback):
         self._restore_handlers()
 
     def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
+        from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+        # Lightning itself raises SIGTERMException when the signal lands during validation or
+        # at an epoch boundary, before any training step ends: save there too, not only after a step.
+        if isinstance(exception, SIGTERMException) and not self._saved:
+            self._save(trainer, self.received or "SIGTERM")
         self._restore_handlers()
 
     def _restore_handlers(self) -> None:
@@ -115,11 +122,15 @@ class SaveOnSignal(Callback):
             flag = trainer.strategy.reduce(flag, reduce_op="max")
         if float(flag) == 0.0:
             return
+        self._save(trainer, received or "a signal (on another rank)")
+        raise SIGTERMException()
+
+    def _save(self, trainer: Trainer, received: str) -> None:
         path = self.checkpoint_path(trainer)
         trainer.save_checkpoint(path)
+        self._saved = True
         log.warning("received %s: saved %s at step %d; resume with --ckpt_path last",
-                    received or "a signal (on another rank)", path, trainer.global_step)
-        raise SIGTERMException()
+                    received, path, trainer.global_step)
 
 
 # --------------------------------------------------------------------------- exact mid-epoch resume

@@ -130,3 +130,18 @@ class SignalAtStep(Callback):
             import signal
 
             os.kill(os.getpid(), getattr(signal, self.signal_name))
+
+
+class SignalInValidation(Callback):
+    """Test-only callback: send ``signal_name`` to its own process during the first validation
+    batch of epoch ``epoch`` (Lightning then raises SIGTERMException from its evaluation loop,
+    before any further training step ends)."""
+
+    def __init__(self, epoch: int = 1, signal_name: str = "SIGTERM"):
+        self.epoch, self.signal_name = epoch, signal_name
+
+    def on_validation_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
+        if trainer.current_epoch == self.epoch and batch_idx == 0 and not trainer.sanity_checking:
+            import signal
+
+            os.kill(os.getpid(), getattr(signal, self.signal_name))

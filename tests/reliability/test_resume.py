@@ -106,3 +106,18 @@ def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_pat
     ours_run = run_dirs(tmp_path / "runs", "shared")[-1]
     main(["fit", "-c", str(write_yaml(tmp_path / "other.yaml", other))])  # newer, but another experiment
     assert resolve_last_checkpoint(ours) == ours_run / "checkpoints" / "last.ckpt"
+
+
+def test_sigterm_during_validation_saves_the_trained_epoch(synthetic_root, tmp_path):
+    """SIGTERM that lands in a validation loop: Lightning raises before any further training step
+    ends; SaveOnSignal still writes last.ckpt holding every finished step (epoch 1 trained)."""
+    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="termval",
+                                                         trainer={"max_epochs": 5, "limit_train_batches": 3}))
+    hook = write_yaml(tmp_path / "hook.yaml", {"trainer": {"callbacks": [
+        {"class_path": "reliability_helpers.SignalInValidation", "init_args": {"epoch": 1}}]}})
+    run = cli_subprocess(["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path,
+                         PYTHONPATH=f"{REPO / 'tests' / 'reliability'}")
+    out = run.stdout + run.stderr
+    assert "received SIGTERM" in out, out[-2000:]
+    state = torch.load(run_dirs(tmp_path / "runs", "termval")[-1] / "checkpoints" / "last.ckpt", weights_only=True)
+    assert state["global_step"] == 6  # 2 epochs x 3 steps: epoch 1's training is not lost
