@@ -190,6 +190,11 @@ class CoVisCLI(LightningCLI):
         parser.add_argument("--analysis.num_graphs", type=int, default=2,
                             help="test: how many graphs (the largest) get an adjacency figure with their images.")
 
+    def parse_arguments(self, parser: LightningArgumentParser, args) -> None:
+        # main() always hands over the extends-expanded argv on purpose; Lightning's warning
+        # about ``args`` next to a non-empty sys.argv would otherwise print on every command.
+        self.config = parser.parse_args(args)
+
     def _parse_ckpt_path(self) -> None:
         """Merge a checkpoint's hparams into the config (replaces Lightning's merge).
 
