@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from covis_lightning.backbone import PRESETS, build_aggregator, load_aggregator_weights, parse_layers
+from covis_lightning.backbone import PRESETS, build_aggregator, parse_layers
 from covis_lightning.metrics.collection import build_eval_metrics
 from covis_lightning.model.embedder import ViewEmbedder
 from covis_lightning.model.heads import CoVisHead
@@ -184,9 +184,8 @@ class CoVisModel(L.LightningModule):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(RANDOM_BACKBONE_SEED)
                 module = build_aggregator(preset)
-        else:
-            module = build_aggregator(preset)
-            load_aggregator_weights(module, weights)
+        else:  # built on the meta device and filled by the load: no 1B-parameter random init first
+            module = build_aggregator(preset, weights=weights)
         return module
 
     def _configure_finetuning(self, finetune_blocks: int | str, gradient_checkpointing: bool) -> int:

@@ -59,12 +59,11 @@ def backbone_descriptors(paths: Sequence[Path], config: RetrievalConfig) -> np.n
     """[N, 2C] mean-pooled patch tokens of one aggregator layer, one image at a time."""
     import torch
 
-    from covis_lightning.backbone import build_aggregator, load_aggregator_weights, load_image, preprocess_image
+    from covis_lightning.backbone import build_aggregator, load_image, preprocess_image
+    from covis_lightning.model.zero_shot import pool_tokens
 
-    model = build_aggregator(config.backbone_preset)
-    if config.backbone_weights:
-        load_aggregator_weights(model, config.backbone_weights)
-    else:
+    model = build_aggregator(config.backbone_preset, weights=config.backbone_weights or None)
+    if not config.backbone_weights:
         log.warning("retrieval: backbone %s has NO trained weights; its descriptors are those "
                     "of a random network", config.backbone_preset)
     model.eval()
@@ -79,7 +78,7 @@ def backbone_descriptors(paths: Sequence[Path], config: RetrievalConfig) -> np.n
             for got_layer, tokens in model.iter_layers(image[None, None], [layer], drop_special_tokens=True):
                 if got_layer == layer:
                     break
-            rows.append(tokens[0, 0].float().mean(dim=0).numpy())   # [P_tok, 2C] -> [2C]
+            rows.append(pool_tokens(tokens.float(), "mean")[0, 0].numpy())  # the zero-shot pooling: [2C]
     return _l2_normalise(np.stack(rows).astype(np.float64))
 
 
