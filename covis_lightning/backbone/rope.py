@@ -23,7 +23,8 @@ class Rope:
     """Precomputed cos/sin [N, D] for one token layout; ``apply(x [..., N, D])``.
 
     Computed once per forward and shared by all blocks (the released code recomputes the
-    same values per block). The angle = position * inv_freq in fp32, exactly as there.
+    same values per block). The angle = position * inv_freq in fp32, exactly as there;
+    cos/sin in the dtype of the rotated tensor, exactly as there.
     """
 
     def __init__(self, positions: torch.Tensor, head_dim: int, freq: float) -> None:
@@ -31,29 +32,39 @@ class Rope:
             raise ValueError(f"2D RoPE needs a head dim divisible by 4, got {head_dim}")
         half = head_dim // 2
         inv_freq = 1.0 / (freq ** (torch.arange(0, half, 2, device=positions.device).float() / half))
-        parts_cos, parts_sin = [], []
+        parts = []
         for axis in (0, 1):
             angles = positions[:, axis].float()[:, None] * inv_freq[None, :]
-            angles = torch.cat((angles, angles), dim=-1)
-            parts_cos.append(angles.cos())
-            parts_sin.append(angles.sin())
-        self.cos = torch.cat(parts_cos, dim=-1)  # [N, D]
-        sin = torch.cat(parts_sin, dim=-1)
-        # rotate-half = cat(-x2, x1) = (swap of the two quarters) * (-1, +1): fold the sign
-        # into sin (exact) so apply() needs one copy (the swap) and one fused multiply-add.
-        sign = torch.ones(2, 2, 1, device=sin.device)
-        sign[:, 0] = -1.0
-        self.sin = (sin.unflatten(-1, (2, 2, head_dim // 4)) * sign).flatten(-3)
+            parts.append(torch.cat((angles, angles), dim=-1))
+        # fp32 angles [N, D]; cos/sin are taken in the dtype of the rotated tensor, as the
+        # released code does (``angles.to(dtype)`` BEFORE cos/sin): identical in fp32,
+        # and float64 / half-precision casts follow the released numerics too.
+        self.angles = torch.cat(parts, dim=-1)
         self.quarter = head_dim // 4
+        self._tables: dict = {}
+
+    def _table(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """(cos, signed sin) [N, D] in ``dtype``, computed once per dtype."""
+        table = self._tables.get(dtype)
+        if table is None:
+            angles = self.angles.to(dtype)
+            sin = angles.sin()
+            # rotate-half = cat(-x2, x1) = (swap of the two quarters) * (-1, +1): fold the
+            # sign into sin (exact) so apply() needs one copy (the swap) and one multiply-add.
+            sign = torch.ones(2, 2, 1, device=sin.device, dtype=dtype)
+            sign[:, 0] = -1.0
+            table = (angles.cos(), (sin.unflatten(-1, (2, 2, self.quarter)) * sign).flatten(-3))
+            self._tables[dtype] = table
+        return table
 
     def repeat(self, times: int) -> "Rope":
         """The same table for ``times`` frames concatenated frame-major (global blocks)."""
         out = Rope.__new__(Rope)
-        out.cos, out.sin, out.quarter = self.cos.repeat(times, 1), self.sin.repeat(times, 1), self.quarter
+        out.angles, out.quarter, out._tables = self.angles.repeat(times, 1), self.quarter, {}
         return out
 
     def apply(self, x: torch.Tensor) -> torch.Tensor:
         """x [..., N, D] -> rotated x, same shape and dtype."""
         swapped = x.unflatten(-1, (2, 2, self.quarter)).flip(-2).flatten(-3)  # (x2, x1) per half
-        cos, sin = self.cos.to(x.dtype), self.sin.to(x.dtype)
+        cos, sin = self._table(x.dtype)
         return torch.addcmul(x * cos, swapped, sin)

@@ -19,12 +19,13 @@ def _ln(x, sd, prefix, eps):
 
 def _rope_1d(x, pos, freq):
     dim = x.shape[-1]
-    # The released code builds the table in float32 whatever the token dtype.
+    # The released code builds the angle table in float32, casts it to the token dtype,
+    # and only then takes cos/sin (in that dtype).
     inv_freq = 1.0 / (freq ** (torch.arange(0, dim, 2).float() / dim))
     table = torch.arange(int(pos.max()) + 1).float()[:, None] * inv_freq[None]
-    table = torch.cat((table, table), dim=-1)
-    cos = table.cos().to(x.dtype)[pos][:, None]  # [B, 1, N, dim]
-    sin = table.sin().to(x.dtype)[pos][:, None]
+    table = torch.cat((table, table), dim=-1).to(x.dtype)
+    cos = table.cos()[pos][:, None]  # [B, 1, N, dim]
+    sin = table.sin()[pos][:, None]
     x1, x2 = x[..., : dim // 2], x[..., dim // 2 :]
     return x * cos + torch.cat((-x2, x1), dim=-1) * sin
 

@@ -80,8 +80,9 @@ def test_every_layer_matches_the_naive_reference(preset, dino, size, kw):
         expected = ref[layer - 1]
         assert out32[layer].shape == (2, 3, 5 + (size[0] // 14) * (size[1] // 14), 128)
         assert out32[layer].dtype == torch.float32
-        # float64 run: the same maths exactly; float32 run: rounding only.
-        torch.testing.assert_close(out64[layer], expected, rtol=1e-9, atol=1e-9)
+        # float64 run: the same maths in the same order as the released code (RoPE cos/sin
+        # taken in the token dtype), so only float64 rounding is left; float32: rounding only.
+        torch.testing.assert_close(out64[layer], expected, rtol=1e-12, atol=1e-12)
         rel = (out32[layer].double() - expected).norm() / expected.norm()
         assert rel < 1e-5, (layer, float(rel))
 
