@@ -26,6 +26,14 @@ class LayerScale(nn.Module):
         return x * self.gamma
 
 
+def records_graph(module: nn.Module, x: torch.Tensor) -> bool:
+    """True when this call builds an autograd graph, so intermediates must not be reused
+    in place (the frozen backbone and frozen blocks of a fine-tune run take the lean path)."""
+    if not torch.is_grad_enabled():
+        return False
+    return x.requires_grad or any(p.requires_grad for p in module.parameters())
+
+
 class Mlp(nn.Module):
     """fc1 -> exact GELU -> fc2."""
 
@@ -34,15 +42,22 @@ class Mlp(nn.Module):
         self.fc1 = nn.Linear(dim, hidden, bias=bias)
         self.fc2 = nn.Linear(hidden, dim, bias=bias)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc2(F.gelu(self.fc1(x)))
+    def forward(self, x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
+        """``inplace`` applies GELU over fc1's output in place (no-autograd path only:
+        GELU's backward needs its input)."""
+        hidden = self.fc1(x)
+        hidden = torch.ops.aten.gelu_(hidden) if inplace else F.gelu(hidden)
+        return self.fc2(hidden)
 
 
 class Attention(nn.Module):
     """Multi-head self-attention with a fused qkv projection, optional qk-norm and 2D RoPE.
 
-    x [B, N, C] -> [B, N, C]. Attention runs through ``F.scaled_dot_product_attention``
-    (scale 1/sqrt(head_dim), no mask) so the fused CPU/GPU kernels apply.
+    x [B, N, C] -> [B, N, C]. q, k and v are projected separately from thirds of the fused
+    ``qkv`` weight (same key as the released code) into [B, N, H, D] tensors: rows are
+    contiguous, so qk-norm needs no copy, RoPE rotates them in place, and
+    ``F.scaled_dot_product_attention`` (scale 1/sqrt(head_dim), no mask), given [B, H, N, D]
+    views, writes its output in [B, N, H, D] order, so merging the heads is a view.
     """
 
     def __init__(
@@ -69,14 +84,15 @@ class Attention(nn.Module):
         self.captured_probs: Optional[torch.Tensor] = None
 
     def _qkv(self, x: torch.Tensor, rope: Optional[Rope]):
+        """x [B, N, C] -> q, k, v as [B, H, N, D] views of [B, N, H, D] tensors."""
         B, N, C = x.shape
-        # [B, N, 3, H, D] -> [3, B, H, N, D]: views only, no copy.
-        qkv = self.qkv(x).reshape(B, N, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        q, k, v = qkv.unbind(0)
+        weights = self.qkv.weight.chunk(3)
+        biases = self.qkv.bias.chunk(3) if self.qkv.bias is not None else (None,) * 3
+        q, k, v = (F.linear(x, w, b).view(B, N, self.num_heads, self.head_dim) for w, b in zip(weights, biases))
         q, k = self.q_norm(q), self.k_norm(k)
         if rope is not None:
-            q, k = rope.apply(q), rope.apply(k)
-        return q, k, v
+            q, k = rope.apply_(q), rope.apply_(k)
+        return q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
 
     def forward(self, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
         B, N, C = x.shape
@@ -91,7 +107,10 @@ class Attention(nn.Module):
 class Block(nn.Module):
     """Pre-norm transformer block: x += ls1(attn(norm1 x)); x += ls2(mlp(norm2 x)).
 
-    x [B, N, C] -> [B, N, C]. ``init_values`` None/0 drops LayerScale (as the released code).
+    x [B, N, C] -> [B, N, C] (a new tensor; x itself is never modified). ``init_values``
+    None/0 drops LayerScale (as the released code). Without an autograd graph GELU runs in
+    place and the MLP adds into the block's own (fresh) residual stream in place: the same
+    maths with two fewer full-size temporaries.
     """
 
     def __init__(
@@ -122,6 +141,16 @@ class Block(nn.Module):
             return torch.addcmul(x, update, scale.gamma)
         return x + update
 
+    def _mlp_residual_(self, x: torch.Tensor) -> torch.Tensor:
+        """x += ls2(mlp(norm2 x)) in place, GELU in place (no-autograd path only)."""
+        update = self.mlp(self.norm2(x), inplace=True)
+        if isinstance(self.ls2, LayerScale):
+            return x.addcmul_(update, self.ls2.gamma)
+        return x.add_(update)
+
     def forward(self, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
+        grad = records_graph(self, x)
         x = self._residual(x, self.attn(self.norm1(x), rope), self.ls1)
+        if not grad:
+            return self._mlp_residual_(x)
         return self._residual(x, self.mlp(self.norm2(x)), self.ls2)

@@ -20,7 +20,7 @@ def token_positions(num_special: int, grid_h: int, grid_w: int, device=None) -> 
 
 
 class Rope:
-    """Precomputed cos/sin [N, D] for one token layout; ``apply(x [..., N, D])``.
+    """Precomputed cos/sin [N, D] for one token layout; ``apply_(x [..., N, H, D])``.
 
     Computed once per forward and shared by all blocks (the released code recomputes the
     same values per block). The angle = position * inv_freq in fp32, exactly as there;
@@ -50,7 +50,7 @@ class Rope:
             angles = self.angles.to(dtype)
             sin = angles.sin()
             # rotate-half = cat(-x2, x1) = (swap of the two quarters) * (-1, +1): fold the
-            # sign into sin (exact) so apply() needs one copy (the swap) and one multiply-add.
+            # sign into sin (exact) so apply_() needs one copy (the swap) and two in-place passes.
             sign = torch.ones(2, 2, 1, device=sin.device, dtype=dtype)
             sign[:, 0] = -1.0
             table = (angles.cos(), (sin.unflatten(-1, (2, 2, self.quarter)) * sign).flatten(-3))
@@ -63,8 +63,13 @@ class Rope:
         out.angles, out.quarter, out._tables = self.angles.repeat(times, 1), self.quarter, {}
         return out
 
-    def apply(self, x: torch.Tensor) -> torch.Tensor:
-        """x [..., N, D] -> rotated x, same shape and dtype."""
-        swapped = x.unflatten(-1, (2, 2, self.quarter)).flip(-2).flatten(-3)  # (x2, x1) per half
+    def apply_(self, x: torch.Tensor) -> torch.Tensor:
+        """Rotate x [..., N, H, D] (tokens before heads) IN PLACE and return it.
+
+        In place is autograd-safe here: the rotation's backward needs only the constant
+        tables, and the callers own x (a fresh q/k-norm or projection output).
+        """
         cos, sin = self._table(x.dtype)
-        return torch.addcmul(x * cos, swapped, sin)
+        cos, sin = cos[:, None], sin[:, None]  # [N, 1, D]: broadcast over heads
+        swapped = x.unflatten(-1, (2, 2, self.quarter)).flip(-2).flatten(-3)  # (x2, x1) per half
+        return x.mul_(cos).addcmul_(swapped, sin)

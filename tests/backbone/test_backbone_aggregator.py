@@ -207,3 +207,46 @@ def test_gradient_checkpointing_gives_the_same_gradients():
     assert len(grads[0]) == len(grads[1]) > 0
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_gradients_through_the_graph_path_match_the_reference_in_float64():
+    # The graph path (fine-tuning) shares the in-place RoPE with the frozen path: its
+    # backward must still be exact. Reference gradients come from plain autograd over
+    # the spec re-statement.
+    model = _model("tiny-dinov2").double().train()
+    model.set_trainable_blocks("all")
+    images = torch.rand(1, 2, 3, 28, 42, dtype=torch.float64)
+    model(images, layers="3")[3].square().sum().backward()
+
+    sd = {k: v.detach().clone().requires_grad_(v.is_floating_point()) for k, v in model.state_dict().items()}
+    ref, _ = reference_aggregator(sd, images, patch=14, heads=4, depth=3, dino=TINY_DINO)
+    ref[2].square().sum().backward()
+    named = dict(model.named_parameters())
+    checked = 0
+    for key, param in named.items():
+        if param.grad is None:
+            continue
+        # pos_embed is resized in float32 by design (as the released code): fp32 level.
+        tol = 1e-6 if key.endswith("pos_embed") else 1e-10
+        torch.testing.assert_close(param.grad, sd[key].grad, rtol=tol, atol=tol * 1e-2, msg=key)
+        checked += 1
+    assert checked > 40
+
+
+def test_lean_no_grad_path_equals_the_graph_path_and_never_touches_its_input():
+    model = _model("tiny-dinov2")
+    images = torch.rand(2, 3, 3, 28, 42)
+    with torch.no_grad():
+        lean = model(images)
+    model.requires_grad_(True)
+    graph = model(images)
+    assert all(out.requires_grad for out in graph.values())
+    for layer in lean:
+        torch.testing.assert_close(graph[layer].detach(), lean[layer], rtol=1e-6, atol=1e-6)
+
+    block = model.frame_blocks[0]
+    x = torch.randn(2, 11, 64)
+    before = x.clone()
+    with torch.no_grad():
+        block(x)
+    assert torch.equal(x, before)
