@@ -7,9 +7,14 @@
 Rows: tiny presets; vggt-1b (random weights) at 224 and 518 px with 2 frames; the
 early-exit cost of layers 1-12 vs all at 518 px; reuse vs naive pair scoring for
 N = 4, 8, 16 views; and the forward's GFLOP/s next to a large fp32 matmul measured in
-the same run. The reuse sweep uses a "1B-shaped" config (DINOv2 depth 24 + 24 frame/24
-global blocks, like vggt-1b, at width 128) so 120 pairs fit in minutes on a laptop CPU;
-the FLOP share of the patch stage, which is what reuse saves, is the same as vggt-1b's.
+the same run. The reuse sweep runs vggt-1b at 112 px (8x8 patches), so 120 pairs fit in
+minutes while every GEMM keeps vggt-1b's width; the FLOP share of the patch stage, which
+is what reuse saves, is about vggt-1b's at 518 px (both are printed).
+
+The machine's speed drifts (shared host), so every ratio is drift-corrected: the vggt-1b
+rows sample a 4096^3 matmul after every transformer block and report the forward against
+the rate sampled in those same windows; early-exit and reuse ratios compare costs in
+"matmul FLOPs" (seconds x the matmul rate sampled around each call).
 """
 
 from __future__ import annotations
@@ -92,20 +97,77 @@ def _forward(model, images, layers):
             pass
 
 
+class InterleavedMatmul:
+    """The matmul rate sampled BETWEEN the blocks of a forward, and the forward's own time.
+
+    This machine's speed drifts by up to 2x within a minute (shared host), so a matmul
+    measured before or after a 30 s forward can be off by that much. Sampling an n^3
+    matmul after the transformer blocks (DINOv2, frame and global; after every block, or
+    once ``every_s`` seconds have passed) puts the reference in the same time windows as
+    the work it is compared with. seconds x rate is then a drift-free cost.
+    """
+
+    def __init__(self, n: int = 4096, every_s: float = 0.0) -> None:
+        # out= keeps the probe from allocating: the forward's peak memory stays its own
+        self.a, self.b, self.out = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
+        self.flops_each = 2 * n**3
+        self.every_s = every_s
+        self.seconds, self.samples, self.last = 0.0, 0, 0.0
+
+    def sample(self) -> None:
+        start = time.perf_counter()
+        torch.matmul(self.a, self.b, out=self.out)
+        self.last = time.perf_counter()
+        self.seconds += self.last - start
+        self.samples += 1
+
+    def time_blocks(self, model, fn) -> tuple[float, float]:
+        """(seconds of fn() with the samples taken out, matmul GFLOP/s of its samples)."""
+        inner = model._run_block  # every block of a forward runs through this hook
+
+        def run_block(block, x, rope=None):
+            out = inner(block, x, rope)
+            if time.perf_counter() - self.last >= self.every_s:
+                self.sample()
+            return out
+
+        self.seconds, self.samples = 0.0, 0
+        self.sample()  # one sample before the call too
+        before = self.seconds
+        model._run_block = run_block
+        try:
+            start = time.perf_counter()
+            fn()
+            wall = time.perf_counter() - start
+        finally:
+            del model._run_block  # back to the class's method
+        inside = self.seconds - before
+        return wall - inside, self.samples * self.flops_each / self.seconds / 1e9
+
+    def time_forward(self, model, images, layers) -> tuple[float, float]:
+        return self.time_blocks(model, lambda: _forward(model, images, layers))
+
+
 def _row(table, name, model, frames, size, layers, deepest, repeats, matmul=None):
-    """Time one configuration. With ``matmul=None`` the matmul rate is measured right
-    before and after the forward, so a shared, loaded CPU slows both alike."""
+    """Time one configuration. With ``matmul=None`` (the vggt-1b rows) the matmul rate is
+    sampled between the forward's layers (:class:`InterleavedMatmul`); the best of
+    ``repeats`` forwards is reported with the rate sampled around that one."""
     images = torch.rand(1, frames, 3, size, size)
     _forward(model, images, "1")  # warm-up (allocator, kernels)
-    before = matmul_gflops(repeats=2) if matmul is None else matmul
-    seconds, peak = _best_time(lambda: _forward(model, images, layers), repeats)
     if matmul is None:
-        matmul = (before + matmul_gflops(repeats=2)) / 2
+        probes = [InterleavedMatmul() for _ in range(repeats)]
+        base = _rss_mb("VmRSS")
+        can_reset = _reset_peak_rss()
+        seconds, matmul = min(probe.time_forward(model, images, layers) for probe in probes)
+        peak = _rss_mb("VmHWM") - base if can_reset else float("nan")
+    else:
+        seconds, peak = _best_time(lambda: _forward(model, images, layers), repeats)
     flops = aggregator_flops(model, frames, size, size, deepest)
     rate = flops / seconds / 1e9
     table.append((name, f"{size}", str(frames), layers, f"{seconds:.3f}", f"{peak:.0f}",
                   f"{flops / 1e9:.1f}", f"{rate:.1f}", f"{matmul:.1f}", f"{100 * rate / matmul:.0f}%"))
-    return seconds
+    # seconds x matmul rate: a time in "matmul FLOPs", which the machine's drift cancels from
+    return seconds * matmul
 
 
 def _print_table(title, header, rows):
@@ -117,14 +179,13 @@ def _print_table(title, header, rows):
         print("| " + " | ".join(str(x).ljust(w) for x, w in zip(row, widths)) + " |")
 
 
-def reuse_sweep(views_list, size, repeats, chunk_size=8):
-    """Naive and reuse both batch `chunk_size` pairs per call, so the ratio isolates the
-    reuse of the patch stage (not batching effects)."""
-    torch.manual_seed(0)
-    model = build_aggregator(
-        "vggt-1b", embed_dim=128, num_heads=4, patch_embed_dims=(128, 24, 4), img_size=size
-    ).eval()
+def reuse_sweep(model, views_list, size, repeats, chunk_size=8):
+    """Reuse vs naive scoring of all pairs of N views with vggt-1b at a small size (its
+    real GEMM shapes, so the patch stage and the blocks run at their real relative
+    efficiency). Both batch `chunk_size` pairs per call, so the ratio isolates the reuse
+    of the patch stage (not batching effects). Ratios compare drift-free costs."""
     rows = []
+    probe = InterleavedMatmul(2048, every_s=0.5)
     for n in views_list:
         views = torch.rand(n, 3, size, size)
         pairs = torch.tensor(list(itertools.combinations(range(n), 2)))
@@ -141,13 +202,16 @@ def reuse_sweep(views_list, size, repeats, chunk_size=8):
                 for _ in model.iter_pair_layers(views, pairs, "all", chunk_size=chunk_size):
                     pass
 
-        # Alternate the two so that load from other processes hits both alike.
-        t_naive = t_reuse = float("inf")
-        for _ in range(repeats):
-            t_naive = min(t_naive, _best_time(naive, 1)[0])
-            t_reuse = min(t_reuse, _best_time(reuse, 1)[0])
+        if n == views_list[0]:
+            naive(), reuse()  # warm-up: first-call allocations would bill the first row
+        t_naive = t_reuse = cost_naive = cost_reuse = float("inf")
+        for _ in range(repeats):  # alternate the two
+            seconds, rate = probe.time_blocks(model, naive)
+            t_naive, cost_naive = min(t_naive, seconds), min(cost_naive, seconds * rate)
+            seconds, rate = probe.time_blocks(model, reuse)
+            t_reuse, cost_reuse = min(t_reuse, seconds), min(cost_reuse, seconds * rate)
         n_pairs = len(pairs)
-        rows.append((str(n), str(n_pairs), f"{t_naive:.2f}", f"{t_reuse:.2f}", f"{t_reuse / t_naive:.2f}x",
+        rows.append((str(n), str(n_pairs), f"{t_naive:.1f}", f"{t_reuse:.1f}", f"{cost_reuse / cost_naive:.2f}x",
                      f"{reuse_flop_ratio(model, n, n_pairs, size):.2f}x"))
     return rows
 
@@ -162,11 +226,12 @@ def reuse_flop_ratio(model, n_views, n_pairs, size):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=1, help="best-of repeats for the vggt-1b rows")
-    parser.add_argument("--skip-1b", action="store_true", help="skip the vggt-1b rows (3.6 GB, minutes)")
+    parser.add_argument("--skip-1b", action="store_true", help="skip the vggt-1b forward rows (minutes)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[224, 518])
+    parser.add_argument("--skip-reuse", action="store_true", help="skip the reuse-vs-naive sweep")
     parser.add_argument("--reuse-views", type=int, nargs="+", default=[4, 8, 16])
-    parser.add_argument("--reuse-size", type=int, default=224)
-    parser.add_argument("--reuse-repeats", type=int, default=2)
+    parser.add_argument("--reuse-size", type=int, default=112)
+    parser.add_argument("--reuse-repeats", type=int, default=1)
     args = parser.parse_args()
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, cpu count {os.cpu_count()}, "
@@ -181,36 +246,37 @@ def main() -> None:
         model = build_aggregator(preset).eval()
         _row(rows, preset, model, 2, 56, "all", model.depth, 20, matmul)
 
+    if args.skip_1b and args.skip_reuse:
+        _print_table("forward cost (B = 1)", header, rows)
+        return
+    torch.manual_seed(0)
+    start = time.perf_counter()
+    model = build_aggregator("vggt-1b").eval()
+    print(f"vggt-1b built with random weights in {time.perf_counter() - start:.1f} s")
     if not args.skip_1b:
-        torch.manual_seed(0)
-        start = time.perf_counter()
-        model = build_aggregator("vggt-1b").eval()
-        print(f"vggt-1b built with random weights in {time.perf_counter() - start:.1f} s")
-        times = {}
+        costs = {}
         for size in args.sizes:
-            times[size] = _row(rows, "vggt-1b", model, 2, size, "all", 24, args.repeats)
+            costs[size] = _row(rows, "vggt-1b", model, 2, size, "all", 24, args.repeats)
         big = max(args.sizes)
         early = _row(rows, "vggt-1b", model, 2, big, "1-12", 12, args.repeats)
         flop_ratio = aggregator_flops(model, 2, big, big, 12) / aggregator_flops(model, 2, big, big, 24)
         _print_table("forward cost (B = 1)", header, rows)
-        print(f"\nearly exit at layer 12 / all at {big} px: {early / times[big]:.2f}x time "
+        print(f"\nearly exit at layer 12 / all at {big} px: {early / costs[big]:.2f}x cost (drift-corrected) "
               f"({flop_ratio:.2f}x FLOPs; target <= 0.70x)")
         share = 1 - aggregator_flops(model, 2, big, big, 24, patch_stage=False) / aggregator_flops(
             model, 2, big, big, 24)
         print(f"patch (DINOv2) stage share of the vggt-1b FLOPs at {big} px: {100 * share:.0f}%")
-        print("vggt-1b reuse FLOP ratio at 518 px: " + ", ".join(
+        print(f"vggt-1b reuse FLOP ratio at {big} px: " + ", ".join(
             f"N={n}: {reuse_flop_ratio(model, n, n * (n - 1) // 2, big):.2f}x" for n in args.reuse_views))
-        del model
     else:
         _print_table("forward cost (B = 1)", header, rows)
-
-    reuse_rows = reuse_sweep(args.reuse_views, args.reuse_size, args.reuse_repeats)
-    _print_table(
-        f"pair scoring, all pairs of N views, 1B-shaped config (width 128) at {args.reuse_size} px, "
-        "8 pairs per call",
-        ("N", "pairs", "naive s", "reuse s", "reuse/naive", "FLOP ratio"), reuse_rows,
-    )
-    print("target: reuse/naive <= 0.75x at N = 8")
+    if not args.skip_reuse:
+        reuse_rows = reuse_sweep(model, args.reuse_views, args.reuse_size, args.reuse_repeats)
+        _print_table(
+            f"pair scoring, all pairs of N views, vggt-1b at {args.reuse_size} px, 8 pairs per call",
+            ("N", "pairs", "naive s", "reuse s", "reuse/naive (drift-corrected)", "FLOP ratio"), reuse_rows,
+        )
+        print("target: reuse/naive <= 0.75x at N = 8")
 
 
 if __name__ == "__main__":
