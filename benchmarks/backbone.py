@@ -14,7 +14,7 @@ is what reuse saves, is about vggt-1b's at 518 px (both are printed).
 The machine's speed drifts (shared host), so every ratio is drift-corrected: the vggt-1b
 rows sample a 4096^3 matmul after every transformer block and report the forward against
 the rate sampled in those same windows; early-exit and reuse ratios compare costs in
-"matmul FLOPs" (seconds x the matmul rate sampled around each call).
+"matmul FLOPs" (seconds x the matmul rate sampled between the blocks of each call).
 """
 
 from __future__ import annotations
