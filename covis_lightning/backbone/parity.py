@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from .aggregator import PRESETS, Aggregator, build_aggregator
+from .weights import state_dict_mismatches
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 DEFAULT_TOLERANCES = {torch.float32: 1e-4, torch.float64: 1e-10}
@@ -90,6 +91,9 @@ class LayerDiff:
     layer: int  # 1-based, = released output_list[layer - 1]
     rel_err: float
     max_abs: float
+
+    def within(self, tolerance: float) -> bool:
+        return self.rel_err < tolerance  # NaN fails too
 
 
 @dataclass
@@ -196,23 +200,13 @@ def transfer_weights(ours: nn.Module, released: nn.Module) -> int:
     stop at the first shape error, and a bare strict-load error reads as a bug of the
     tool rather than a difference of the two models.
     """
-    ours_sd, released_sd = ours.state_dict(), released.state_dict()
-    problems = []
-    only_ours = sorted(set(ours_sd) - set(released_sd))
-    only_released = sorted(set(released_sd) - set(ours_sd))
-    if only_ours:
-        problems.append(f"only in ours ({len(only_ours)}): {', '.join(only_ours)}")
-    if only_released:
-        problems.append(f"only in released ({len(only_released)}): {', '.join(only_released)}")
-    shapes = [
-        f"{key} ours {tuple(ours_sd[key].shape)} vs released {tuple(released_sd[key].shape)}"
-        for key in sorted(set(ours_sd) & set(released_sd))
-        if ours_sd[key].shape != released_sd[key].shape
-    ]
-    if shapes:
-        problems.append(f"shape mismatch ({len(shapes)}): {'; '.join(shapes)}")
+    ours_sd = ours.state_dict()
+    problems = state_dict_mismatches(
+        released.state_dict(), ours_sd, source_name="ours", target_name="released",
+        missing="only in released", unexpected="only in ours",
+    )
     if problems:
-        raise ParityError("state dicts do not match:\n  " + "\n  ".join(problems))
+        raise ParityError("state dicts do not match:\n" + "\n".join(problems))
     released.load_state_dict(ours_sd, strict=True)
     return len(ours_sd)
 
@@ -293,7 +287,7 @@ def failures(results: Sequence[ConfigResult], tolerances: dict) -> list[str]:
     for result in results:
         for dtype, diffs in result.diffs.items():
             for d in diffs:
-                if not d.rel_err < tolerances[dtype]:  # NaN fails too
+                if not d.within(tolerances[dtype]):
                     lines.append(f"{result.config.name} {_dtype_name(dtype)} layer {d.layer}: "
                                  f"rel err {d.rel_err:.2e} >= {tolerances[dtype]:.0e}")
     return lines
@@ -331,7 +325,7 @@ def render_table(result: ConfigResult, tolerances: dict) -> str:
         for dt in dtypes:
             d = result.diffs[dt][i]
             row += [f"{d.rel_err:.2e}", f"{d.max_abs:.2e}"]
-            ok = ok and d.rel_err < tolerances[dt]
+            ok = ok and d.within(tolerances[dt])
         lines.append("| " + " | ".join(row + ["yes" if ok else "**NO**"]) + " |")
     return "\n".join(lines) + "\n"
 

@@ -6,7 +6,7 @@ import logging
 import os
 from collections import Counter
 from pathlib import Path
-from typing import Union
+from typing import Mapping, Union
 
 import torch
 from torch import nn
@@ -26,6 +26,35 @@ def _listing(title: str, names: list[str]) -> str:
     shown = ", ".join(names[:_MAX_LISTED])
     more = f" ... and {len(names) - _MAX_LISTED} more" if len(names) > _MAX_LISTED else ""
     return f"  {title} ({len(names)}): {shown}{more}"
+
+
+def state_dict_mismatches(
+    target: Mapping[str, torch.Tensor],
+    source: Mapping[str, torch.Tensor],
+    *,
+    source_name: str = "checkpoint",
+    target_name: str = "module",
+    missing: str = "missing keys",
+    unexpected: str = "unexpected keys",
+) -> list[str]:
+    """Why ``source`` does not load strictly into a module whose state dict is ``target``:
+    one listing line each for missing keys, unexpected keys and shape mismatches (all of
+    them, where torch would stop at the first). Empty when it fits."""
+    lines = []
+    absent = sorted(set(target) - set(source))
+    extra = sorted(set(source) - set(target))
+    mis_shaped = sorted(
+        f"{key} ({source_name} {tuple(source[key].shape)}, {target_name} {tuple(target[key].shape)})"
+        for key in set(target) & set(source)
+        if tuple(source[key].shape) != tuple(target[key].shape)
+    )
+    if absent:
+        lines.append(_listing(missing, absent))
+    if extra:
+        lines.append(_listing(unexpected, extra))
+    if mis_shaped:
+        lines.append(_listing("shape mismatches", mis_shaped))
+    return lines
 
 
 def _resolve(source: Union[str, os.PathLike]) -> Path:
@@ -131,21 +160,9 @@ def load_aggregator_weights(module: nn.Module, source: Union[str, os.PathLike]) 
         logger.info("%s: skipped %d non-aggregator keys (%s)", path, sum(skipped.values()), detail)
 
     expected = module.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    mis_shaped = sorted(
-        f"{key} (checkpoint {tuple(tensors[key].shape)}, module {tuple(expected[key].shape)})"
-        for key in set(expected) & set(tensors)
-        if tuple(tensors[key].shape) != tuple(expected[key].shape)
-    )
-    if missing or unexpected or mis_shaped:
-        lines = [f"weights {path} do not fit the aggregator:"]
-        if missing:
-            lines.append(_listing("missing keys", missing))
-        if unexpected:
-            lines.append(_listing("unexpected keys", unexpected))
-        if mis_shaped:
-            lines.append(_listing("shape mismatches", mis_shaped))
+    problems = state_dict_mismatches(expected, tensors)
+    if problems:
+        lines = [f"weights {path} do not fit the aggregator:", *problems]
         raise WeightLoadError("\n".join(lines))
 
     on_meta = any(p.is_meta for p in module.parameters())
