@@ -48,7 +48,7 @@ def _rss_mb(field: str) -> float:
 
 
 # ------------------------------------------------------------------------ flops
-def _block_flops(tokens: int, seq: int, dim: int, mlp_ratio: float = 4.0) -> float:
+def block_flops(tokens: int, seq: int, dim: int, mlp_ratio: float = 4.0) -> float:
     """One pre-norm block on `tokens` tokens split into sequences of length `seq`."""
     linear = 2 * tokens * dim * dim * (4 + 2 * mlp_ratio)
     attention = 4 * tokens * seq * dim  # QK^T and AV
@@ -64,9 +64,9 @@ def aggregator_flops(model, frames: int, height: int, width: int, deepest: int, 
         total += 2 * frames * n_patch * c * 3 * p * p
         if isinstance(model.patch_embed, DinoV2):
             seq = 1 + model.num_register_tokens + n_patch
-            total += len(model.patch_embed.blocks) * _block_flops(frames * seq, seq, c)
+            total += len(model.patch_embed.blocks) * block_flops(frames * seq, seq, c)
     seq = model.num_special_tokens + n_patch
-    per_layer = _block_flops(frames * seq, seq, c) + _block_flops(frames * seq, frames * seq, c)
+    per_layer = block_flops(frames * seq, seq, c) + block_flops(frames * seq, frames * seq, c)
     return total + deepest * per_layer
 
 
