@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -30,12 +29,11 @@ from covis_lightning.model.heads import CoVisHead
 from covis_lightning.model.pair_features import gather_pair_features, pair_feature_dim
 from covis_lightning.model.predict_writer import GraphScoreCollector, PredictionCollector
 from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
+from covis_lightning.notices import silence_lightning_notices
 
 log = logging.getLogger(__name__)
 
-# A frozen backbone is in eval mode on purpose (no dropout, fixed statistics); Lightning's
-# "N module(s) in eval mode at the start of training" warning would mislead every user.
-warnings.filterwarnings("ignore", message=r".*module\(s\) in eval mode at the start of training.*")
+silence_lightning_notices()  # e.g. "modules in eval mode" about the frozen backbone
 
 # Hyper-parameters that define the trained tensors: a checkpoint must agree on them.
 ARCHITECTURE_FIELDS = (
