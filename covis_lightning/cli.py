@@ -278,12 +278,18 @@ class CoVisCLI(LightningCLI):
         analysis = self._get(self.config_init, "analysis", default=None) or {}
         saves_predictions = bool(getattr(getattr(self, "model", None), "hparams", {}).get("save_predictions", False))
         if (self.subcommand == "test" and analysis.get("report", True) and saves_predictions
-                and not any(isinstance(c, AnalysisReport) for c in callbacks)):
+                and not cfg.get("fast_dev_run") and not any(isinstance(c, AnalysisReport) for c in callbacks)):
             callbacks.append(AnalysisReport(num_graphs=analysis.get("num_graphs", 2)))
         # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.reliability)
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
         kwargs["callbacks"] = callbacks
-        return super().instantiate_trainer(**kwargs)
+        trainer = super().instantiate_trainer(**kwargs)
+        if trainer.fast_dev_run:
+            # Lightning 2.6's ModelCheckpoint.on_train_end saves last.ckpt even under
+            # fast_dev_run, into <cwd>/checkpoints (the dummy logger has no run folder).
+            for checkpoint in trainer.checkpoint_callbacks:
+                checkpoint.save_last = False
+        return trainer
 
 
 def _is_local_path(ckpt_path: str) -> bool:

@@ -375,7 +375,7 @@ class CoVisModel(L.LightningModule):
             if selected.any():
                 self._gate_stats[row, :-1] += out.alpha[:, selected].detach().double().sum(1)
                 self._gate_stats[row, -1] += selected.sum()
-        if self.hparams.save_predictions and not self.trainer.sanity_checking:
+        if self._keeps_eval_predictions():
             self._eval_rows.add(batch, out, self.layers)
 
     def on_validation_epoch_end(self) -> None:
@@ -391,7 +391,9 @@ class CoVisModel(L.LightningModule):
                 self.log(key, value, prog_bar=key.endswith(("auc_per_graph", "iou_star_per_graph")))
         metrics.reset()
         self._log_gate_stats(stage)
-        if self.hparams.save_predictions and not self.trainer.sanity_checking:
+        if self.hparams.save_predictions and self.trainer.fast_dev_run:
+            log.info("fast_dev_run: %s predictions not written (fast_dev_run writes no outputs)", stage)
+        if self._keeps_eval_predictions():
             rows = self._eval_rows.gather(self.trainer.strategy)
             root = self._output_root()  # collective (broadcast): every rank calls it
             if self.trainer.is_global_zero and rows:
@@ -400,6 +402,13 @@ class CoVisModel(L.LightningModule):
                 path = self._eval_rows.write(root, stage, rows, layers=self.layers, gated=gated, meta=meta)
                 log.info("wrote %s", path)
         self._eval_rows = PredictionCollector()
+
+    def _keeps_eval_predictions(self) -> bool:
+        """save_predictions, except in the sanity check and under fast_dev_run: as with
+        Lightning's logs and checkpoints, a smoke run writes nothing (its run folder would
+        be the working directory)."""
+        trainer = self.trainer
+        return bool(self.hparams.save_predictions) and not trainer.sanity_checking and not trainer.fast_dev_run
 
     def _log_gate_stats(self, stage: str) -> None:
         """Mean gate weight per layer for positive and negative pairs (summed over ranks)."""
@@ -454,6 +463,10 @@ class CoVisModel(L.LightningModule):
         ])
 
     def on_predict_epoch_end(self) -> None:
+        if self.trainer.fast_dev_run and not self.hparams.predict_dir:
+            log.info("fast_dev_run: predictions not written (set model.predict_dir to keep them)")
+            self._patch_cache = {}
+            return
         root = Path(self.hparams.predict_dir) if self.hparams.predict_dir else Path(self._output_root()) / "predictions"
         written = self._predict_scores.write(
             root, policy=self.hparams.predict_policy, budget=self.hparams.predict_budget,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -191,9 +192,28 @@ def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, index_cache, extr
         assert "train/mse_epoch" in read_metrics(run)[0]
 
 
-def test_fast_dev_run(synthetic_root, cli_dir, index_cache):
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
-    main(["fit", "-c", str(cfg), "--trainer.fast_dev_run=1"])
+def _files_under(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and "cache" not in p.parts}
+
+
+def test_fast_dev_run_writes_no_outputs(trained, cli_dir, caplog):
+    """A smoke run leaves nothing behind: no last.ckpt (Lightning 2.6 saves one even under
+    fast_dev_run, into <cwd>/checkpoints), no predictions, no analysis, no config copy."""
+    cfg, ckpt, _ = trained
+    before = _files_under(cli_dir)
+    with caplog.at_level(logging.INFO):
+        main(["fit", "-c", str(cfg), "--trainer.fast_dev_run=1"])
+        main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.fast_dev_run=1"])
+        main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.fast_dev_run=1"])
+    assert _files_under(cli_dir) == before
+    messages = [r.getMessage() for r in caplog.records]
+    assert "fast_dev_run: val predictions not written (fast_dev_run writes no outputs)" in messages
+    assert "fast_dev_run: test predictions not written (fast_dev_run writes no outputs)" in messages
+    assert "fast_dev_run: predictions not written (set model.predict_dir to keep them)" in messages
+    # an explicit predict_dir is still honoured
+    main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.fast_dev_run=1",
+          f"--model.predict_dir={cli_dir / 'pred'}"])
+    assert sorted((cli_dir / "pred").rglob("scores.npy"))
 
 
 def test_extends_composes_and_interpolates(synthetic_root, cli_dir, index_cache, monkeypatch, capsys):
