@@ -193,7 +193,7 @@ def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, index_cache, extr
 
 
 def _files_under(folder: Path) -> set[str]:
-    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and "cache" not in p.parts}
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
 
 
 def test_fast_dev_run_writes_no_outputs(trained, cli_dir, caplog):

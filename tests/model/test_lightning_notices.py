@@ -26,7 +26,7 @@ def test_eval_mode_and_leafspec_warnings_are_silenced_but_others_are_not():
                         "`isinstance(treespec, LeafSpec)` is deprecated"]
 
 
-def test_the_real_leafspec_warning_matches_the_filter():
+def test_torch_really_warns_on_leafspec_without_the_filter():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         _pytree.LeafSpec()
