@@ -5,9 +5,9 @@
 
 Runs the whole vggt-1b forward (random weights, all 24 layers) twice per round: once as
 is, and once with ``F.scaled_dot_product_attention`` replaced by a copy of v (attention
-for free: same shapes and output layout, none of its FLOPs). A 4096^3 matmul is sampled
-after every transformer block, so each block's cost is (seconds x the rate sampled next to
-it), free of this machine's drift. From the two costs:
+for free: same shapes and output layout, none of its FLOPs). ``backbone.InterleavedMatmul``
+samples a 4096^3 matmul after every transformer block, so each block's cost is (seconds x
+the rate sampled next to it), free of this machine's drift. From the two costs:
 
 - the attention efficiency the real forward achieves (attention FLOPs / extra cost), and
 - the attention efficiency that a forward target (default 85 % of matmul) would require
@@ -30,7 +30,8 @@ from unittest import mock
 import torch
 import torch.nn.functional as F
 
-from backbone import block_flops  # same directory: run as `python benchmarks/attention_bound.py`
+# same directory: run as `python benchmarks/attention_bound.py`
+from backbone import BlockTiming, InterleavedMatmul, block_flops
 from covis_lightning.backbone import build_aggregator
 
 
@@ -39,60 +40,23 @@ def free_attention(q, k, v, *args, **kwargs):
     return v.clone()
 
 
-class PerBlockCost:
-    """Times every block of a forward and samples an n^3 matmul right after it."""
-
-    def __init__(self, model, frames: int, n: int = 4096) -> None:
-        self.model, self.frames = model, frames
-        self.a, self.b, self.out = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
-        self.flops_each = 2 * n**3
-        self.records: list[tuple[str, float, float, float, float]] = []  # kind, s, rate, linear, attn
-
-    def _kind(self, x, rope) -> str:
-        if rope is None:
-            return "dinov2"
-        return "frame" if x.shape[0] == self.frames else "global"
-
-    def run(self, images) -> None:
-        inner = self.model._run_block
-        dim = self.model.embed_dim
-
-        def timed_block(block, x, rope=None):
-            start = time.perf_counter()
-            out = inner(block, x, rope)
-            seconds = time.perf_counter() - start
-            start = time.perf_counter()
-            torch.matmul(self.a, self.b, out=self.out)
-            rate = self.flops_each / (time.perf_counter() - start)
-            tokens, seq = x.shape[0] * x.shape[1], x.shape[1]
-            linear = block_flops(tokens, seq, dim) - 4 * tokens * seq * dim
-            self.records.append((self._kind(x, rope), seconds, rate, linear, 4 * tokens * seq * dim))
-            return out
-
-        self.records = []
-        self.model._run_block = timed_block
-        try:
-            with torch.inference_mode():
-                for _ in self.model.iter_layers(images, "all"):
-                    pass
-        finally:
-            del self.model._run_block
-
-    def totals(self, kind: str | None = None) -> tuple[float, float, float, float]:
-        """(seconds, drift-free cost in FLOP-at-matmul-rate, linear FLOPs, attention FLOPs)."""
-        rows = [r for r in self.records if kind is None or r[0] == kind]
-        return (
-            sum(r[1] for r in rows),
-            sum(r[1] * r[2] for r in rows),
-            sum(r[3] for r in rows),
-            sum(r[4] for r in rows),
-        )
+def block_kind(timing: BlockTiming, frames: int) -> str:
+    if not timing.rope:
+        return "dinov2"
+    return "frame" if timing.batch == frames else "global"
 
 
-def _matmul_rate(a, b, out) -> float:
-    start = time.perf_counter()
-    torch.matmul(a, b, out=out)
-    return 2 * a.shape[0] ** 3 / (time.perf_counter() - start)
+def block_costs(probe: InterleavedMatmul, dim: int, frames: int, kind: str | None = None):
+    """(seconds, drift-free cost in FLOP-at-matmul-rate, linear FLOPs, attention FLOPs) of
+    the blocks of ``probe``'s last call (of one ``kind``, or all)."""
+    seconds = cost = linear = attention = 0.0
+    for t in probe.blocks:
+        if kind is None or block_kind(t, frames) == kind:
+            tokens = t.batch * t.seq
+            attn = 4 * tokens * t.seq * dim
+            seconds, cost = seconds + t.seconds, cost + t.seconds * t.rate
+            linear, attention = linear + block_flops(tokens, t.seq, dim) - attn, attention + attn
+    return seconds, cost, linear, attention
 
 
 def attention_gemms(q, k, v):
@@ -106,8 +70,7 @@ def attention_gemms(q, k, v):
 
 def isolated_attention(frames: int, seq: int, heads: int, head_dim: int, rounds: int) -> None:
     """Attention kernels on their own, as fractions of a matmul sampled before and after."""
-    n = 4096
-    a, b, out = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
+    probe = InterleavedMatmul()
     kernels = {
         "SDPA, strided [B,N,H,D] views": (F.scaled_dot_product_attention, False),
         "SDPA, contiguous [B,H,N,D]": (F.scaled_dot_product_attention, True),
@@ -127,11 +90,11 @@ def isolated_attention(frames: int, seq: int, heads: int, head_dim: int, rounds:
                 fn(*inputs[key])  # warm-up
             for _ in range(rounds):
                 for key, (fn, _) in kernels.items():
-                    before = _matmul_rate(a, b, out)
+                    before = probe.sample()
                     start = time.perf_counter()
                     fn(*inputs[key])
                     seconds = time.perf_counter() - start
-                    reference = (before + _matmul_rate(a, b, out)) / 2
+                    reference = (before + probe.sample()) / 2
                     rates[key].append(flops / seconds / reference)
             for key, values in rates.items():
                 print(f"| {name} | {key} | {statistics.median(values):.0%} | {min(values):.0%} | {max(values):.0%} |")
@@ -140,7 +103,8 @@ def isolated_attention(frames: int, seq: int, heads: int, head_dim: int, rounds:
 def forward_bound(model, frames: int, size: int, rounds: int, target: float) -> None:
     """The whole-forward table: real SDPA vs free attention, and what the target needs."""
     images = torch.rand(1, frames, 3, size, size)
-    probe = PerBlockCost(model, frames)
+    probe = InterleavedMatmul()  # a matmul sample after every block
+    dim = model.embed_dim
     print("| round | attention | blocks s | dinov2 | frame | global | all blocks |")
     print("|---|---|---|---|---|---|---|")
     costs = {"sdpa": [], "free": []}
@@ -148,14 +112,14 @@ def forward_bound(model, frames: int, size: int, rounds: int, target: float) -> 
         for mode in costs:
             if mode == "free":
                 with mock.patch.object(F, "scaled_dot_product_attention", free_attention):
-                    probe.run(images)
+                    probe.time_forward(model, images, "all")
             else:
-                probe.run(images)
-            seconds, cost, linear, attention = probe.totals()
+                probe.time_forward(model, images, "all")
+            seconds, cost, linear, attention = block_costs(probe, dim, frames)
             costs[mode].append(cost)
             cells = []
             for kind in ("dinov2", "frame", "global"):
-                _, k_cost, k_linear, k_attention = probe.totals(kind)
+                _, k_cost, k_linear, k_attention = block_costs(probe, dim, frames, kind)
                 cells.append(f"{(k_linear + k_attention) / k_cost:.1%}")
             total = linear + attention
             print(f"| {round_} | {mode} | {seconds:.1f} | " + " | ".join(cells) + f" | {total / cost:.1%} |")

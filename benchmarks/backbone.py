@@ -24,6 +24,7 @@ import itertools
 import os
 import re
 import time
+from dataclasses import dataclass
 
 import torch
 
@@ -85,16 +86,28 @@ def _best_time(fn, repeats: int) -> tuple[float, float]:
 
 
 def matmul_gflops(n: int = 4096, repeats: int = 3) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b  # warm up
-    seconds, _ = _best_time(lambda: a @ b, repeats)
-    return 2 * n**3 / seconds / 1e9
+    probe = InterleavedMatmul(n)
+    probe.sample()  # warm up
+    return max(probe.sample() for _ in range(repeats)) / 1e9
 
 
 def _forward(model, images, layers):
     with torch.inference_mode():
         for _ in model.iter_layers(images, layers):
             pass
+
+
+@dataclass(frozen=True)
+class BlockTiming:
+    """One transformer block of a timed forward: its input [batch, seq, C], whether it got
+    RoPE (frame/global blocks do, DINOv2 blocks don't), its seconds, the matmul FLOP/s
+    sampled right after it."""
+
+    batch: int
+    seq: int
+    rope: bool
+    seconds: float
+    rate: float
 
 
 class InterleavedMatmul:
@@ -105,6 +118,9 @@ class InterleavedMatmul:
     matmul after the transformer blocks (DINOv2, frame and global; after every block, or
     once ``every_s`` seconds have passed) puts the reference in the same time windows as
     the work it is compared with. seconds x rate is then a drift-free cost.
+
+    ``blocks`` keeps one :class:`BlockTiming` per block of the last ``time_blocks`` call,
+    with the rate of the sample taken right after it (with ``every_s`` 0: its own sample).
     """
 
     def __init__(self, n: int = 4096, every_s: float = 0.0) -> None:
@@ -112,26 +128,33 @@ class InterleavedMatmul:
         self.a, self.b, self.out = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
         self.flops_each = 2 * n**3
         self.every_s = every_s
-        self.seconds, self.samples, self.last = 0.0, 0, 0.0
+        self.seconds, self.samples, self.last, self.rate = 0.0, 0, 0.0, float("nan")
+        self.blocks: list[BlockTiming] = []
 
-    def sample(self) -> None:
+    def sample(self) -> float:
+        """Run one matmul; returns (and keeps as ``rate``) its FLOP/s."""
         start = time.perf_counter()
         torch.matmul(self.a, self.b, out=self.out)
         self.last = time.perf_counter()
         self.seconds += self.last - start
         self.samples += 1
+        self.rate = self.flops_each / (self.last - start)
+        return self.rate
 
     def time_blocks(self, model, fn) -> tuple[float, float]:
         """(seconds of fn() with the samples taken out, matmul GFLOP/s of its samples)."""
         inner = model._run_block  # every block of a forward runs through this hook
 
         def run_block(block, x, rope=None):
+            start = time.perf_counter()
             out = inner(block, x, rope)
+            seconds = time.perf_counter() - start
             if time.perf_counter() - self.last >= self.every_s:
                 self.sample()
+            self.blocks.append(BlockTiming(x.shape[0], x.shape[1], rope is not None, seconds, self.rate))
             return out
 
-        self.seconds, self.samples = 0.0, 0
+        self.seconds, self.samples, self.blocks = 0.0, 0, []
         self.sample()  # one sample before the call too
         before = self.seconds
         model._run_block = run_block

@@ -13,12 +13,12 @@ by these: GEMM share x GEMM efficiency + attention share x attention efficiency.
 from __future__ import annotations
 
 import argparse
-import time
 from collections import defaultdict
 
 import torch
 from torch.profiler import ProfilerActivity, profile
 
+from backbone import InterleavedMatmul  # same directory: run as `python benchmarks/backbone_profile.py`
 from covis_lightning.backbone.blocks import Block
 from covis_lightning.backbone.rope import Rope, token_positions
 
@@ -50,7 +50,7 @@ def main() -> None:
         "frame": (torch.randn(args.frames, tokens // args.frames, dim), rope, tokens // args.frames),
         "global": (torch.randn(1, tokens, dim), rope.repeat(args.frames), tokens),
     }
-    a, b, out = torch.randn(4096, 4096), torch.randn(4096, 4096), torch.empty(4096, 4096)
+    probe = InterleavedMatmul()
     print(f"vggt-1b block, {args.frames} frames at {args.size} px ({tokens} tokens), {args.rounds} rounds")
     header = "| block | group | share of time | GFLOP | GFLOP/s | of matmul |"
     print(header + "\n|" + "---|" * 6)
@@ -58,17 +58,12 @@ def main() -> None:
         for name, (x, table, seq) in cases.items():
             block(x, table)  # warm-up
             flops = {"GEMM": 2 * tokens * dim * dim * 12, "attention": 4 * tokens * seq * dim, "rest": 0}
-            mm_seconds = 0.0
-            for phase in ("before", "after"):  # the reference, sampled around the profiled rounds
-                if phase == "after":
-                    with profile(activities=[ProfilerActivity.CPU]) as prof:
-                        for _ in range(args.rounds):
-                            block(x, table)
-                start = time.perf_counter()
-                torch.matmul(a, b, out=out)
-                mm_seconds += time.perf_counter() - start
+            before = probe.sample()  # the reference, sampled around the profiled rounds
+            with profile(activities=[ProfilerActivity.CPU]) as prof:
+                for _ in range(args.rounds):
+                    block(x, table)
+            matmul = 2 / (1 / before + 1 / probe.sample()) / 1e9  # rate of the two samples together
             totals = _group_times(prof)
-            matmul = 2 * 2 * 4096**3 / mm_seconds / 1e9
             whole = sum(totals.values())
             for group in ("GEMM", "attention", "rest"):
                 seconds = totals[group] / args.rounds

@@ -34,7 +34,7 @@ def _write_graphs(root: Path, graphs: int, views: int, width: int, height: int, 
     config = syn.SyntheticConfig(width=width, height=height, min_views=views, max_views=views)
     for g in range(graphs):
         scene = syn.make_floor(np.random.default_rng(g))
-        sv, rel = f"Bench{g:03d}-1", f"./temp/More_vis/Bench{g:03d}-1/0/saved_obs"
+        rel = f"./temp/More_vis/Bench{g:03d}-1/0/saved_obs"
         if labels:
             syn.write_graph(root / rel, rel, syn.render_graph(scene, np.random.default_rng(1000 + g), config))
             continue
@@ -73,7 +73,7 @@ def bench_index(tmp: Path, graphs: int) -> None:
     load_index([root], cache, OverlapSettings(stride=2))  # write the cache
     rows.append(("cached load (fingerprint + JSON)", _timed(lambda: load_index([root], cache, OverlapSettings(stride=2)), 3)))
     print(f"\n## Index: {graphs} graphs x 8 views, depth 256x144\n")
-    print(f"| step | total s | ms / graph | HM3D (~1,400 graphs) est. s |\n|---|---:|---:|---:|")
+    print("| step | total s | ms / graph | HM3D (~1,400 graphs) est. s |\n|---|---:|---:|---:|")
     for name, sec in rows:
         print(f"| {name} | {sec:.3f} | {1000 * sec / graphs:.2f} | {1400 * sec / graphs:.1f} |")
     cached = rows[-1][1]

@@ -26,7 +26,6 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
-import torch
 import yaml
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint, RichProgressBar
 from lightning.pytorch.callbacks.progress import ProgressBar

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 from typing import Iterator, Optional, Sequence, Union
 
 import torch

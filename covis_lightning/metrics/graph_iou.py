@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from typing import Literal, Sequence
 
-import numpy as np
 import torch
 from torch import Tensor
 from torchmetrics import Metric

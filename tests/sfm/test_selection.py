@@ -66,7 +66,6 @@ def test_maximum_spanning_tree_is_maximal_and_spanning():
     tree = maximum_spanning_tree(m)
     assert len(tree) == n - 1 and is_connected(n, tree)
     s = (m + m.T) / 2
-    weight = sum(s[i, j] for i, j in tree)
     # brute force over all spanning trees is too many; compare with every tree from
     # swapping one edge: none may be heavier (cut optimality of the MST)
     for out in tree:
