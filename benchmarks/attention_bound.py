@@ -32,6 +32,7 @@ import torch.nn.functional as F
 
 # same directory: run as `python benchmarks/attention_bound.py`
 from backbone import BlockTiming, InterleavedMatmul, block_flops
+
 from covis_lightning.backbone import build_aggregator
 
 
@@ -80,9 +81,11 @@ def isolated_attention(frames: int, seq: int, heads: int, head_dim: int, rounds:
     print("|---|---|---|---|---|")
     with torch.inference_mode():
         for name, batch, length in (("frame", frames, seq), ("global", 1, frames * seq)):
-            def make(contiguous):
+
+            def make(contiguous, batch=batch, length=length):
                 t = torch.randn(batch, length, heads, head_dim).transpose(1, 2)
                 return t.contiguous() if contiguous else t
+
             inputs = {key: [make(contiguous) for _ in range(3)] for key, (_, contiguous) in kernels.items()}
             flops = 4 * batch * heads * length * length * head_dim
             rates = {key: [] for key in kernels}
@@ -146,14 +149,15 @@ def main() -> None:
 
     torch.manual_seed(0)
     model = build_aggregator("vggt-1b").eval().requires_grad_(False)  # other sizes: pos-embed interpolation
-    print(f"vggt-1b, {args.frames} frames at {args.size} px, {torch.get_num_threads()} threads, "
-          f"load {os.getloadavg()[0]:.1f}; cost = block seconds x matmul rate sampled after each block")
+    print(
+        f"vggt-1b, {args.frames} frames at {args.size} px, {torch.get_num_threads()} threads, "
+        f"load {os.getloadavg()[0]:.1f}; cost = block seconds x matmul rate sampled after each block"
+    )
     if args.rounds:
         forward_bound(model, args.frames, args.size, args.rounds, args.target)
     if args.isolated_rounds:
         seq = model.num_special_tokens + (args.size // model.patch_size) ** 2
-        isolated_attention(args.frames, seq, model.num_heads, model.embed_dim // model.num_heads,
-                           args.isolated_rounds)
+        isolated_attention(args.frames, seq, model.num_heads, model.embed_dim // model.num_heads, args.isolated_rounds)
 
 
 if __name__ == "__main__":

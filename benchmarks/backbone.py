@@ -187,8 +187,20 @@ def _row(table, name, model, frames, size, layers, deepest, repeats, matmul=None
         seconds, peak = _best_time(lambda: _forward(model, images, layers), repeats)
     flops = aggregator_flops(model, frames, size, size, deepest)
     rate = flops / seconds / 1e9
-    table.append((name, f"{size}", str(frames), layers, f"{seconds:.3f}", f"{peak:.0f}",
-                  f"{flops / 1e9:.1f}", f"{rate:.1f}", f"{matmul:.1f}", f"{100 * rate / matmul:.0f}%"))
+    table.append(
+        (
+            name,
+            f"{size}",
+            str(frames),
+            layers,
+            f"{seconds:.3f}",
+            f"{peak:.0f}",
+            f"{flops / 1e9:.1f}",
+            f"{rate:.1f}",
+            f"{matmul:.1f}",
+            f"{100 * rate / matmul:.0f}%",
+        )
+    )
     # seconds x matmul rate: a time in "matmul FLOPs", which the machine's drift cancels from
     return seconds * matmul
 
@@ -213,14 +225,14 @@ def reuse_sweep(model, views_list, size, repeats, chunk_size=8):
         views = torch.rand(n, 3, size, size)
         pairs = torch.tensor(list(itertools.combinations(range(n), 2)))
 
-        def naive():
+        def naive(views=views, pairs=pairs):
             with torch.inference_mode():
                 for begin in range(0, len(pairs), chunk_size):
                     images = views[pairs[begin : begin + chunk_size]]  # [p, 2, 3, H, W]
                     for _ in model.iter_layers(images, "all"):
                         pass
 
-        def reuse():
+        def reuse(views=views, pairs=pairs):
             with torch.inference_mode():
                 for _ in model.iter_pair_layers(views, pairs, "all", chunk_size=chunk_size):
                     pass
@@ -234,8 +246,16 @@ def reuse_sweep(model, views_list, size, repeats, chunk_size=8):
             seconds, rate = probe.time_blocks(model, reuse)
             t_reuse, cost_reuse = min(t_reuse, seconds), min(cost_reuse, seconds * rate)
         n_pairs = len(pairs)
-        rows.append((str(n), str(n_pairs), f"{t_naive:.1f}", f"{t_reuse:.1f}", f"{cost_reuse / cost_naive:.2f}x",
-                     f"{reuse_flop_ratio(model, n, n_pairs, size):.2f}x"))
+        rows.append(
+            (
+                str(n),
+                str(n_pairs),
+                f"{t_naive:.1f}",
+                f"{t_reuse:.1f}",
+                f"{cost_reuse / cost_naive:.2f}x",
+                f"{reuse_flop_ratio(model, n, n_pairs, size):.2f}x",
+            )
+        )
     return rows
 
 
@@ -257,12 +277,24 @@ def main() -> None:
     parser.add_argument("--reuse-repeats", type=int, default=1)
     args = parser.parse_args()
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, cpu count {os.cpu_count()}, "
-          f"load average {os.getloadavg()[0]:.1f} (other processes skew every figure)")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, cpu count {os.cpu_count()}, "
+        f"load average {os.getloadavg()[0]:.1f} (other processes skew every figure)"
+    )
     matmul = matmul_gflops()
     print(f"fp32 matmul 4096^3: {matmul:.1f} GFLOP/s")
-    header = ("model", "px", "frames", "layers", "seconds", "peak MB", "GFLOP", "GFLOP/s",
-              "matmul GFLOP/s", "of matmul")
+    header = (
+        "model",
+        "px",
+        "frames",
+        "layers",
+        "seconds",
+        "peak MB",
+        "GFLOP",
+        "GFLOP/s",
+        "matmul GFLOP/s",
+        "of matmul",
+    )
     rows = []
     for preset in ("tiny", "tiny-dinov2"):
         torch.manual_seed(0)
@@ -284,20 +316,26 @@ def main() -> None:
         early = _row(rows, "vggt-1b", model, 2, big, "1-12", 12, args.repeats)
         flop_ratio = aggregator_flops(model, 2, big, big, 12) / aggregator_flops(model, 2, big, big, 24)
         _print_table("forward cost (B = 1)", header, rows)
-        print(f"\nearly exit at layer 12 / all at {big} px: {early / costs[big]:.2f}x cost (drift-corrected) "
-              f"({flop_ratio:.2f}x FLOPs; target <= 0.70x)")
+        print(
+            f"\nearly exit at layer 12 / all at {big} px: {early / costs[big]:.2f}x cost (drift-corrected) "
+            f"({flop_ratio:.2f}x FLOPs; target <= 0.70x)"
+        )
         share = 1 - aggregator_flops(model, 2, big, big, 24, patch_stage=False) / aggregator_flops(
-            model, 2, big, big, 24)
+            model, 2, big, big, 24
+        )
         print(f"patch (DINOv2) stage share of the vggt-1b FLOPs at {big} px: {100 * share:.0f}%")
-        print(f"vggt-1b reuse FLOP ratio at {big} px: " + ", ".join(
-            f"N={n}: {reuse_flop_ratio(model, n, n * (n - 1) // 2, big):.2f}x" for n in args.reuse_views))
+        print(
+            f"vggt-1b reuse FLOP ratio at {big} px: "
+            + ", ".join(f"N={n}: {reuse_flop_ratio(model, n, n * (n - 1) // 2, big):.2f}x" for n in args.reuse_views)
+        )
     else:
         _print_table("forward cost (B = 1)", header, rows)
     if not args.skip_reuse:
         reuse_rows = reuse_sweep(model, args.reuse_views, args.reuse_size, args.reuse_repeats)
         _print_table(
             f"pair scoring, all pairs of N views, vggt-1b at {args.reuse_size} px, 8 pairs per call",
-            ("N", "pairs", "naive s", "reuse s", "reuse/naive (drift-corrected)", "FLOP ratio"), reuse_rows,
+            ("N", "pairs", "naive s", "reuse s", "reuse/naive (drift-corrected)", "FLOP ratio"),
+            reuse_rows,
         )
         print("target: reuse/naive <= 0.75x at N = 8")
 

@@ -16,9 +16,9 @@ import argparse
 from collections import defaultdict
 
 import torch
+from backbone import InterleavedMatmul  # same directory: run as `python benchmarks/backbone_profile.py`
 from torch.profiler import ProfilerActivity, profile
 
-from backbone import InterleavedMatmul  # same directory: run as `python benchmarks/backbone_profile.py`
 from covis_lightning.backbone.blocks import Block
 from covis_lightning.backbone.rope import Rope, token_positions
 

@@ -66,12 +66,23 @@ def bench_index(tmp: Path, graphs: int) -> None:
     cache = tmp / "cache"
     rows = [
         ("fingerprint only (stat calls)", _timed(lambda: fingerprint(root, OverlapSettings()), 3)),
-        ("build, no overlap", _timed(lambda: load_index([root], cache, OverlapSettings(compute=False), use_cache=False))),
-        ("build, overlap stride 2", _timed(lambda: load_index([root], cache, OverlapSettings(stride=2), use_cache=False))),
-        ("build, overlap stride 4", _timed(lambda: load_index([root], cache, OverlapSettings(stride=4), use_cache=False))),
+        (
+            "build, no overlap",
+            _timed(lambda: load_index([root], cache, OverlapSettings(compute=False), use_cache=False)),
+        ),
+        (
+            "build, overlap stride 2",
+            _timed(lambda: load_index([root], cache, OverlapSettings(stride=2), use_cache=False)),
+        ),
+        (
+            "build, overlap stride 4",
+            _timed(lambda: load_index([root], cache, OverlapSettings(stride=4), use_cache=False)),
+        ),
     ]
     load_index([root], cache, OverlapSettings(stride=2))  # write the cache
-    rows.append(("cached load (fingerprint + JSON)", _timed(lambda: load_index([root], cache, OverlapSettings(stride=2)), 3)))
+    rows.append(
+        ("cached load (fingerprint + JSON)", _timed(lambda: load_index([root], cache, OverlapSettings(stride=2)), 3))
+    )
     print(f"\n## Index: {graphs} graphs x 8 views, depth 256x144\n")
     print("| step | total s | ms / graph | HM3D (~1,400 graphs) est. s |\n|---|---:|---:|---:|")
     for name, sec in rows:
@@ -87,8 +98,17 @@ def bench_loader(tmp: Path, workers: list[int], batches: int) -> None:
     print("| mode | batch | workers | samples/s | batch s | views/s |\n|---|---:|---:|---:|---:|---:|")
     for mode, batch_size in (("pairwise", 32), ("multiview", 1)):
         for nw in workers:
-            dm = CoVisionDataModule(mode=mode, train_roots=[str(root)], image_size=518, batch_size=batch_size,
-                                    num_workers=nw, cache_dir=str(tmp / "cache2"), compute_overlap=False, seed=0, train_ratio=0.8)
+            dm = CoVisionDataModule(
+                mode=mode,
+                train_roots=[str(root)],
+                image_size=518,
+                batch_size=batch_size,
+                num_workers=nw,
+                cache_dir=str(tmp / "cache2"),
+                compute_overlap=False,
+                seed=0,
+                train_ratio=0.8,
+            )
             dm.setup("fit")
             loader = dm.train_dataloader()
             count = min(batches, len(loader) - 1)
@@ -103,8 +123,10 @@ def bench_loader(tmp: Path, workers: list[int], batches: int) -> None:
             views = n * (2 if mode == "pairwise" else 8)
             print(f"| {mode} | {batch_size} | {nw} | {n / sec:.1f} | {sec / count:.3f} | {views / sec:.1f} |")
             del it
-    print("\nA training step consumes one batch: the loader keeps up while the step takes longer than "
-          "'batch s' (e.g. pairwise B=32 at a 0.5 s step needs 64 samples/s).")
+    print(
+        "\nA training step consumes one batch: the loader keeps up while the step takes longer than "
+        "'batch s' (e.g. pairwise B=32 at a 0.5 s step needs 64 samples/s)."
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

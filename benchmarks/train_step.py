@@ -36,8 +36,9 @@ def bench(preset: str, n_pairs: int, repeats: int, layers: str) -> dict:
     model = CoVisModel(backbone=preset, image_size=size, layers=layers, gradient_checkpointing=False).train()
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
     images = torch.rand(n_pairs, 2, 3, size, size)
-    pairs = torch.stack([torch.arange(n_pairs), torch.zeros(n_pairs, dtype=torch.long),
-                         torch.ones(n_pairs, dtype=torch.long)], dim=1)
+    pairs = torch.stack(
+        [torch.arange(n_pairs), torch.zeros(n_pairs, dtype=torch.long), torch.ones(n_pairs, dtype=torch.long)], dim=1
+    )
     labels = (torch.rand(n_pairs) > 0.5).float()
 
     def backbone_only():
@@ -58,8 +59,12 @@ def bench(preset: str, n_pairs: int, repeats: int, layers: str) -> dict:
 
     t_head, _ = _timed(head_step, repeats)
     return {
-        "preset": preset, "px": size, "layers": len(model.layers), "pairs": n_pairs,
-        "backbone_s": t_backbone, "head_s": t_head,
+        "preset": preset,
+        "px": size,
+        "layers": len(model.layers),
+        "pairs": n_pairs,
+        "backbone_s": t_backbone,
+        "head_s": t_head,
     }
 
 
@@ -78,13 +83,18 @@ def main() -> None:
         big = preset == "vggt-1b"
         rows.append(bench(preset, args.pairs or (2 if big else 32), args.repeats or (1 if big else 5), args.layers))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, pairwise (S=2), fp32, MoE head")
-    header = f"{'preset':<12}{'px':>5}{'L':>4}{'pairs':>7}{'backbone s':>12}{'head s':>9}{'step s':>9}{'pairs/s':>9}{'backbone %':>12}"
+    header = (
+        f"{'preset':<12}{'px':>5}{'L':>4}{'pairs':>7}{'backbone s':>12}"
+        f"{'head s':>9}{'step s':>9}{'pairs/s':>9}{'backbone %':>12}"
+    )
     print(header)
     print("-" * len(header))
     for r in rows:
         step = r["backbone_s"] + r["head_s"]
-        print(f"{r['preset']:<12}{r['px']:>5}{r['layers']:>4}{r['pairs']:>7}{r['backbone_s']:>12.3f}{r['head_s']:>9.3f}"
-              f"{step:>9.3f}{r['pairs'] / step:>9.2f}{100 * r['backbone_s'] / step:>11.1f}%")
+        print(
+            f"{r['preset']:<12}{r['px']:>5}{r['layers']:>4}{r['pairs']:>7}{r['backbone_s']:>12.3f}{r['head_s']:>9.3f}"
+            f"{step:>9.3f}{r['pairs'] / step:>9.2f}{100 * r['backbone_s'] / step:>11.1f}%"
+        )
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import yaml
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint, RichProgressBar
@@ -35,8 +35,15 @@ from lightning.pytorch.loggers import CSVLogger
 from covis_lightning.analysis.callback import AnalysisReport
 from covis_lightning.io import atomic_write_text
 from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
-from covis_lightning.reliability import (ExactResume, SaveOnSignal, UnsafeCheckpointError, WandbResume, continue_wandb_run,
-                                         resolve_last_checkpoint, safe_torch_load)
+from covis_lightning.reliability import (
+    ExactResume,
+    SaveOnSignal,
+    UnsafeCheckpointError,
+    WandbResume,
+    continue_wandb_run,
+    resolve_last_checkpoint,
+    safe_torch_load,
+)
 
 log = logging.getLogger(__name__)
 
@@ -167,27 +174,43 @@ class CoVisCLI(LightningCLI):
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_argument(
-            "--extends", type=Optional[list[str]], default=None,
+            "--extends",
+            type=list[str] | None,
+            default=None,
             help="Base config files of this config (expanded by main(); ignored by the parser).",
         )
         parser.link_arguments("data.mode", "model.mode")
         parser.link_arguments("data.image_size", "model.image_size")
         parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
-        parser.set_defaults({
-            "checkpoint.monitor": MONITOR,
-            "checkpoint.mode": "max",
-            "checkpoint.save_last": True,
-            "checkpoint.filename": "best-epoch{epoch:03d}",
-            "checkpoint.auto_insert_metric_name": False,
-        })
-        parser.add_argument("--early_stopping.patience", type=Optional[int], default=None,
-                            help=f"Stop after this many validations without a better {MONITOR} (None = off).")
+        parser.set_defaults(
+            {
+                "checkpoint.monitor": MONITOR,
+                "checkpoint.mode": "max",
+                "checkpoint.save_last": True,
+                "checkpoint.filename": "best-epoch{epoch:03d}",
+                "checkpoint.auto_insert_metric_name": False,
+            }
+        )
+        parser.add_argument(
+            "--early_stopping.patience",
+            type=int | None,
+            default=None,
+            help=f"Stop after this many validations without a better {MONITOR} (None = off).",
+        )
         parser.add_argument("--early_stopping.min_delta", type=float, default=0.0)
-        parser.add_argument("--analysis.report", type=bool, default=True,
-                            help="test: write RUN_DIR/analysis/ (figures + report.md) from the saved predictions "
-                                 "(covis_lightning.analysis.AnalysisReport; needs model.save_predictions).")
-        parser.add_argument("--analysis.num_graphs", type=int, default=2,
-                            help="test: how many graphs (the largest) get an adjacency figure with their images.")
+        parser.add_argument(
+            "--analysis.report",
+            type=bool,
+            default=True,
+            help="test: write RUN_DIR/analysis/ (figures + report.md) from the saved predictions "
+            "(covis_lightning.analysis.AnalysisReport; needs model.save_predictions).",
+        )
+        parser.add_argument(
+            "--analysis.num_graphs",
+            type=int,
+            default=2,
+            help="test: how many graphs (the largest) get an adjacency figure with their images.",
+        )
 
     def parse_arguments(self, parser: LightningArgumentParser, args) -> None:
         # main() always hands over the extends-expanded argv on purpose; Lightning's warning
@@ -220,8 +243,10 @@ class CoVisCLI(LightningCLI):
         except UnsafeCheckpointError as err:
             raise ConfigError(str(err)) from None
         except Exception as err:  # truncated / not a torch file: name it instead of a deep zip-reader error
-            raise ConfigError(f"--ckpt_path {ckpt_path}: not a readable checkpoint "
-                              f"({str(err).split('. ')[0] if str(err) else type(err).__name__})") from None
+            raise ConfigError(
+                f"--ckpt_path {ckpt_path}: not a readable checkpoint "
+                f"({str(err).split('. ')[0] if str(err) else type(err).__name__})"
+            ) from None
         saved = dict(ckpt.get("hyper_parameters") or {})
         for private in ("_instantiator", "_class_path"):
             saved.pop(private, None)
@@ -261,9 +286,7 @@ class CoVisCLI(LightningCLI):
             return
         cfg = self.config[subcommand]
         if subcommand == "fit" and cfg.model.head == "zero_shot":
-            raise ConfigError(
-                "model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit"
-            )
+            raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
 
     def instantiate_trainer(self, **kwargs: Any):
         cfg = self._get(self.config_init, "trainer", default={})
@@ -272,12 +295,20 @@ class CoVisCLI(LightningCLI):
             callbacks.append(RichProgressBar())
         stopping = self._get(self.config_init, "early_stopping", default=None)
         if stopping is not None and stopping.get("patience") is not None:
-            callbacks.append(EarlyStopping(monitor=MONITOR, mode="max", patience=stopping["patience"],
-                                           min_delta=stopping.get("min_delta", 0.0)))
+            callbacks.append(
+                EarlyStopping(
+                    monitor=MONITOR, mode="max", patience=stopping["patience"], min_delta=stopping.get("min_delta", 0.0)
+                )
+            )
         analysis = self._get(self.config_init, "analysis", default=None) or {}
         saves_predictions = bool(getattr(getattr(self, "model", None), "hparams", {}).get("save_predictions", False))
-        if (self.subcommand == "test" and analysis.get("report", True) and saves_predictions
-                and not cfg.get("fast_dev_run") and not any(isinstance(c, AnalysisReport) for c in callbacks)):
+        if (
+            self.subcommand == "test"
+            and analysis.get("report", True)
+            and saves_predictions
+            and not cfg.get("fast_dev_run")
+            and not any(isinstance(c, AnalysisReport) for c in callbacks)
+        ):
             callbacks.append(AnalysisReport(num_graphs=analysis.get("num_graphs", 2)))
         # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.reliability)
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
@@ -312,8 +343,12 @@ def build_cli(args: list[str] | None, run: bool = True) -> CoVisCLI:
         save_config_callback=RunConfigSaver,
         seed_everything_default=DEFAULT_SEED,
         parser_kwargs={**mode, **{name: dict(mode) for name in LightningCLI.subcommands()}},
-        trainer_defaults={"logger": {"class_path": f"{CSVLogger.__module__}.CSVLogger",
-                                     "init_args": {"save_dir": "runs", "name": "covis"}}},
+        trainer_defaults={
+            "logger": {
+                "class_path": f"{CSVLogger.__module__}.CSVLogger",
+                "init_args": {"save_dir": "runs", "name": "covis"},
+            }
+        },
         args=expand_args(args),
         run=run,
     )

@@ -48,7 +48,9 @@ def safe_torch_load(path: str | os.PathLike, what: str = "checkpoint", mmap: boo
         return torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except pickle.UnpicklingError as err:
         found = re.search(r"GLOBAL (\S+)", str(err))
-        detail = f"unsupported global {found.group(1)}" if found else (str(err).splitlines() or ["unsupported object"])[-1]
+        detail = (
+            f"unsupported global {found.group(1)}" if found else (str(err).splitlines() or ["unsupported object"])[-1]
+        )
         raise UnsafeCheckpointError(
             f"{what} {path}: refused to load: it contains pickled Python objects beyond tensors and plain "
             f"values, and unpickling them could run code ({detail}). Only load files you trust; re-save "
@@ -129,8 +131,9 @@ class SaveOnSignal(Callback):
         path = self.checkpoint_path(trainer)
         trainer.save_checkpoint(path)
         self._saved = True
-        log.warning("received %s: saved %s at step %d; resume with --ckpt_path last",
-                    received, path, trainer.global_step)
+        log.warning(
+            "received %s: saved %s at step %d; resume with --ckpt_path last", received, path, trainer.global_step
+        )
 
 
 # --------------------------------------------------------------------------- exact mid-epoch resume
@@ -182,9 +185,17 @@ class ExactResume(Callback):
 
         # Plain tensors / ints only, so the checkpoint still loads with weights_only=True.
         name, keys, pos, has_gauss, cached = np.random.get_state()
-        return {"torch": torch.get_rng_state(), "python": random.getstate(),
-                "numpy": {"name": str(name), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                          "has_gauss": int(has_gauss), "cached": float(cached)}}
+        return {
+            "torch": torch.get_rng_state(),
+            "python": random.getstate(),
+            "numpy": {
+                "name": str(name),
+                "keys": torch.from_numpy(keys.astype(np.int64)),
+                "pos": int(pos),
+                "has_gauss": int(has_gauss),
+                "cached": float(cached),
+            },
+        }
 
     def load_state_dict(self, state_dict: dict) -> None:
         self._pending_rng = dict(state_dict)
@@ -216,11 +227,17 @@ class ExactResume(Callback):
         done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
         loader = trainer.train_dataloader
         batch_sampler = getattr(loader, "batch_sampler", None)
-        if batch_sampler is None or not hasattr(batch_sampler, "sampler") or not getattr(batch_sampler, "batch_size", None):
+        if (
+            batch_sampler is None
+            or not hasattr(batch_sampler, "sampler")
+            or not getattr(batch_sampler, "batch_size", None)
+        ):
             log.warning("mid-epoch resume: the train loader has no batch sampler; its epoch restarts at batch 0")
         elif done > 0:
             batch_sampler.sampler = _SkipFirst(batch_sampler.sampler, done * batch_sampler.batch_size)
-            log.info("mid-epoch resume: skipping the %d batch(es) already trained in epoch %d", done, trainer.current_epoch)
+            log.info(
+                "mid-epoch resume: skipping the %d batch(es) already trained in epoch %d", done, trainer.current_epoch
+            )
         self._restore_at_batch = True  # the new iterator draws a seed first; the saved run had not
 
     def on_train_batch_start(self, trainer: Trainer, pl_module: LightningModule, batch, batch_idx: int) -> None:
@@ -264,8 +281,19 @@ class WandbResume(Callback):
                 atomic_write_text(wandb_id_file(folder), f"{run_id}\n")
 
 
-__all__ = ["UnsafeCheckpointError", "safe_torch_load", "SaveOnSignal", "ExactResume", "WandbResume", "read_wandb_id",
-           "wandb_id_file", "WANDB_ID_FILE", "resolve_last_checkpoint", "continue_wandb_run", "eval_sampler"]
+__all__ = [
+    "UnsafeCheckpointError",
+    "safe_torch_load",
+    "SaveOnSignal",
+    "ExactResume",
+    "WandbResume",
+    "read_wandb_id",
+    "wandb_id_file",
+    "WANDB_ID_FILE",
+    "resolve_last_checkpoint",
+    "continue_wandb_run",
+    "eval_sampler",
+]
 
 
 # --------------------------------------------------------------------------- --ckpt_path last
@@ -298,7 +326,11 @@ def resolve_last_checkpoint(config: Any) -> Path | None:
             if args is None:
                 continue
             save_dir = _get(args, "save_dir") or _get(trainer, "default_root_dir") or "."
-            name = _get(args, "name") if "wandb" not in str(_get(item, "class_path", "")).lower() else _get(args, "project")
+            name = (
+                _get(args, "name")
+                if "wandb" not in str(_get(item, "class_path", "")).lower()
+                else _get(args, "project")
+            )
             roots.append(Path(save_dir) / (name or "lightning_logs"))
         if not roots:
             roots.append(Path(_get(trainer, "default_root_dir") or ".") / "lightning_logs")
@@ -327,13 +359,18 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
         ckpt = safe_torch_load(ckpt_path, what="checkpoint", mmap=True)
     except Exception as err:  # unreadable / unsafe: never resume from it
         return f"unreadable: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
-    for section, saved_key, fields in (("data", "datamodule_hyper_parameters", RESUME_DATA_FIELDS),
-                                       ("model", "hyper_parameters", RESUME_MODEL_FIELDS)):
+    for section, saved_key, fields in (
+        ("data", "datamodule_hyper_parameters", RESUME_DATA_FIELDS),
+        ("model", "hyper_parameters", RESUME_MODEL_FIELDS),
+    ):
         saved = ckpt.get(saved_key) or {}
         current = _get(config, section)
         for field in fields:
-            if field in saved and _get(current, field, saved[field]) is not None and \
-                    str(_get(current, field, saved[field])) != str(saved[field]):
+            if (
+                field in saved
+                and _get(current, field, saved[field]) is not None
+                and str(_get(current, field, saved[field])) != str(saved[field])
+            ):
                 return f"{section}.{field}={saved[field]!r} there, {_get(current, field)!r} here"
     return None
 
@@ -345,7 +382,12 @@ def continue_wandb_run(config: Any, ckpt_path: str | os.PathLike) -> str | None:
     loggers = logger if isinstance(logger, list) else [logger]
     for item in loggers:
         args = _get(item, "init_args")
-        if run_id and args is not None and "wandb" in str(_get(item, "class_path", "")).lower() and not _get(args, "id"):
+        if (
+            run_id
+            and args is not None
+            and "wandb" in str(_get(item, "class_path", "")).lower()
+            and not _get(args, "id")
+        ):
             args["id"] = run_id
             args["resume"] = "allow"  # forwarded to wandb.init
             log.info("resuming W&B run %s", run_id)
@@ -367,4 +409,6 @@ def eval_sampler(dataset, trainer: Trainer | None):
         return None
     from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 
-    return UnrepeatedDistributedSampler(dataset, num_replicas=trainer.world_size, rank=trainer.global_rank, shuffle=False)
+    return UnrepeatedDistributedSampler(
+        dataset, num_replicas=trainer.world_size, rank=trainer.global_rank, shuffle=False
+    )

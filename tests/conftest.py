@@ -21,7 +21,7 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
-from covis_lightning.data.synthetic import SyntheticConfig, SyntheticDataset, generate_dataset
+from covis_lightning.data.synthetic import SyntheticConfig, SyntheticDataset, generate_dataset  # noqa: E402
 
 SYNTHETIC_TEST_CONFIG = SyntheticConfig(
     seed=2026,

@@ -23,9 +23,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m covis_lightning.analysis", description=__doc__)
     parser.add_argument("run_dir", help="run folder holding <stage>/predictions.npz")
     parser.add_argument("--data-root", default=None, help="root that relative view_paths are resolved against")
-    parser.add_argument("--graph", action="append", default=None, help="graph name to draw (repeatable); default: largest graphs")
+    parser.add_argument(
+        "--graph", action="append", default=None, help="graph name to draw (repeatable); default: largest graphs"
+    )
     parser.add_argument("--num-graphs", type=int, default=2, help="how many graphs to draw when --graph is not given")
-    parser.add_argument("--attention", type=parse_pair, default=None, metavar="GRAPH:I:J", help="draw attention maps for this pair")
+    parser.add_argument(
+        "--attention", type=parse_pair, default=None, metavar="GRAPH:I:J", help="draw attention maps for this pair"
+    )
     parser.add_argument("--layer", type=int, default=17, help="backbone layer (1-based) for --attention")
     parser.add_argument("--backbone-preset", default="vggt-1b")
     parser.add_argument("--backbone-weights", default=None, help=".safetensors / .pt / hub id for --attention")
@@ -41,8 +45,13 @@ def main(argv: list[str] | None = None) -> int:
             load_aggregator_weights(backbone, args.backbone_weights)
         source = functools.partial(backbone_attention_source(backbone, args.data_root), layer=args.layer)
     report = analyze_run(
-        args.run_dir, data_root=args.data_root, graphs=args.graph, num_graphs=args.num_graphs,
-        attention_pair=args.attention, attention_layer=args.layer, attention_source=source,
+        args.run_dir,
+        data_root=args.data_root,
+        graphs=args.graph,
+        num_graphs=args.num_graphs,
+        attention_pair=args.attention,
+        attention_layer=args.layer,
+        attention_source=source,
     )
     print(f"wrote {report.page} and {len(report.figures)} figures")
     return 0

@@ -23,7 +23,9 @@ class AnalysisReport(pl.Callback):
     WandbLogger is attached every figure is logged as ``analysis/<figure name>``.
     """
 
-    def __init__(self, run_dir: str | os.PathLike | None = None, data_root: str | None = None, num_graphs: int = 2) -> None:
+    def __init__(
+        self, run_dir: str | os.PathLike | None = None, data_root: str | None = None, num_graphs: int = 2
+    ) -> None:
         self.run_dir = run_dir
         self.data_root = data_root
         self.num_graphs = num_graphs

@@ -6,7 +6,7 @@ draw them. The Agg backend is forced: analysis runs headless (clusters, CI, call
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import matplotlib
 
@@ -16,7 +16,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from covis_lightning.metrics import CalibrationMetrics, DEFAULT_CALIBRATION_BINS  # noqa: E402
+from covis_lightning.metrics import DEFAULT_CALIBRATION_BINS, CalibrationMetrics  # noqa: E402
 
 
 # ---------------------------------------------------------------- gate mass per layer
@@ -44,8 +44,20 @@ def plot_gate_mass(stats: Mapping, layers: Sequence[int], title: str = "MoE gate
     x = np.arange(len(layers))
     fig, ax = plt.subplots(figsize=(max(6, 0.35 * len(layers) + 2), 3.5))
     width = 0.4
-    ax.bar(x - width / 2, stats["mean_pos"], width, label=f"positive (n={stats['n_pos']}, H={stats['entropy_pos']:.2f})", color="tab:green")
-    ax.bar(x + width / 2, stats["mean_neg"], width, label=f"negative (n={stats['n_neg']}, H={stats['entropy_neg']:.2f})", color="tab:red")
+    ax.bar(
+        x - width / 2,
+        stats["mean_pos"],
+        width,
+        label=f"positive (n={stats['n_pos']}, H={stats['entropy_pos']:.2f})",
+        color="tab:green",
+    )
+    ax.bar(
+        x + width / 2,
+        stats["mean_neg"],
+        width,
+        label=f"negative (n={stats['n_neg']}, H={stats['entropy_neg']:.2f})",
+        color="tab:red",
+    )
     ax.set_xticks(x, [str(layer) for layer in layers])
     ax.set_xlabel("layer")
     ax.set_ylabel("mean gate weight")
@@ -78,10 +90,24 @@ def plot_calibration(probs: np.ndarray, labels: np.ndarray, summary: Mapping, ti
     width = np.diff(edges)
     fig, (ax_rel, ax_hist, ax_text) = plt.subplots(1, 3, figsize=(12, 3.8), gridspec_kw={"width_ratios": [1, 1, 0.6]})
     filled = rel["count"] > 0
-    ax_rel.bar(centers[filled], rel["accuracy"][filled], width[filled], edgecolor="black", alpha=0.7, label="positive rate")
+    ax_rel.bar(
+        centers[filled], rel["accuracy"][filled], width[filled], edgecolor="black", alpha=0.7, label="positive rate"
+    )
     ax_rel.plot([0, 1], [0, 1], "k--", label="perfect calibration")
-    ax_rel.plot(rel["confidence"][filled], rel["accuracy"][filled], "o-", color="tab:orange", label="(bin mean confidence, positive rate)")
-    ax_rel.set(xlim=(0, 1), ylim=(0, 1), xlabel="predicted probability", ylabel="fraction positive", title="reliability diagram")
+    ax_rel.plot(
+        rel["confidence"][filled],
+        rel["accuracy"][filled],
+        "o-",
+        color="tab:orange",
+        label="(bin mean confidence, positive rate)",
+    )
+    ax_rel.set(
+        xlim=(0, 1),
+        ylim=(0, 1),
+        xlabel="predicted probability",
+        ylabel="fraction positive",
+        title="reliability diagram",
+    )
     ax_rel.legend(fontsize=7, loc="upper left")
     probs, labels = np.asarray(probs), np.asarray(labels)
     for name, mask, color in (("positive", labels > 0.5, "tab:green"), ("negative", labels < 0.5, "tab:red")):
@@ -89,7 +115,11 @@ def plot_calibration(probs: np.ndarray, labels: np.ndarray, summary: Mapping, ti
     ax_hist.set(xlim=(0, 1), xlabel="predicted probability", ylabel="pairs", title="score distribution")
     ax_hist.legend(fontsize=7)
     ax_text.axis("off")
-    lines = [f"{name}: {summary[key]:.3f}" for name, key in (("ECE", "ece"), ("MCE", "mce"), ("Brier", "brier")) if key in summary]
+    lines = [
+        f"{name}: {summary[key]:.3f}"
+        for name, key in (("ECE", "ece"), ("MCE", "mce"), ("Brier", "brier"))
+        if key in summary
+    ]
     ax_text.text(0.0, 0.5, "\n".join(lines), fontsize=12, va="center", family="monospace")
     ax_text.set_title("summary")
     fig.suptitle(title)
@@ -98,14 +128,18 @@ def plot_calibration(probs: np.ndarray, labels: np.ndarray, summary: Mapping, ti
 
 
 # ---------------------------------------------------------------- IoU vs threshold
-def plot_iou_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str = "Graph IoU vs threshold") -> Figure:
+def plot_iou_curves(
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str = "Graph IoU vs threshold"
+) -> Figure:
     """One line per entry {label: (thresholds [T], curve [T])}; the IoU* point is marked."""
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for label, (thresholds, curve) in curves.items():
         thresholds, curve = np.asarray(thresholds), np.asarray(curve)
         best = int(np.nanargmax(curve)) if np.isfinite(curve).any() else 0
         auc = float(np.trapezoid(curve, thresholds)) if hasattr(np, "trapezoid") else float(np.trapz(curve, thresholds))
-        (line,) = ax.plot(thresholds, curve, label=f"{label}: IoU*={curve[best]:.3f} @ {thresholds[best]:.2f}, AUC={auc:.3f}")
+        (line,) = ax.plot(
+            thresholds, curve, label=f"{label}: IoU*={curve[best]:.3f} @ {thresholds[best]:.2f}, AUC={auc:.3f}"
+        )
         ax.plot(thresholds[best], curve[best], "o", color=line.get_color())
     ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="threshold tau", ylabel="graph IoU", title=title)
     ax.legend(fontsize=7, loc="lower left")
@@ -142,7 +176,9 @@ def plot_adjacency(
                 continue
             mark = {(1, 1): "TP", (0, 1): "FP", (1, 0): "FN", (0, 0): ""}[(int(truth[i, j]), int(predicted[i, j]))]
             if mark:
-                axes[1].text(j, i, mark, ha="center", va="center", fontsize=6, color="tab:red" if mark != "TP" else "tab:green")
+                axes[1].text(
+                    j, i, mark, ha="center", va="center", fontsize=6, color="tab:red" if mark != "TP" else "tab:green"
+                )
     if images:
         strip = fig.add_subplot(grid[0, :])
         strip.imshow(_image_strip(images))
@@ -229,7 +265,9 @@ def backbone_pair_attention(backbone, images: torch.Tensor, layer: int) -> np.nd
     ``patch_size`` and ``num_special_tokens`` (see docs/architecture.md, backbone). -> [2, h, w].
     """
     if not hasattr(backbone, "global_attention"):
-        raise AttributeError(f"{type(backbone).__name__} has no global_attention(images, layer); cannot draw attention maps")
+        raise AttributeError(
+            f"{type(backbone).__name__} has no global_attention(images, layer); cannot draw attention maps"
+        )
     if images.ndim != 5 or images.shape[:2] != (1, 2):
         raise ValueError(f"images must be [1, 2, 3, H, W], got {tuple(images.shape)}")
     with torch.no_grad():

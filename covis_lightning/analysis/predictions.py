@@ -24,9 +24,10 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -139,7 +140,13 @@ def validate(arrays: Mapping[str, Any], source: str) -> Predictions:
     probs = _as(source, "probs", arrays["probs"], np.float32, 1)
     count = probs.shape[0]
     out: dict[str, Any] = {"probs": probs}
-    for name, dtype in (("labels", np.float32), ("graph", np.int64), ("view_i", np.int64), ("view_j", np.int64), ("overlap", np.float32)):
+    for name, dtype in (
+        ("labels", np.float32),
+        ("graph", np.int64),
+        ("view_i", np.int64),
+        ("view_j", np.int64),
+        ("overlap", np.float32),
+    ):
         out[name] = _as(source, name, arrays[name], dtype, 1)
         if out[name].shape[0] != count:
             _fail(source, f"{name} has {out[name].shape[0]} entries, probs has {count}")
@@ -151,7 +158,11 @@ def validate(arrays: Mapping[str, Any], source: str) -> Predictions:
     out["graph_names"] = _as(source, "graph_names", arrays["graph_names"], str, 1)
     num_graphs = out["graph_names"].shape[0]
     if count and (out["graph"].min() < 0 or out["graph"].max() >= num_graphs):
-        _fail(source, f"graph ids must index graph_names (0..{num_graphs - 1}), got range {out['graph'].min()}..{out['graph'].max()}")
+        _fail(
+            source,
+            f"graph ids must index graph_names (0..{num_graphs - 1}), "
+            f"got range {out['graph'].min()}..{out['graph'].max()}",
+        )
     if count and ((out["view_i"] < 0).any() or (out["view_i"] >= out["view_j"]).any()):
         _fail(source, "view_i must satisfy 0 <= view_i < view_j for every pair")
     if count and not np.isfinite(probs).all():
@@ -202,14 +213,18 @@ def save_predictions(
     sorted id order (so callers can pass dataset-wide ids). gate None -> [P, 0]; overlap None
     -> nan. Returns what was written.
     """
-    arrays: dict[str, Any] = {key: _numpy(value) for key, value in
-                              {"probs": probs, "labels": labels, "graph": graph, "view_i": view_i, "view_j": view_j}.items()}
+    arrays: dict[str, Any] = {
+        key: _numpy(value)
+        for key, value in {"probs": probs, "labels": labels, "graph": graph, "view_i": view_i, "view_j": view_j}.items()
+    }
     count = np.asarray(arrays["probs"]).reshape(-1).shape[0]
     if isinstance(graph_names, Mapping):
         ids = sorted(int(key) for key in graph_names)
         lookup = {graph_id: index for index, graph_id in enumerate(ids)}
         try:
-            arrays["graph"] = np.asarray([lookup[int(g)] for g in np.asarray(arrays["graph"]).reshape(-1)], dtype=np.int64)
+            arrays["graph"] = np.asarray(
+                [lookup[int(g)] for g in np.asarray(arrays["graph"]).reshape(-1)], dtype=np.int64
+            )
         except KeyError as err:
             _fail(str(path), f"graph id {err.args[0]} has no entry in graph_names")
         graph_names = [graph_names[graph_id] for graph_id in ids]
@@ -222,7 +237,9 @@ def save_predictions(
         arrays["layer_probs"] = _numpy(layer_probs)
     if view_paths is not None:
         width = max((len(row) for row in view_paths), default=0)
-        arrays["view_paths"] = np.asarray([list(map(str, row)) + [""] * (width - len(row)) for row in view_paths], dtype=str).reshape(len(view_paths), width)
+        arrays["view_paths"] = np.asarray(
+            [list(map(str, row)) + [""] * (width - len(row)) for row in view_paths], dtype=str
+        ).reshape(len(view_paths), width)
     arrays["meta"] = dict(meta or {})
     predictions = validate(arrays, str(path))
     on_disk = {key: getattr(predictions, key) for key in REQUIRED_KEYS if key != "version"}

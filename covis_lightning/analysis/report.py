@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -72,7 +72,11 @@ def load_view_images(paths: Sequence[str], roots: Sequence[Path]) -> list[np.nda
         candidates = [Path(raw)] if os.path.isabs(raw) else [root / raw for root in roots]
         found = next((path for path in candidates if path.is_file()), None)
         if found is None:
-            logger.warning("view image %s not found (tried %s); drawing the adjacency without images", raw, [str(c) for c in candidates])
+            logger.warning(
+                "view image %s not found (tried %s); drawing the adjacency without images",
+                raw,
+                [str(c) for c in candidates],
+            )
             return None
         with Image.open(found) as image:
             image.thumbnail((256, 256))
@@ -124,7 +128,12 @@ def analyze_run(
     for path in files:
         predictions = load_predictions(path)
         label = stage_label(predictions, path)
-        lines += [f"## {label}", "", f"`{path.relative_to(run_dir)}`: {predictions.num_pairs} pairs, {predictions.num_graphs} graphs.", ""]
+        lines += [
+            f"## {label}",
+            "",
+            f"`{path.relative_to(run_dir)}`: {predictions.num_pairs} pairs, {predictions.num_graphs} graphs.",
+            "",
+        ]
         metrics = stage_metrics(predictions)
         report.metrics[label] = metrics
         if not metrics:
@@ -133,14 +142,18 @@ def analyze_run(
             lines += _metrics_table(metrics)
             for protocol in ("per_graph", "pooled"):
                 curves[f"{label} ({protocol})"] = (metrics[protocol]["thresholds"], metrics[protocol]["curve"])
-            fig = plots.plot_calibration(predictions.probs, predictions.labels, metrics["calibration"], title=f"Calibration: {label}")
+            fig = plots.plot_calibration(
+                predictions.probs, predictions.labels, metrics["calibration"], title=f"Calibration: {label}"
+            )
             lines += [f"![calibration]({save(fig, f'{label}_calibration')})", ""]
         if predictions.has_gate:
             stats = plots.gate_statistics(predictions.gate, predictions.labels)
             fig = plots.plot_gate_mass(stats, predictions.layers, title=f"MoE gate mass: {label}")
             lines += [
-                f"Gating entropy (nats): positive {stats['entropy_pos']:.3f}, negative {stats['entropy_neg']:.3f}.", "",
-                f"![gate mass]({save(fig, f'{label}_gate_mass')})", "",
+                f"Gating entropy (nats): positive {stats['entropy_pos']:.3f}, negative {stats['entropy_neg']:.3f}.",
+                "",
+                f"![gate mass]({save(fig, f'{label}_gate_mass')})",
+                "",
             ]
         if metrics:
             tau = float(metrics["per_graph"]["tau_star"])
@@ -162,7 +175,12 @@ def analyze_run(
                 index = None
             if index is not None:
                 maps, images = attention_source(predictions, index, view_i, view_j)
-                fig = plots.plot_attention_maps(maps, images, attention_layer, title=f"{graph_name} views {view_i},{view_j}: layer {attention_layer}")
+                fig = plots.plot_attention_maps(
+                    maps,
+                    images,
+                    attention_layer,
+                    title=f"{graph_name} views {view_i},{view_j}: layer {attention_layer}",
+                )
                 lines += [f"![attention]({save(fig, f'{label}_attention_L{attention_layer}')})", ""]
 
     if curves:
@@ -175,12 +193,18 @@ def analyze_run(
 def _metrics_table(metrics: dict) -> list[str]:
     per_graph, pooled, cal = metrics["per_graph"], metrics["pooled"], metrics["calibration"]
     lines = [
-        "| protocol | IoU* | tau* | AUC |", "|---|---|---|---|",
-        *(f"| {name} | {float(m['iou_star']):.4f} | {float(m['tau_star']):.2f} | {float(m['auc']):.4f} |"
-          for name, m in (("per_graph", per_graph), ("pooled", pooled))),
+        "| protocol | IoU* | tau* | AUC |",
+        "|---|---|---|---|",
+        *(
+            f"| {name} | {float(m['iou_star']):.4f} | {float(m['tau_star']):.2f} | {float(m['auc']):.4f} |"
+            for name, m in (("per_graph", per_graph), ("pooled", pooled))
+        ),
         "",
-        "| ECE | MCE | Brier | accuracy@0.5 | F1@0.5 | ROC-AUC | PR-AUC |", "|---|---|---|---|---|---|---|",
-        "| " + " | ".join(f"{cal[key]:.4f}" for key in ("ece", "mce", "brier", "accuracy", "f1", "roc_auc", "pr_auc")) + " |",
+        "| ECE | MCE | Brier | accuracy@0.5 | F1@0.5 | ROC-AUC | PR-AUC |",
+        "|---|---|---|---|---|---|---|",
+        "| "
+        + " | ".join(f"{cal[key]:.4f}" for key in ("ece", "mce", "brier", "accuracy", "f1", "roc_auc", "pr_auc"))
+        + " |",
         "",
     ]
     difficulty = metrics.get("difficulty")
@@ -189,8 +213,16 @@ def _metrics_table(metrics: dict) -> list[str]:
         for level, count_key in (("edge", "num_pairs"), ("graph", "num_graphs")):
             for name in BIN_NAMES:
                 prefix = f"{level}_{name}"
-                lines.append(f"| {level} | {name} | {float(difficulty[f'{prefix}_iou_star']):.4f} | {float(difficulty[f'{prefix}_auc']):.4f} | {int(difficulty[f'{prefix}_{count_key}'])} |")
-        lines += ["", f"Unknown overlap: {int(difficulty['edge_unknown_overlap'])} pairs, {int(difficulty['graph_unknown_overlap'])} graphs (excluded from bins).", ""]
+                lines.append(
+                    f"| {level} | {name} | {float(difficulty[f'{prefix}_iou_star']):.4f} "
+                    f"| {float(difficulty[f'{prefix}_auc']):.4f} | {int(difficulty[f'{prefix}_{count_key}'])} |"
+                )
+        lines += [
+            "",
+            f"Unknown overlap: {int(difficulty['edge_unknown_overlap'])} pairs, "
+            f"{int(difficulty['graph_unknown_overlap'])} graphs (excluded from bins).",
+            "",
+        ]
     return lines
 
 

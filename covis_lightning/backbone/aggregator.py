@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from typing import Iterator, Optional, Sequence, Union
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import nn
@@ -50,12 +50,12 @@ class Aggregator(nn.Module):
         ffn_bias: bool = True,
         qk_norm: bool = True,
         rope_freq: float = 100.0,
-        init_values: Optional[float] = 0.01,
+        init_values: float | None = 0.01,
         aa_order: Sequence[str] = ("frame", "global"),
         aa_block_size: int = 1,
         patch_embed: str = "dinov2_vitl14_reg",
-        patch_embed_dims: Optional[Sequence[int]] = None,
-        cuda_autocast: Optional[torch.dtype] = torch.bfloat16,
+        patch_embed_dims: Sequence[int] | None = None,
+        cuda_autocast: torch.dtype | None = torch.bfloat16,
         gradient_checkpointing: bool = False,
     ) -> None:
         super().__init__()
@@ -82,8 +82,14 @@ class Aggregator(nn.Module):
 
         self.patch_embed = self._build_patch_embed(patch_embed, patch_embed_dims, num_register_tokens)
         block_args = dict(
-            dim=embed_dim, num_heads=num_heads, mlp_ratio=mlp_ratio, qkv_bias=qkv_bias,
-            proj_bias=proj_bias, ffn_bias=ffn_bias, init_values=init_values, qk_norm=qk_norm,
+            dim=embed_dim,
+            num_heads=num_heads,
+            mlp_ratio=mlp_ratio,
+            qkv_bias=qkv_bias,
+            proj_bias=proj_bias,
+            ffn_bias=ffn_bias,
+            init_values=init_values,
+            qk_norm=qk_norm,
             norm_eps=1e-5,
         )
         self.frame_blocks = nn.ModuleList(Block(**block_args) for _ in range(depth))
@@ -95,7 +101,7 @@ class Aggregator(nn.Module):
         self.register_buffer("_mean", torch.tensor(IMAGENET_MEAN).view(1, 1, 3, 1, 1), persistent=False)
         self.register_buffer("_std", torch.tensor(IMAGENET_STD).view(1, 1, 3, 1, 1), persistent=False)
 
-    def _build_patch_embed(self, name: str, dims: Optional[Sequence[int]], num_reg: int) -> nn.Module:
+    def _build_patch_embed(self, name: str, dims: Sequence[int] | None, num_reg: int) -> nn.Module:
         if name == "conv":
             return PatchEmbed(self.patch_size, 3, self.embed_dim)
         if name not in DINOV2_VARIANTS:
@@ -120,7 +126,7 @@ class Aggregator(nn.Module):
             return torch.autocast("cuda", dtype=self.cuda_autocast)
         return contextlib.nullcontext()
 
-    def _run_block(self, block: nn.Module, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
+    def _run_block(self, block: nn.Module, x: torch.Tensor, rope: Rope | None = None) -> torch.Tensor:
         if self.gradient_checkpointing and self.training and torch.is_grad_enabled():
             return checkpoint(block, x, rope, use_reentrant=False)
         return block(x, rope)
@@ -164,10 +170,10 @@ class Aggregator(nn.Module):
 
     def iter_layers(
         self,
-        images: Optional[torch.Tensor],
+        images: torch.Tensor | None,
         layers: LayerSpec = "all",
         drop_special_tokens: bool = False,
-        patch_tokens: Optional[torch.Tensor] = None,
+        patch_tokens: torch.Tensor | None = None,
     ) -> Iterator[tuple[int, torch.Tensor]]:
         """Yield ``(layer, tokens [B, S, P, 2C])`` for the requested 1-based layers, in order.
 
@@ -182,9 +188,7 @@ class Aggregator(nn.Module):
                 raise ValueError("iter_layers needs images or patch_tokens")
             patch_tokens = self.embed_patches(images)
         if patch_tokens.dim() != 5 or patch_tokens.shape[-1] != self.embed_dim:
-            raise ValueError(
-                f"patch_tokens must be [B, S, h, w, {self.embed_dim}], got {tuple(patch_tokens.shape)}"
-            )
+            raise ValueError(f"patch_tokens must be [B, S, h, w, {self.embed_dim}], got {tuple(patch_tokens.shape)}")
         b, s, gh, gw, c = patch_tokens.shape
         device = patch_tokens.device
         n_special = self.num_special_tokens
@@ -290,13 +294,13 @@ class Aggregator(nn.Module):
         return probs
 
     # ---------------------------------------------------------------- training
-    def freeze(self) -> "Aggregator":
+    def freeze(self) -> Aggregator:
         """Frozen feature extractor: eval mode, no parameter requires grad."""
         self.eval()
         self.requires_grad_(False)
         return self
 
-    def set_trainable_blocks(self, k: Union[int, str]) -> int:
+    def set_trainable_blocks(self, k: int | str) -> int:
         """Train the last ``k`` layers (frame + global block each) or ``"all"``.
 
         ``"all"`` includes the patch stage and special tokens (the unused DINOv2
@@ -322,27 +326,67 @@ class Aggregator(nn.Module):
 
 PRESETS: dict[str, dict] = {
     "vggt-1b": dict(
-        img_size=518, patch_size=14, embed_dim=1024, depth=24, num_heads=16, mlp_ratio=4.0,
-        num_register_tokens=4, qk_norm=True, rope_freq=100.0, init_values=0.01,
-        aa_order=("frame", "global"), aa_block_size=1, patch_embed="dinov2_vitl14_reg",
+        img_size=518,
+        patch_size=14,
+        embed_dim=1024,
+        depth=24,
+        num_heads=16,
+        mlp_ratio=4.0,
+        num_register_tokens=4,
+        qk_norm=True,
+        rope_freq=100.0,
+        init_values=0.01,
+        aa_order=("frame", "global"),
+        aa_block_size=1,
+        patch_embed="dinov2_vitl14_reg",
     ),
     "tiny": dict(
-        img_size=56, patch_size=14, embed_dim=64, depth=4, num_heads=4, mlp_ratio=4.0,
-        num_register_tokens=4, qk_norm=True, rope_freq=100.0, init_values=0.01,
-        aa_order=("frame", "global"), aa_block_size=1, patch_embed="conv",
+        img_size=56,
+        patch_size=14,
+        embed_dim=64,
+        depth=4,
+        num_heads=4,
+        mlp_ratio=4.0,
+        num_register_tokens=4,
+        qk_norm=True,
+        rope_freq=100.0,
+        init_values=0.01,
+        aa_order=("frame", "global"),
+        aa_block_size=1,
+        patch_embed="conv",
     ),
     "tiny-dinov2": dict(
-        img_size=56, patch_size=14, embed_dim=64, depth=4, num_heads=4, mlp_ratio=4.0,
-        num_register_tokens=4, qk_norm=True, rope_freq=100.0, init_values=0.01,
-        aa_order=("frame", "global"), aa_block_size=1, patch_embed="dinov2_vits14_reg",
+        img_size=56,
+        patch_size=14,
+        embed_dim=64,
+        depth=4,
+        num_heads=4,
+        mlp_ratio=4.0,
+        num_register_tokens=4,
+        qk_norm=True,
+        rope_freq=100.0,
+        init_values=0.01,
+        aa_order=("frame", "global"),
+        aa_block_size=1,
+        patch_embed="dinov2_vits14_reg",
         patch_embed_dims=(64, 2, 4),
     ),
     # 24 layers like vggt-1b but tiny width: every paper layer range ("14-24", "19-24", ...)
     # and fine-tuning depth is valid, and it still builds and runs in milliseconds (config tests).
     "tiny-24": dict(
-        img_size=28, patch_size=14, embed_dim=32, depth=24, num_heads=2, mlp_ratio=2.0,
-        num_register_tokens=4, qk_norm=True, rope_freq=100.0, init_values=0.01,
-        aa_order=("frame", "global"), aa_block_size=1, patch_embed="conv",
+        img_size=28,
+        patch_size=14,
+        embed_dim=32,
+        depth=24,
+        num_heads=2,
+        mlp_ratio=2.0,
+        num_register_tokens=4,
+        qk_norm=True,
+        rope_freq=100.0,
+        init_values=0.01,
+        aa_order=("frame", "global"),
+        aa_block_size=1,
+        patch_embed="conv",
     ),
 }
 

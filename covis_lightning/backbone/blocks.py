@@ -6,8 +6,6 @@ strictly (``norm1``, ``attn.qkv``, ``attn.q_norm``, ``ls1.gamma``, ``mlp.fc1`` .
 
 from __future__ import annotations
 
-from typing import Optional
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -81,9 +79,9 @@ class Attention(nn.Module):
         # Set by Aggregator.global_attention: when True the head-averaged probabilities
         # of the next call are kept in ``captured_probs`` [B, N, N].
         self.capture_probs = False
-        self.captured_probs: Optional[torch.Tensor] = None
+        self.captured_probs: torch.Tensor | None = None
 
-    def _qkv(self, x: torch.Tensor, rope: Optional[Rope]):
+    def _qkv(self, x: torch.Tensor, rope: Rope | None):
         """x [B, N, C] -> q, k, v as [B, H, N, D] views of [B, N, H, D] tensors."""
         B, N, C = x.shape
         weights = self.qkv.weight.chunk(3)
@@ -94,11 +92,11 @@ class Attention(nn.Module):
             q, k = rope.apply_(q), rope.apply_(k)
         return q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
 
-    def forward(self, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, rope: Rope | None = None) -> torch.Tensor:
         B, N, C = x.shape
         q, k, v = self._qkv(x, rope)
         if self.capture_probs:
-            scores = (q.float() @ k.float().transpose(-2, -1)) * (self.head_dim ** -0.5)
+            scores = (q.float() @ k.float().transpose(-2, -1)) * (self.head_dim**-0.5)
             self.captured_probs = scores.softmax(dim=-1).mean(dim=1)
         out = F.scaled_dot_product_attention(q, k, v)
         return self.proj(out.transpose(1, 2).reshape(B, N, C))
@@ -121,7 +119,7 @@ class Block(nn.Module):
         qkv_bias: bool = True,
         proj_bias: bool = True,
         ffn_bias: bool = True,
-        init_values: Optional[float] = None,
+        init_values: float | None = None,
         qk_norm: bool = False,
         norm_eps: float = 1e-5,
     ) -> None:
@@ -148,7 +146,7 @@ class Block(nn.Module):
             return x.addcmul_(update, self.ls2.gamma)
         return x.add_(update)
 
-    def forward(self, x: torch.Tensor, rope: Optional[Rope] = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, rope: Rope | None = None) -> torch.Tensor:
         grad = records_graph(self, x)
         x = self._residual(x, self.attn(self.norm1(x), rope), self.ls1)
         if not grad:

@@ -6,9 +6,9 @@ aggregator layer, i.e. entry 16 of the released ``output_list``).
 
 from __future__ import annotations
 
-from typing import Iterable, Union
+from collections.abc import Iterable
 
-LayerSpec = Union[str, int, Iterable[Union[int, str]]]
+LayerSpec = str | int | Iterable[int | str]
 
 
 def _out_of_range(spec: object, depth: int) -> ValueError:
@@ -34,9 +34,7 @@ def _parse_one(item: int | str, depth: int, whole_spec: object) -> list[int]:
         try:
             lo, hi = int(lo_text), int(hi_text)
         except ValueError:
-            raise ValueError(
-                f"layer spec {whole_spec!r}: {item!r} is not a range like '14-24'"
-            ) from None
+            raise ValueError(f"layer spec {whole_spec!r}: {item!r} is not a range like '14-24'") from None
         if lo > hi:
             raise ValueError(f"layer spec {whole_spec!r}: range {item!r} is reversed (write '{hi}-{lo}')")
         if lo < 1 or hi > depth:

@@ -23,9 +23,9 @@ import inspect
 import math
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Sequence
 
 import torch
 from torch import nn
@@ -37,9 +37,22 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 DEFAULT_TOLERANCES = {torch.float32: 1e-4, torch.float64: 1e-10}
 # Our constructor arguments that the released Aggregator takes under the same name.
 SHARED_ARGS = (
-    "img_size", "patch_size", "embed_dim", "depth", "num_heads", "mlp_ratio",
-    "num_register_tokens", "qkv_bias", "proj_bias", "ffn_bias", "qk_norm", "rope_freq",
-    "init_values", "aa_order", "aa_block_size", "patch_embed",
+    "img_size",
+    "patch_size",
+    "embed_dim",
+    "depth",
+    "num_heads",
+    "mlp_ratio",
+    "num_register_tokens",
+    "qkv_bias",
+    "proj_bias",
+    "ffn_bias",
+    "qk_norm",
+    "rope_freq",
+    "init_values",
+    "aa_order",
+    "aa_block_size",
+    "patch_embed",
 )
 # Runtime-only arguments of ours. They do not change the math on CPU, so they have no
 # released counterpart.
@@ -76,8 +89,9 @@ CONFIGS = {
         ParityConfig("tiny", "tiny", seed=1),
         ParityConfig("tiny-global-first", "tiny", dict(aa_order=("global", "frame")), seed=2),
         ParityConfig("tiny-aa-block2", "tiny", dict(aa_block_size=2), seed=3),
-        ParityConfig("tiny-global-first-aa-block2", "tiny",
-                     dict(aa_order=("global", "frame"), aa_block_size=2), seed=4),
+        ParityConfig(
+            "tiny-global-first-aa-block2", "tiny", dict(aa_order=("global", "frame"), aa_block_size=2), seed=4
+        ),
         # The real DINOv2 ViT-L/14-reg stage (24 blocks), 37x37 pos-embed -> 4x5 grid.
         ParityConfig("vggt-1b-depth2", "vggt-1b", dict(depth=2), seed=5),
     )
@@ -107,7 +121,7 @@ class ConfigResult:
 
 
 # ------------------------------------------------------------------ released code
-def import_released_aggregator(vggt_src: Optional[str] = None) -> type:
+def import_released_aggregator(vggt_src: str | None = None) -> type:
     """``vggt.models.aggregator.Aggregator`` from ``vggt_src`` or from the environment.
 
     Raises ParityError naming the path and what was missing. The path goes first on
@@ -125,9 +139,7 @@ def import_released_aggregator(vggt_src: Optional[str] = None) -> type:
     try:
         module = importlib.import_module("vggt.models.aggregator")
     except Exception as exc:  # a missing dependency, or released code broken in this environment
-        raise ParityError(
-            f"cannot import vggt.models.aggregator from {where}: {type(exc).__name__}: {exc}"
-        ) from None
+        raise ParityError(f"cannot import vggt.models.aggregator from {where}: {type(exc).__name__}: {exc}") from None
     if vggt_src is not None and src not in Path(module.__file__).resolve().parents:
         raise ParityError(f"vggt was already imported from {module.__file__}, not from {src}")
     if not hasattr(module, "Aggregator"):
@@ -202,8 +214,12 @@ def transfer_weights(ours: nn.Module, released: nn.Module) -> int:
     """
     ours_sd = ours.state_dict()
     problems = state_dict_mismatches(
-        released.state_dict(), ours_sd, source_name="ours", target_name="released",
-        missing="only in released", unexpected="only in ours",
+        released.state_dict(),
+        ours_sd,
+        source_name="ours",
+        target_name="released",
+        missing="only in released",
+        unexpected="only in ours",
     )
     if problems:
         raise ParityError("state dicts do not match:\n" + "\n".join(problems))
@@ -239,9 +255,7 @@ def compare_layers(ours: Aggregator, released: nn.Module, images: torch.Tensor) 
     for layer, b in enumerate(released_out, start=1):
         a = ours_out[layer]
         if a.shape != b.shape or a.dtype != b.dtype:
-            raise ParityError(
-                f"layer {layer}: ours {tuple(a.shape)} {a.dtype}, released {tuple(b.shape)} {b.dtype}"
-            )
+            raise ParityError(f"layer {layer}: ours {tuple(a.shape)} {a.dtype}, released {tuple(b.shape)} {b.dtype}")
         diffs.append(_diff(layer, a, b))
     return diffs
 
@@ -265,8 +279,10 @@ def run_config(
     randomise(ours, config.seed)
     n_tensors = transfer_weights(ours, released)
     num_params = sum(p.numel() for p in ours.parameters())
-    progress(f"{config.name}: built, {n_tensors} tensors / {num_params:,} parameters transferred strictly "
-             f"({time.perf_counter() - start:.1f}s)")
+    progress(
+        f"{config.name}: built, {n_tensors} tensors / {num_params:,} parameters transferred strictly "
+        f"({time.perf_counter() - start:.1f}s)"
+    )
     gen = torch.Generator().manual_seed(config.seed + 1)
     images = torch.rand(config.batch, config.frames, 3, config.height, config.width, generator=gen)
     diffs = {}
@@ -276,8 +292,10 @@ def run_config(
         released.to(dtype)
         diffs[dtype] = compare_layers(ours, released, images.to(dtype))
         worst = max(d.rel_err for d in diffs[dtype])
-        progress(f"{config.name}: {_dtype_name(dtype)} compared, max rel err {worst:.2e} "
-                 f"({time.perf_counter() - start:.1f}s)")
+        progress(
+            f"{config.name}: {_dtype_name(dtype)} compared, max rel err {worst:.2e} "
+            f"({time.perf_counter() - start:.1f}s)"
+        )
     return ConfigResult(config, kwargs, num_params, diffs)
 
 
@@ -288,8 +306,10 @@ def failures(results: Sequence[ConfigResult], tolerances: dict) -> list[str]:
         for dtype, diffs in result.diffs.items():
             for d in diffs:
                 if not d.within(tolerances[dtype]):
-                    lines.append(f"{result.config.name} {_dtype_name(dtype)} layer {d.layer}: "
-                                 f"rel err {d.rel_err:.2e} >= {tolerances[dtype]:.0e}")
+                    lines.append(
+                        f"{result.config.name} {_dtype_name(dtype)} layer {d.layer}: "
+                        f"rel err {d.rel_err:.2e} >= {tolerances[dtype]:.0e}"
+                    )
     return lines
 
 
@@ -335,9 +355,7 @@ def _config_list(text: str) -> list[ParityConfig]:
     names = [name.strip() for name in text.split(",") if name.strip()]
     unknown = [name for name in names if name not in CONFIGS]
     if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"unknown configuration(s) {unknown}; choose from {', '.join(CONFIGS)}"
-        )
+        raise argparse.ArgumentTypeError(f"unknown configuration(s) {unknown}; choose from {', '.join(CONFIGS)}")
     return [CONFIGS[name] for name in names]
 
 
@@ -347,20 +365,35 @@ def _parser() -> argparse.ArgumentParser:
         description="Compare our aggregator with the released VGGT Aggregator layer by layer, "
         "with the same random weights.",
     )
-    parser.add_argument("--vggt-src", default=None,
-                        help="directory containing the 'vggt' package (a facebookresearch/vggt clone or "
-                             "site-packages); default: import vggt from the environment")
-    parser.add_argument("--configs", type=_config_list, default=list(CONFIGS.values()),
-                        help=f"comma-separated, from: {', '.join(CONFIGS)} (default: all)")
+    parser.add_argument(
+        "--vggt-src",
+        default=None,
+        help="directory containing the 'vggt' package (a facebookresearch/vggt clone or "
+        "site-packages); default: import vggt from the environment",
+    )
+    parser.add_argument(
+        "--configs",
+        type=_config_list,
+        default=list(CONFIGS.values()),
+        help=f"comma-separated, from: {', '.join(CONFIGS)} (default: all)",
+    )
     parser.add_argument("--dtype", nargs="+", choices=list(DTYPES), default=list(DTYPES))
-    parser.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCES[torch.float32],
-                        help="max relative error per layer in float32 (default %(default)g)")
-    parser.add_argument("--tolerance-fp64", type=float, default=DEFAULT_TOLERANCES[torch.float64],
-                        help="max relative error per layer in float64 (default %(default)g)")
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCES[torch.float32],
+        help="max relative error per layer in float32 (default %(default)g)",
+    )
+    parser.add_argument(
+        "--tolerance-fp64",
+        type=float,
+        default=DEFAULT_TOLERANCES[torch.float64],
+        help="max relative error per layer in float64 (default %(default)g)",
+    )
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry: 0 all layers under tolerance, 1 some are not, 2 the check could not run."""
     args = _parser().parse_args(argv)
     dtypes = [DTYPES[name] for name in dict.fromkeys(args.dtype)]
@@ -386,11 +419,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"FAIL: {len(failed)} layer output(s) over tolerance ({limits}):")
         print("\n".join(f"  {line}" for line in failed))
         return 1
-    worst = ", ".join(
-        f"{_short(dt)} {max(d.rel_err for r in results for d in r.diffs[dt]):.2e}" for dt in dtypes
-    )
-    print(f"PASS: every layer of {len(results)} configuration(s) under tolerance ({limits}); "
-          f"max rel err {worst}")
+    worst = ", ".join(f"{_short(dt)} {max(d.rel_err for r in results for d in r.diffs[dt]):.2e}" for dt in dtypes)
+    print(f"PASS: every layer of {len(results)} configuration(s) under tolerance ({limits}); max rel err {worst}")
     return 0
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
-from typing import Sequence, Union
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -27,7 +27,7 @@ from PIL import Image, UnidentifiedImageError
 logger = logging.getLogger(__name__)
 
 MODES = ("square", "crop", "pad")
-ImageLike = Union[Image.Image, np.ndarray]
+ImageLike = Image.Image | np.ndarray
 
 
 class ImageLoadError(ValueError):
@@ -133,9 +133,7 @@ def _pad_square_black(image: ImageLike) -> ImageLike:
     return canvas
 
 
-def preprocess_image(
-    image: ImageLike, mode: str = "square", size: int = 518, patch_size: int = 14
-) -> torch.Tensor:
+def preprocess_image(image: ImageLike, mode: str = "square", size: int = 518, patch_size: int = 14) -> torch.Tensor:
     """One image -> float tensor [3, H, W] in [0, 1] with H, W multiples of ``patch_size``.
 
     ``square`` and ``pad`` give ``size x size``; ``crop`` gives ``H' x size`` with
@@ -193,9 +191,7 @@ def preprocess_images(
     if len(images) == 0:
         raise ValueError("preprocess_images got no images")
     tensors = [
-        preprocess_image(
-            load_image(item) if isinstance(item, (str, os.PathLike)) else item, mode, size, patch_size
-        )
+        preprocess_image(load_image(item) if isinstance(item, (str, os.PathLike)) else item, mode, size, patch_size)
         for item in images
     ]
     shapes = {tuple(t.shape[1:]) for t in tensors}
@@ -204,7 +200,10 @@ def preprocess_images(
         max_w = max(w for _, w in shapes)
         logger.warning(
             "images have different shapes %s after %r preprocessing; padding with white to %dx%d",
-            sorted(shapes), mode, max_h, max_w,
+            sorted(shapes),
+            mode,
+            max_h,
+            max_w,
         )
         padded = []
         for t in tensors:

@@ -57,7 +57,7 @@ class Rope:
             self._tables[dtype] = table
         return table
 
-    def repeat(self, times: int) -> "Rope":
+    def repeat(self, times: int) -> Rope:
         """The same table for ``times`` frames concatenated frame-major (global blocks)."""
         out = Rope.__new__(Rope)
         out.angles, out.quarter, out._tables = self.angles.repeat(times, 1), self.quarter, {}

@@ -5,8 +5,8 @@ from __future__ import annotations
 import logging
 import os
 from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping, Union
 
 import torch
 from torch import nn
@@ -57,7 +57,7 @@ def state_dict_mismatches(
     return lines
 
 
-def _resolve(source: Union[str, os.PathLike]) -> Path:
+def _resolve(source: str | os.PathLike) -> Path:
     path = Path(source).expanduser()
     if path.exists():
         return path
@@ -137,10 +137,10 @@ def _wanted(key: str, use_prefix: bool):
     """
     if not use_prefix:
         return key
-    return key[len(PREFIX):] if key.startswith(PREFIX) else None
+    return key[len(PREFIX) :] if key.startswith(PREFIX) else None
 
 
-def load_aggregator_weights(module: nn.Module, source: Union[str, os.PathLike]) -> dict:
+def load_aggregator_weights(module: nn.Module, source: str | os.PathLike) -> dict:
     """Strictly load aggregator weights into ``module``; returns a small report dict.
 
     ``source``: a local ``.safetensors``, a local ``.pt``/``.pth`` (flat, or wrapped under

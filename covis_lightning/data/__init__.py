@@ -8,10 +8,27 @@ from .reader import GraphRecord, OverlapSettings, load_index
 from .splits import BENCHMARK_GIBSON_TEST_SCENES, load_split, make_split, write_split
 
 __all__ = [
-    "Augment", "BENCHMARK_GIBSON_TEST_SCENES", "CoVisionDataModule", "DataFormatError", "FolderDataset",
-    "GraphRecord", "MultiviewDataset", "OverlapSettings", "PairwiseDataset", "PoseConvention",
-    "SeededSampler", "SyntheticConfig", "benchmark_label", "collate_graphs", "generate_dataset",
-    "load_index", "load_split", "make_split", "pair_fractions", "reduce_fractions", "write_split",
+    "Augment",
+    "BENCHMARK_GIBSON_TEST_SCENES",
+    "CoVisionDataModule",
+    "DataFormatError",
+    "FolderDataset",
+    "GraphRecord",
+    "MultiviewDataset",
+    "OverlapSettings",
+    "PairwiseDataset",
+    "PoseConvention",
+    "SeededSampler",
+    "SyntheticConfig",
+    "benchmark_label",
+    "collate_graphs",
+    "generate_dataset",
+    "load_index",
+    "load_split",
+    "make_split",
+    "pair_fractions",
+    "reduce_fractions",
+    "write_split",
 ]
 
 

@@ -28,12 +28,20 @@ from typing import Any, Literal
 import lightning as L
 from torch.utils.data import DataLoader
 
+from ..reliability import eval_sampler
 from . import splits as sp
-from .datasets import Augment, FolderDataset, ImageLoader, MultiviewDataset, PairwiseDataset, SeededSampler, collate_graphs
+from .datasets import (
+    Augment,
+    FolderDataset,
+    ImageLoader,
+    MultiviewDataset,
+    PairwiseDataset,
+    SeededSampler,
+    collate_graphs,
+)
 from .errors import DataFormatError
 from .overlap import OverlapReduce, PoseConvention
 from .reader import GraphRecord, OverlapSettings, find_images, load_index
-from ..reliability import eval_sampler
 
 logger = logging.getLogger(__name__)
 
@@ -104,18 +112,29 @@ class CoVisionDataModule(L.LightningDataModule):
         self.save_hyperparameters(logger=False)
         self.mode = mode
         self.train_roots, self.val_roots, self.test_roots = train_roots or [], val_roots, test_roots
-        self.split_file, self.protocol, self.train_ratio, self.split_missing = split_file, protocol, train_ratio, split_missing
+        self.split_file, self.protocol, self.train_ratio, self.split_missing = (
+            split_file,
+            protocol,
+            train_ratio,
+            split_missing,
+        )
         self.batch_size, self.eval_batch_size = batch_size, eval_batch_size or batch_size
         self.num_workers, self.persistent_workers, self.pin_memory = num_workers, persistent_workers, pin_memory
         self.max_pairs_per_graph, self.seed, self.cache_dir = max_pairs_per_graph, seed, cache_dir
-        self.predict_folder, self.synthetic_if_missing, self.synthetic_size = predict_folder, synthetic_if_missing, synthetic_size
+        self.predict_folder, self.synthetic_if_missing, self.synthetic_size = (
+            predict_folder,
+            synthetic_if_missing,
+            synthetic_size,
+        )
         self.synthetic_options = dict(synthetic_options or {})
         if self.synthetic_options:
             self._synthetic_config()  # a misspelt option fails now, not after indexing
         self.skip_bad_graphs, self.overlap_reduce = skip_bad_graphs, overlap_reduce
         self.augment = Augment(swap_pairs=swap_pairs, hflip=hflip, color_jitter=color_jitter)
         self.loader = ImageLoader(size=image_size, mode=preprocess_mode, patch_size=patch_size)
-        self.overlap_settings = OverlapSettings(compute=compute_overlap, stride=overlap_stride, convention=pose_convention)
+        self.overlap_settings = OverlapSettings(
+            compute=compute_overlap, stride=overlap_stride, convention=pose_convention
+        )
         self.graphs: dict[str, list[GraphRecord]] = {}
         self.datasets: dict[str, object] = {}
 
@@ -139,7 +158,10 @@ class CoVisionDataModule(L.LightningDataModule):
             entries = make(target, config, {}, {})
             if self.split_file and not os.path.exists(self.split_file) and root in self.train_roots:
                 ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[kind]
-                sp.write_split(self.split_file, sp.make_split(entries, ratio, self.seed, kind, source="covis_lightning.data.synthetic"))
+                sp.write_split(
+                    self.split_file,
+                    sp.make_split(entries, ratio, self.seed, kind, source="covis_lightning.data.synthetic"),
+                )
 
     def _synthetic_config(self):
         """SyntheticConfig for generated roots: seed and synthetic_size, then synthetic_options.
@@ -166,7 +188,9 @@ class CoVisionDataModule(L.LightningDataModule):
         types = [g.dataset for g in pool.values()]
         dataset_type = max(set(types), key=types.count)
         ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[dataset_type]
-        entries = [{"scene_version": g.scene_version, "split_id": g.floor, "base_scene": g.base_scene} for g in pool.values()]
+        entries = [
+            {"scene_version": g.scene_version, "split_id": g.floor, "base_scene": g.base_scene} for g in pool.values()
+        ]
         split = sp.make_split(entries, ratio, self.seed, dataset_type)
         return sp.names_of(split, "train"), sp.names_of(split, "val")
 
@@ -191,7 +215,9 @@ class CoVisionDataModule(L.LightningDataModule):
                 val = sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing)
                 dropped = [n for n in train + val if n not in pool]
                 if dropped:
-                    logger.warning("%s: dropping %d graph(s) of benchmark test scenes from train/val", source, len(dropped))
+                    logger.warning(
+                        "%s: dropping %d graph(s) of benchmark test scenes from train/val", source, len(dropped)
+                    )
                 train, val = [n for n in train if n in pool], [n for n in val if n in pool]
             else:
                 train, val = self._generated_split(pool) if pool else ([], [])
@@ -199,8 +225,16 @@ class CoVisionDataModule(L.LightningDataModule):
         else:
             if split is not None:
                 train = sp.resolve(split.sets["train"], train_index, source, self.split_missing)
-                val = sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing) if val_index is None else []
-                test = sp.resolve(split.sets["test"], train_index, source, self.split_missing) if "test" in split.sets else val
+                val = (
+                    sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing)
+                    if val_index is None
+                    else []
+                )
+                test = (
+                    sp.resolve(split.sets["test"], train_index, source, self.split_missing)
+                    if "test" in split.sets
+                    else val
+                )
             elif val_index is not None:
                 train, val, test = list(train_index), [], []
             else:
@@ -241,10 +275,15 @@ class CoVisionDataModule(L.LightningDataModule):
                 self.datasets[name] = self._dataset(self.graphs[name], train=(name == "train"))
         if stage == "predict":
             self.datasets["predict"] = self.datasets["test"]
-        needed = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}.get(stage or "fit", ())
+        needed = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}.get(
+            stage or "fit", ()
+        )
         for name in needed:
             if len(self.datasets.get(name, ())) == 0:
-                raise DataFormatError(f"the {name} set is empty (roots {self.train_roots}, split {self.split_file}, protocol {self.protocol})")
+                raise DataFormatError(
+                    f"the {name} set is empty "
+                    f"(roots {self.train_roots}, split {self.split_file}, protocol {self.protocol})"
+                )
 
     # ------------------------------------------------------------------ loaders
     def _loader(self, dataset, batch_size: int, shuffle: bool) -> DataLoader:
@@ -252,7 +291,9 @@ class CoVisionDataModule(L.LightningDataModule):
             dataset,
             batch_size=batch_size,
             # eval under DDP: each sample on exactly one rank (no padding duplicates; covis_lightning.reliability)
-            sampler=SeededSampler(len(dataset), self.seed, shuffle=True) if shuffle else eval_sampler(dataset, self.trainer),
+            sampler=SeededSampler(len(dataset), self.seed, shuffle=True)
+            if shuffle
+            else eval_sampler(dataset, self.trainer),
             shuffle=False,
             collate_fn=collate_graphs,
             num_workers=self.num_workers,

@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -100,7 +100,9 @@ class _GraphDataset(Dataset):
             strength = label.clone()
         ov = self._overlap[g]
         overlap = (
-            torch.tensor(ov[list(pair_ids)], dtype=torch.float32) if ov is not None else torch.full((len(pair_ids),), math.nan)
+            torch.tensor(ov[list(pair_ids)], dtype=torch.float32)
+            if ov is not None
+            else torch.full((len(pair_ids),), math.nan)
         )
         return label, strength, overlap
 
@@ -158,7 +160,9 @@ class PairwiseDataset(_GraphDataset):
 class MultiviewDataset(_GraphDataset):
     """One graph per sample: all N views and all (or at most max_pairs_per_graph) pairs."""
 
-    def __init__(self, graphs, loader, augment=Augment(), overlap_reduce="mean", max_pairs_per_graph: int | None = None):
+    def __init__(
+        self, graphs, loader, augment=Augment(), overlap_reduce="mean", max_pairs_per_graph: int | None = None
+    ):
         super().__init__(graphs, loader, augment, overlap_reduce)
         if max_pairs_per_graph is not None and max_pairs_per_graph < 1:
             raise ValueError(f"max_pairs_per_graph must be >= 1 or None, got {max_pairs_per_graph}")
@@ -199,7 +203,9 @@ class MultiviewDataset(_GraphDataset):
 class FolderDataset(Dataset):
     """A plain folder of images, unlabelled: all pairs (pairwise) or one graph of all views."""
 
-    def __init__(self, files: Sequence[str | os.PathLike], loader: ImageLoader, mode: str = "pairwise", name: str = "folder"):
+    def __init__(
+        self, files: Sequence[str | os.PathLike], loader: ImageLoader, mode: str = "pairwise", name: str = "folder"
+    ):
         self.files = [str(f) for f in files]
         self.loader, self.mode, self.name = loader, mode, name
         n = len(self.files)

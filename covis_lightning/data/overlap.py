@@ -16,15 +16,16 @@ camera j, projects inside view j, and view j's depth at that pixel agrees with t
 depth within ``occlusion_tolerance`` (relative); otherwise something is in front of it
 (occluded) or the point is outside. With ``backface_test`` a point whose surface normal
 (from depth finite differences) faces away from camera j does not count either: the far
-face of a thin wall lies within the depth tolerance of its near face. ``fraction_ij`` = co-visible pixels / all pixels of
-view i. The benchmark's label rule is ``fraction_ij * fraction_ji > 0.01``.
+face of a thin wall lies within the depth tolerance of its near face. ``fraction_ij`` =
+co-visible pixels / all pixels of view i. The benchmark's label rule is ``fraction_ij * fraction_ji > 0.01``.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -98,7 +99,9 @@ def pixel_rays(width: int, height: int, hfov_deg: float, stride: int = 1) -> tup
     return dirs, rows, cols
 
 
-def backproject(depth: np.ndarray, pose: Sequence[float], convention: PoseConvention, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def backproject(
+    depth: np.ndarray, pose: Sequence[float], convention: PoseConvention, stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """Depth map [H, W] -> world points [h*w, 3] on the strided grid and their validity [h*w]."""
     points, valid, _ = _backproject_grid(depth, pose, convention, stride, normals=False)
     return points, valid
@@ -132,7 +135,9 @@ def _backproject_grid(depth, pose, convention, stride, normals):
     return world[::stride, ::stride].reshape(-1, 3), valid[::stride, ::stride].reshape(-1), normal
 
 
-def project(points: np.ndarray, pose: Sequence[float], width: int, height: int, convention: PoseConvention) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project(
+    points: np.ndarray, pose: Sequence[float], width: int, height: int, convention: PoseConvention
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points [M, 3] -> (u [M], v [M] continuous pixel coords, z-depth [M]) in a camera."""
     rot, t = camera_to_world(pose, convention)
     cam = (points - t) @ rot  # R^T (p - t)

@@ -36,9 +36,9 @@ import json
 import logging
 import os
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 from PIL import Image
@@ -101,7 +101,7 @@ class GraphRecord:
         return d
 
     @classmethod
-    def from_json(cls, d: dict, root: str) -> "GraphRecord":
+    def from_json(cls, d: dict, root: str) -> GraphRecord:
         d = dict(d)
         d["obs_dir"] = os.path.join(root, d["obs_dir"])
         d["size"] = tuple(d["size"])
@@ -172,15 +172,16 @@ def graph_dirs(root: Path) -> list[tuple[str, str, Path]]:
                     if floor.is_dir() and obs.is_dir():
                         found.append((scene.name, floor.name, obs))
     except OSError as err:  # e.g. ELOOP from a symbolic-link loop: name the path, not a deep traceback
-        raise DataFormatError(f"dataset root {root}: cannot read {err.filename}: {err.strerror} "
-                              "(a symbolic-link loop or a broken link?)") from None
+        raise DataFormatError(
+            f"dataset root {root}: cannot read {err.filename}: {err.strerror} (a symbolic-link loop or a broken link?)"
+        ) from None
     return found
 
 
 def fingerprint(root: Path, settings: OverlapSettings) -> str:
     """Cheap change detector: stats of saved_obs folders, CSVs and optional .npy files."""
     h = hashlib.sha256(f"v{INDEX_VERSION}|{settings.key()}".encode())
-    for scene, floor, obs in graph_dirs(root):
+    for _scene, _floor, obs in graph_dirs(root):
         for path in (obs, obs / CSV_NAME, *(obs / f for f in OPTIONAL_FILES)):
             try:
                 st = path.stat()
@@ -207,7 +208,9 @@ def read_ground_truth(csv_path: Path, views: list[str]) -> tuple[list[tuple[int,
     with open(csv_path, newline="", encoding="utf-8") as handle:
         rows = list(csv.reader(handle))
     if not rows or [c.strip() for c in rows[0]] != EXPECTED_HEADER:
-        raise DataFormatError(f"{csv_path}: header must be {','.join(EXPECTED_HEADER)}, got {rows[0] if rows else 'an empty file'}")
+        raise DataFormatError(
+            f"{csv_path}: header must be {','.join(EXPECTED_HEADER)}, got {rows[0] if rows else 'an empty file'}"
+        )
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue
@@ -223,7 +226,9 @@ def read_ground_truth(csv_path: Path, views: list[str]) -> tuple[list[tuple[int,
         for cell in row[:2]:
             base = os.path.basename(cell.strip().replace("\\", "/"))
             if base not in index:
-                raise DataFormatError(f"{csv_path} line {line}: names image {cell.strip()!r}, which is not in {csv_path.parent}")
+                raise DataFormatError(
+                    f"{csv_path} line {line}: names image {cell.strip()!r}, which is not in {csv_path.parent}"
+                )
             ends.append(index[base])
         i, j = min(ends), max(ends)
         if i == j:
@@ -234,7 +239,10 @@ def read_ground_truth(csv_path: Path, views: list[str]) -> tuple[list[tuple[int,
     if skipped:
         logger.warning(
             "%s: skipped %d row(s) with a non-numeric label, e.g. line %d: %r",
-            csv_path, len(skipped), skipped[0][0], skipped[0][1],
+            csv_path,
+            len(skipped),
+            skipped[0][0],
+            skipped[0][1],
         )
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     missing = [p for p in pairs if p not in labels]
@@ -257,7 +265,9 @@ def list_views(obs: Path) -> list[str]:
     numbers = [k for k, _ in numbered]
     if numbers != list(range(len(numbers))):
         gaps = sorted(set(range(max(numbers, default=-1) + 1)) - set(numbers))
-        raise DataFormatError(f"{obs}: views must be best_color_0..N-1 (per-view arrays are indexed by k); missing {gaps[:5]}")
+        raise DataFormatError(
+            f"{obs}: views must be best_color_0..N-1 (per-view arrays are indexed by k); missing {gaps[:5]}"
+        )
     return [name for _, name in numbered]
 
 
@@ -324,7 +334,11 @@ def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings)
             if depth.ndim != 3 or depth.shape[0] != n or pose.ndim != 2 or pose.shape[0] != n or pose.shape[1] < need:
                 logger.warning(
                     "ignoring depth/pose of %s: shapes %s and %s do not fit %d views (pose needs >= %d columns)",
-                    obs, depth.shape, pose.shape, n, need,
+                    obs,
+                    depth.shape,
+                    pose.shape,
+                    n,
+                    need,
                 )
             else:
                 fr = ov.pair_fractions(depth, pose, pairs, settings.convention, settings.stride)
@@ -390,17 +404,19 @@ def load_root(
     graphs = build_root_index(root, settings, skip_bad_graphs)
     if not graphs:
         raise DataFormatError(
-            f"dataset root {root} holds no graph: expected "
-            f"[part*/]temp/More_vis/<scene>/<floor>/saved_obs/{CSV_NAME}"
+            f"dataset root {root} holds no graph: expected [part*/]temp/More_vis/<scene>/<floor>/saved_obs/{CSV_NAME}"
         )
     if use_cache:
-        atomic_write_json(path, {
-            "version": INDEX_VERSION,
-            "root": str(root),
-            "fingerprint": key,
-            "skip_bad_graphs": skip_bad_graphs,
-            "graphs": [g.to_json(str(root)) for g in graphs],
-        })
+        atomic_write_json(
+            path,
+            {
+                "version": INDEX_VERSION,
+                "root": str(root),
+                "fingerprint": key,
+                "skip_bad_graphs": skip_bad_graphs,
+                "graphs": [g.to_json(str(root)) for g in graphs],
+            },
+        )
     return graphs
 
 
@@ -419,19 +435,27 @@ def load_index(
     for root in expand_roots(roots):
         for g in load_root(root, cache_dir, settings, skip_bad_graphs, use_cache):
             if g.name in graphs:
-                logger.warning("graph %s appears in %s and %s; keeping the first", g.name, graphs[g.name].obs_dir, g.obs_dir)
+                logger.warning(
+                    "graph %s appears in %s and %s; keeping the first", g.name, graphs[g.name].obs_dir, g.obs_dir
+                )
                 continue
             graphs[g.name] = g
     return graphs
 
 
-def find_images(folder: str | os.PathLike, extensions: Iterable[str] = (".png", ".jpg", ".jpeg", ".bmp", ".webp")) -> list[Path]:
+def find_images(
+    folder: str | os.PathLike, extensions: Iterable[str] = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
+) -> list[Path]:
     """Image files of a plain folder, in natural (numeric) order."""
     folder = Path(folder)
     if not folder.is_dir():
         raise DataFormatError(f"predict folder not found: {folder}")
     exts = {e.lower() for e in extensions}
-    files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in exts), key=lambda p: natural_key(p.name))
+    files = sorted(
+        (p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in exts), key=lambda p: natural_key(p.name)
+    )
     if len(files) < 2:
-        raise DataFormatError(f"predict folder {folder} needs at least 2 images ({', '.join(sorted(exts))}), found {len(files)}")
+        raise DataFormatError(
+            f"predict folder {folder} needs at least 2 images ({', '.join(sorted(exts))}), found {len(files)}"
+        )
     return files

@@ -16,8 +16,9 @@ import json
 import logging
 import os
 import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Literal, Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -28,9 +29,26 @@ logger = logging.getLogger(__name__)
 
 # The Co-VisiON benchmark's own Gibson test list (20 base scenes x versions 1-5).
 BENCHMARK_GIBSON_TEST_SCENES: tuple[str, ...] = (
-    "Sumas", "Roxboro", "Eudora", "Arkansaw", "Convoy", "Ribera", "Sanctuary", "Silas", "Bowlus",
-    "Cooperstown", "Delton", "Rancocas", "Mesic", "Eagerville", "Goffs", "Bolton", "Mosinee",
-    "Avonia", "Anaheim", "Azusa",
+    "Sumas",
+    "Roxboro",
+    "Eudora",
+    "Arkansaw",
+    "Convoy",
+    "Ribera",
+    "Sanctuary",
+    "Silas",
+    "Bowlus",
+    "Cooperstown",
+    "Delton",
+    "Rancocas",
+    "Mesic",
+    "Eagerville",
+    "Goffs",
+    "Bolton",
+    "Mosinee",
+    "Avonia",
+    "Anaheim",
+    "Azusa",
 )
 DEFAULT_TRAIN_RATIO = {"gibson": 0.8, "hm3d": 0.9}
 SPLIT_NAMES = ("train", "val", "test")
@@ -85,7 +103,9 @@ def load_split(path: str | os.PathLike) -> SplitFile:
         split.sets[name] = names
     overlap = set(split.sets.get("train", [])) & (set(split.sets.get("val", [])) | set(split.sets.get("test", [])))
     if overlap:
-        raise DataFormatError(f"split file {path}: {len(overlap)} graph(s) are in train and in val/test, e.g. {sorted(overlap)[:3]}")
+        raise DataFormatError(
+            f"split file {path}: {len(overlap)} graph(s) are in train and in val/test, e.g. {sorted(overlap)[:3]}"
+        )
     return split
 
 
@@ -174,7 +194,10 @@ def benchmark_test_names(
     found = {base_of[n] for n in names}
     absent = sorted(wanted - found)
     if absent:
-        msg = f"benchmark Gibson test list: {len(absent)} of 20 test scenes have no graph in the dataset, e.g. {absent[:5]}"
+        msg = (
+            f"benchmark Gibson test list: {len(absent)} of 20 test scenes have no graph in the dataset, "
+            f"e.g. {absent[:5]}"
+        )
         if missing == "error" or not names:
             raise DataFormatError(msg + ("" if names else " (none found: is this a Gibson root?)"))
         logger.warning(msg)

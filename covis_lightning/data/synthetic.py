@@ -124,7 +124,11 @@ class FloorScene:
 # ----------------------------------------------------------------------------- textures
 def _hash2(ix: np.ndarray, iy: np.ndarray, seed: np.ndarray | int) -> np.ndarray:
     """Integer lattice hash -> [0, 1). Wrapping int64 arithmetic is intended."""
-    h = (ix.astype(np.int64) * 73856093) ^ (iy.astype(np.int64) * 19349663) ^ (np.asarray(seed, dtype=np.int64) * 83492791)
+    h = (
+        (ix.astype(np.int64) * 73856093)
+        ^ (iy.astype(np.int64) * 19349663)
+        ^ (np.asarray(seed, dtype=np.int64) * 83492791)
+    )
     h &= 0x7FFFFFFF
     h = (h * 1103515245 + 12345) & 0x7FFFFFFF
     h ^= h >> 13
@@ -164,7 +168,9 @@ def _random_materials(rng: np.random.Generator, count: int) -> Materials:
     sat = rng.uniform(0.35, 0.9, count)
     val = rng.uniform(0.45, 0.95, count)
     color1 = _hsv_to_rgb(hues, sat, val)
-    color2 = _hsv_to_rgb((hues + rng.uniform(0.15, 0.5, count)) % 1, rng.uniform(0.2, 0.9, count), rng.uniform(0.15, 0.8, count))
+    color2 = _hsv_to_rgb(
+        (hues + rng.uniform(0.15, 0.5, count)) % 1, rng.uniform(0.2, 0.9, count), rng.uniform(0.15, 0.8, count)
+    )
     return Materials(
         color1=color1,
         color2=color2,
@@ -351,7 +357,9 @@ def wall_side(dirs: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return np.where(along_x, np.where(dirs[:, 0] > 0, 0, 1), np.where(dirs[:, 2] > 0, 2, 3))
 
 
-def render_view(scene: FloorScene, position: np.ndarray, yaw_deg: float, width: int, height: int, hfov_deg: float = 90.0):
+def render_view(
+    scene: FloorScene, position: np.ndarray, yaw_deg: float, width: int, height: int, hfov_deg: float = 90.0
+):
     """RGB uint8 [H, W, 3], z-depth float32 [H, W] and surface points [H*W, 3] of one camera."""
     conv = ov.PoseConvention(hfov_deg=hfov_deg)
     rot, t = ov.camera_to_world(ov.pose_row(position, yaw_deg), conv)
@@ -366,7 +374,8 @@ def render_view(scene: FloorScene, position: np.ndarray, yaw_deg: float, width: 
     box_mat = scene.box_material[np.maximum(box, 0)]
     wall = scene.wall_material[room, wall_side(dirs, axis)]
     material = np.where(
-        box == -1, scene.floor_material[room],
+        box == -1,
+        scene.floor_material[room],
         np.where(box == -2, scene.ceiling_material[room], np.where(box_mat < 0, wall, box_mat)),
     )
     a = np.where(axis == 0, points[:, 2], points[:, 0])
@@ -379,7 +388,9 @@ def render_view(scene: FloorScene, position: np.ndarray, yaw_deg: float, width: 
     return rgb, depth.astype(np.float32).reshape(height, width), points
 
 
-def exact_fraction(scene: FloorScene, points_src: np.ndarray, pose_dst: np.ndarray, width: int, height: int, hfov_deg: float) -> float:
+def exact_fraction(
+    scene: FloorScene, points_src: np.ndarray, pose_dst: np.ndarray, width: int, height: int, hfov_deg: float
+) -> float:
     """Fraction of src pixels whose surface point camera dst sees unobstructed (ray cast)."""
     conv = ov.PoseConvention(hfov_deg=hfov_deg)
     u, v, z = ov.project(points_src, pose_dst, width, height, conv)
@@ -392,7 +403,9 @@ def exact_fraction(scene: FloorScene, points_src: np.ndarray, pose_dst: np.ndarr
     return float((t_hit > 1.0 - 2e-3).sum()) / float(len(points_src))
 
 
-def place_cameras(scene: FloorScene, rng: np.random.Generator, count: int, same_room_prob: float, aim_prob: float) -> list[tuple[np.ndarray, float]]:
+def place_cameras(
+    scene: FloorScene, rng: np.random.Generator, count: int, same_room_prob: float, aim_prob: float
+) -> list[tuple[np.ndarray, float]]:
     """Human-height cameras, yaw a multiple of 30 deg, clustered in rooms.
 
     A camera joins a room that already has one with ``same_room_prob``; with ``aim_prob`` its
@@ -409,7 +422,9 @@ def place_cameras(scene: FloorScene, rng: np.random.Generator, count: int, same_
         x0, x1, z0, z1 = scene.room_bounds(room)
         for _attempt in range(50):
             x, z = rng.uniform(x0 + 0.5, x1 - 0.5), rng.uniform(z0 + 0.5, z1 - 0.5)
-            clear = all(not (lo[0] - 0.3 < x < hi[0] + 0.3 and lo[2] - 0.3 < z < hi[2] + 0.3) for lo, hi in scene.furniture)
+            clear = all(
+                not (lo[0] - 0.3 < x < hi[0] + 0.3 and lo[2] - 0.3 < z < hi[2] + 0.3) for lo, hi in scene.furniture
+            )
             if clear:
                 break
         position = np.array([x, CAMERA_HEIGHT, z])
@@ -499,7 +514,9 @@ def write_graph(obs_dir: Path, rel_prefix: str, graph: GraphData) -> None:
 
 def _scene_seed(*parts: int | str) -> np.random.Generator:
     """Independent, reproducible stream per (seed, scene, floor, version)."""
-    words = [p if isinstance(p, int) else int.from_bytes(hashlib.sha256(p.encode()).digest()[:8], "little") for p in parts]
+    words = [
+        p if isinstance(p, int) else int.from_bytes(hashlib.sha256(p.encode()).digest()[:8], "little") for p in parts
+    ]
     return np.random.default_rng(np.random.SeedSequence(words))
 
 
@@ -530,7 +547,10 @@ class SyntheticDataset:
 
 def _floors(config: SyntheticConfig, base: str) -> list[FloorScene]:
     rng = _scene_seed(config.seed, base, "floors")
-    return [make_floor(_scene_seed(config.seed, base, "floor", f)) for f in range(int(rng.integers(1, config.max_floors + 1)))]
+    return [
+        make_floor(_scene_seed(config.seed, base, "floor", f))
+        for f in range(int(rng.integers(1, config.max_floors + 1)))
+    ]
 
 
 def _write_root_atomically(final: Path, build) -> None:
@@ -599,7 +619,9 @@ def generate_dataset(out: str | os.PathLike, config: SyntheticConfig | None = No
         gibson_root = out / "gvgg"
         entries = generate_gibson_root(gibson_root, config, fractions, labels)
         gibson_split = out / "splits" / f"gibson_multiview_{config.seed}_0.8.json"
-        write_split(gibson_split, make_split(entries, 0.8, config.seed, "gibson", source="covis_lightning.data.synthetic"))
+        write_split(
+            gibson_split, make_split(entries, 0.8, config.seed, "gibson", source="covis_lightning.data.synthetic")
+        )
     if config.write_hm3d and config.hm3d_scenes > 0:
         hm3d_root = out / "hvgg"
         entries = generate_hm3d_root(hm3d_root, config, fractions, labels)
@@ -622,7 +644,9 @@ def label_statistics(labels: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Write a synthetic Co-VisiON dataset (gvgg/, hvgg/part*/, splits/) in the real layout.")
+    parser = argparse.ArgumentParser(
+        description="Write a synthetic Co-VisiON dataset (gvgg/, hvgg/part*/, splits/) in the real layout."
+    )
     parser.add_argument("--out", required=True, help="output folder (gets gvgg/, hvgg/, splits/)")
     d = SyntheticConfig()
     parser.add_argument("--seed", type=int, default=d.seed)
@@ -641,9 +665,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.min_views < 2 or args.max_views < args.min_views:
         parser.error("need 2 <= --min-views <= --max-views")
     config = SyntheticConfig(
-        seed=args.seed, gibson_scenes=args.gibson_scenes, gibson_versions=args.gibson_versions,
-        hm3d_scenes=args.hm3d_scenes, hm3d_parts=args.hm3d_parts, max_floors=args.max_floors,
-        min_views=args.min_views, max_views=args.max_views, width=width, height=height,
+        seed=args.seed,
+        gibson_scenes=args.gibson_scenes,
+        gibson_versions=args.gibson_versions,
+        hm3d_scenes=args.hm3d_scenes,
+        hm3d_parts=args.hm3d_parts,
+        max_floors=args.max_floors,
+        min_views=args.min_views,
+        max_views=args.max_views,
+        width=width,
+        height=height,
     )
     start = time.perf_counter()
     data = generate_dataset(args.out, config)
@@ -653,8 +684,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         subset = {k: v for k, v in data.labels.items() if (k.startswith("Synth")) == (name == "gibson")}
         s = label_statistics(subset)
-        print(f"{name:6s} {root}: {s['graphs']} graphs, {s['pairs']} pairs, "
-              f"{100 * s['positive_rate']:.1f}% positive, N = {s['mean_views']:.1f} views/graph")
+        print(
+            f"{name:6s} {root}: {s['graphs']} graphs, {s['pairs']} pairs, "
+            f"{100 * s['positive_rate']:.1f}% positive, N = {s['mean_views']:.1f} views/graph"
+        )
     print(f"splits: {data.gibson_split} {data.hm3d_split}")
     print(f"done in {elapsed:.2f} s")
     return 0

@@ -61,7 +61,7 @@ class RowStateMixin(Metric):
         return compact_rows(dim_zero_cat(state).reshape(-1, width).to(dtype))
 
     def _sync_dist(self, dist_sync_fn=None, process_group=None) -> None:  # noqa: D401
-        for name, (width, dtype) in self._row_specs.items():
+        for name, (_width, _dtype) in self._row_specs.items():
             state = getattr(self, name)
             if isinstance(state, list):
                 # one pre-compacted, correctly typed block (possibly with zero rows) per rank

@@ -8,7 +8,7 @@ states here, so they are exact and DDP-safe without storing scores.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor

@@ -15,7 +15,7 @@ compute() returns floats keyed ``{prefix}/{name}``; see ``scalar_keys`` and docs
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -25,7 +25,17 @@ from covis_lightning.metrics.difficulty import BIN_NAMES, DifficultyIoU
 from covis_lightning.metrics.graph_iou import DEFAULT_THRESHOLDS, GraphIoU
 
 GRAPH_KEYS = ("iou_star", "tau_star", "auc")
-CALIBRATION_KEYS = ("ece", "mce", "brier", "accuracy", "f1", "accuracy_at_tau_star", "f1_at_tau_star", "roc_auc", "pr_auc")
+CALIBRATION_KEYS = (
+    "ece",
+    "mce",
+    "brier",
+    "accuracy",
+    "f1",
+    "accuracy_at_tau_star",
+    "f1_at_tau_star",
+    "roc_auc",
+    "pr_auc",
+)
 DIFFICULTY_KEYS = tuple(
     f"{level}_{name}_{key}" for level in ("edge", "graph") for name in BIN_NAMES for key in ("iou_star", "auc")
 )

@@ -18,7 +18,7 @@ out of graph bins and counted ("graph_unknown_overlap"). See docs/metrics.md.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -102,14 +102,23 @@ class DifficultyIoU(RowStateMixin, Metric):
         overlap_count = torch.bincount(inverse[known], minlength=ids.numel()).double()
         _, all_hist, pos_hist = F.grouped_threshold_histograms(probs, positive, graph, self.thresholds)
         rows = torch.cat(
-            [ids.unsqueeze(1).double(), overlap_sum.unsqueeze(1), overlap_count.unsqueeze(1), all_hist.double(), pos_hist.double()],
+            [
+                ids.unsqueeze(1).double(),
+                overlap_sum.unsqueeze(1),
+                overlap_count.unsqueeze(1),
+                all_hist.double(),
+                pos_hist.double(),
+            ],
             dim=1,
         )
         self._append_rows("graph_rows", rows)
 
     def compute(self) -> dict[str, Tensor]:
         size = self.thresholds.numel() + 1
-        out: dict[str, Tensor] = {"thresholds": self.thresholds.clone(), "edge_unknown_overlap": self.edge_unknown.clone()}
+        out: dict[str, Tensor] = {
+            "thresholds": self.thresholds.clone(),
+            "edge_unknown_overlap": self.edge_unknown.clone(),
+        }
 
         edge = self._rows("edge_rows")
         edge_bin = edge[:, 0] % 3

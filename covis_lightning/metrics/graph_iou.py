@@ -9,7 +9,8 @@ given up is evaluation at thresholds off the grid, which no protocol here needs.
 
 from __future__ import annotations
 
-from typing import Literal, Sequence
+from collections.abc import Sequence
+from typing import Literal
 
 import torch
 from torch import Tensor
@@ -82,7 +83,9 @@ class GraphIoU(RowStateMixin, Metric):
                 if value is not None and not _same_setting(value, settings[name]):
                     raise ValueError(f"preset {preset!r} fixes {name}={settings[name]!r}; got {name}={value!r}")
         else:
-            settings.update({k: v for k, v in {"protocol": protocol, "thresholds": thresholds, "eps": eps}.items() if v is not None})
+            settings.update(
+                {k: v for k, v in {"protocol": protocol, "thresholds": thresholds, "eps": eps}.items() if v is not None}
+            )
         if settings["protocol"] not in ("per_graph", "pooled"):
             raise ValueError(f"protocol must be 'per_graph' or 'pooled', got {settings['protocol']!r}")
         self.protocol: str = settings["protocol"]
@@ -130,9 +133,13 @@ def summarise_histograms(all_hist: Tensor, pos_hist: Tensor, thresholds: Tensor,
     if all_hist.shape[0] == 0 or num_pairs == 0:
         nan = torch.tensor(float("nan"), dtype=torch.float64, device=thresholds.device)
         return {
-            "iou_star": nan, "tau_star": nan.clone(), "auc": nan.clone(),
-            "curve": torch.full_like(thresholds, float("nan")), "thresholds": thresholds.clone(),
-            "num_graphs": torch.tensor(0), "num_pairs": torch.tensor(0),
+            "iou_star": nan,
+            "tau_star": nan.clone(),
+            "auc": nan.clone(),
+            "curve": torch.full_like(thresholds, float("nan")),
+            "thresholds": thresholds.clone(),
+            "num_graphs": torch.tensor(0),
+            "num_pairs": torch.tensor(0),
         }
     curve = F.iou_from_counts(*F.counts_from_histograms(all_hist, pos_hist), eps=eps).mean(0)
     best, tau = F.iou_star(curve, thresholds)

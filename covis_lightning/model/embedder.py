@@ -34,7 +34,9 @@ class ViewEmbedder(nn.Module):
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         """tokens [B, S, P_tok, in_dim] -> embeddings [B, S, num_queries * proj_dim]."""
         if tokens.shape[-1] != self.in_dim:
-            raise ValueError(f"ViewEmbedder expects tokens with {self.in_dim} channels, got shape {tuple(tokens.shape)}")
+            raise ValueError(
+                f"ViewEmbedder expects tokens with {self.in_dim} channels, got shape {tuple(tokens.shape)}"
+            )
         b, s, p, _ = tokens.shape
         kv = self.projector(tokens.reshape(b * s, p, self.in_dim))
         q = self.queries.unsqueeze(0).expand(b * s, -1, -1)

@@ -137,7 +137,9 @@ class CoVisModel(L.LightningModule):
         if regression_weight < 0:
             raise ValueError(f"model.regression_weight must be >= 0, got {regression_weight}")
         if head == "zero_shot" and (regression_weight > 0 or finetune_blocks not in (0, "0")):
-            raise ValueError("model.head='zero_shot' has no parameters: regression_weight and finetune_blocks must be 0")
+            raise ValueError(
+                "model.head='zero_shot' has no parameters: regression_weight and finetune_blocks must be 0"
+            )
 
         self.backbone = self._build_backbone(backbone, weights)
         try:
@@ -145,7 +147,9 @@ class CoVisModel(L.LightningModule):
         except ValueError as err:
             raise ValueError(f"model.layers: {err}") from None
         if head == "single" and len(self.layers) != 1:
-            raise ValueError(f"model.head='single' needs exactly one layer, model.layers={layers!r} selects {len(self.layers)}")
+            raise ValueError(
+                f"model.head='single' needs exactly one layer, model.layers={layers!r} selects {len(self.layers)}"
+            )
         self.finetune_blocks = self._configure_finetuning(finetune_blocks, gradient_checkpointing)
 
         self.zero_shot = head == "zero_shot"
@@ -177,7 +181,8 @@ class CoVisModel(L.LightningModule):
                 log.warning(
                     "model.weights is None: the %s backbone is RANDOMLY initialised. Co-visibility from a "
                     "random VGGT is meaningless; set model.weights to a .safetensors/.pt file or a hub id "
-                    "(facebook/VGGT-1B).", preset,
+                    "(facebook/VGGT-1B).",
+                    preset,
                 )
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(RANDOM_BACKBONE_SEED)
@@ -197,7 +202,9 @@ class CoVisModel(L.LightningModule):
             except (TypeError, ValueError):
                 raise ValueError(f"model.finetune_blocks must be an int or 'all', got {finetune_blocks!r}") from None
             if not 0 <= k <= depth:
-                raise ValueError(f"model.finetune_blocks={k} is outside 0..{depth} for backbone {self.hparams.backbone!r}")
+                raise ValueError(
+                    f"model.finetune_blocks={k} is outside 0..{depth} for backbone {self.hparams.backbone!r}"
+                )
         self.backbone.freeze()
         if k:
             self.backbone.set_trainable_blocks("all" if finetune_blocks == "all" else k)
@@ -245,8 +252,11 @@ class CoVisModel(L.LightningModule):
         out = self.head(stacked)
         strength = None if out.strength_logit is None else torch.sigmoid(out.strength_logit)
         return CoVisOutput(
-            logit=out.logit, prob=torch.sigmoid(out.logit), alpha=out.alpha,
-            layer_scores=out.layer_logits, strength=strength,
+            logit=out.logit,
+            prob=torch.sigmoid(out.logit),
+            alpha=out.alpha,
+            layer_scores=out.layer_logits,
+            strength=strength,
         )
 
     def _iter_layers(self, images: torch.Tensor, patch_tokens: torch.Tensor | None):
@@ -273,7 +283,11 @@ class CoVisModel(L.LightningModule):
         losses = {"bce": bce, "loss": bce}
         if out.strength is not None:
             strength = batch.get("strength")
-            target = label.clone() if strength is None else torch.where(torch.isfinite(strength), strength.to(label.dtype), label)
+            target = (
+                label.clone()
+                if strength is None
+                else torch.where(torch.isfinite(strength), strength.to(label.dtype), label)
+            )
             mse = F.mse_loss(out.strength[labelled], target[labelled])
             losses["mse"] = mse
             losses["loss"] = bce + self.hparams.regression_weight * mse
@@ -313,8 +327,14 @@ class CoVisModel(L.LightningModule):
                 return None
             return torch.cat(values, dim=dim).index_select(dim, inverse)
 
-        return CoVisOutput(logit=join("logit"), prob=join("prob"), alpha=join("alpha", 1),
-                           layer_scores=join("layer_scores", 1), strength=join("strength"), zero_shot=self.zero_shot)
+        return CoVisOutput(
+            logit=join("logit"),
+            prob=join("prob"),
+            alpha=join("alpha", 1),
+            layer_scores=join("layer_scores", 1),
+            strength=join("strength"),
+            zero_shot=self.zero_shot,
+        )
 
     def _step(self, batch: dict, stage: str) -> tuple[CoVisOutput, dict[str, torch.Tensor]]:
         out = self.forward_batch(batch)
@@ -322,8 +342,13 @@ class CoVisModel(L.LightningModule):
         n_pairs = int(batch["pairs"].shape[0])
         for name, value in losses.items():
             self.log(
-                f"{stage}/{name}", value, batch_size=max(n_pairs, 1), sync_dist=stage != "train",
-                on_step=stage == "train", on_epoch=True, prog_bar=name == "loss",
+                f"{stage}/{name}",
+                value,
+                batch_size=max(n_pairs, 1),
+                sync_dist=stage != "train",
+                on_step=stage == "train",
+                on_epoch=True,
+                prog_bar=name == "loss",
             )
         return out, losses
 
@@ -344,7 +369,10 @@ class CoVisModel(L.LightningModule):
         if self.hparams.scheduler == "none":
             return optimizer
         scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
-            optimizer, mode="max", patience=self.hparams.plateau_patience, factor=self.hparams.plateau_factor,
+            optimizer,
+            mode="max",
+            patience=self.hparams.plateau_patience,
+            factor=self.hparams.plateau_factor,
         )
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "monitor": "val/auc_per_graph"}}
 
@@ -398,7 +426,10 @@ class CoVisModel(L.LightningModule):
             root = self._output_root()  # collective (broadcast): every rank calls it
             if self.trainer.is_global_zero and rows:
                 gated = self.head is not None and self.head.gate is not None
-                meta = {"stage": stage, **{k: self.hparams[k] for k in ("mode", "backbone", "head", "layers", "pair_features")}}
+                meta = {
+                    "stage": stage,
+                    **{k: self.hparams[k] for k in ("mode", "backbone", "head", "layers", "pair_features")},
+                }
                 path = self._eval_rows.write(root, stage, rows, layers=self.layers, gated=gated, meta=meta)
                 log.info("wrote %s", path)
         self._eval_rows = PredictionCollector()
@@ -449,18 +480,30 @@ class CoVisModel(L.LightningModule):
         b, s = images.shape[:2]
         names = batch["graph_name"]
         keys = [[(names[bi], int(view_index[bi, si])) for si in range(s)] for bi in range(b)]
-        todo = {key: (bi, si) for bi, row in enumerate(keys) for si, key in enumerate(row)
-                if key[1] >= 0 and key not in self._patch_cache}
+        todo = {
+            key: (bi, si)
+            for bi, row in enumerate(keys)
+            for si, key in enumerate(row)
+            if key[1] >= 0 and key not in self._patch_cache
+        }
         if todo:  # one patch-stage call for every view not seen before
             fresh = embed(torch.stack([images[bi, si] for bi, si in todo.values()]).unsqueeze(0))[0]
             self._patch_cache.update(zip(todo, fresh))
         template = next(iter(self._patch_cache.values()))
         # Padding views (index -1) get zeros; no pair refers to them.
-        return torch.stack([
-            torch.stack([self._patch_cache.get(key, torch.zeros_like(template)) if key[1] >= 0
-                         else torch.zeros_like(template) for key in row])
-            for row in keys
-        ])
+        return torch.stack(
+            [
+                torch.stack(
+                    [
+                        self._patch_cache.get(key, torch.zeros_like(template))
+                        if key[1] >= 0
+                        else torch.zeros_like(template)
+                        for key in row
+                    ]
+                )
+                for row in keys
+            ]
+        )
 
     def on_predict_epoch_end(self) -> None:
         if self.trainer.fast_dev_run and not self.hparams.predict_dir:
@@ -469,7 +512,9 @@ class CoVisModel(L.LightningModule):
             return
         root = Path(self.hparams.predict_dir) if self.hparams.predict_dir else Path(self._output_root()) / "predictions"
         written = self._predict_scores.write(
-            root, policy=self.hparams.predict_policy, budget=self.hparams.predict_budget,
+            root,
+            policy=self.hparams.predict_policy,
+            budget=self.hparams.predict_budget,
             rank=self.global_rank if self.trainer.world_size > 1 else None,
         )
         log.info("predict: wrote %d graph(s) under %s", written, root)
@@ -491,7 +536,9 @@ class CoVisModel(L.LightningModule):
         for key in [k for k in state if k in frozen]:
             del state[key]
         checkpoint["covis_frozen_backbone"] = {
-            "backbone": self.hparams.backbone, "weights": self.hparams.weights, "num_keys": len(frozen),
+            "backbone": self.hparams.backbone,
+            "weights": self.hparams.weights,
+            "num_keys": len(frozen),
         }
 
     def _same_setting(self, field: str, saved: Any) -> bool:
@@ -520,8 +567,12 @@ class CoVisModel(L.LightningModule):
         for key in missing:
             state[key] = own[key]
         if missing:
-            log.info("checkpoint: %d frozen backbone tensors taken from %s (weights=%s)",
-                     len(missing), self.hparams.backbone, self.hparams.weights)
+            log.info(
+                "checkpoint: %d frozen backbone tensors taken from %s (weights=%s)",
+                len(missing),
+                self.hparams.backbone,
+                self.hparams.weights,
+            )
 
 
 def same_hparam(field: str, a: Any, b: Any, backbone: str) -> bool:

@@ -99,17 +99,28 @@ class PredictionCollector:
         return {k: np.concatenate([c[k] for c in chunks]) for k in keys}
 
     @staticmethod
-    def write(run_dir: str | Path, stage: str, rows: dict[str, np.ndarray], layers: list[int],
-              gated: bool, meta: dict) -> Path:
+    def write(
+        run_dir: str | Path, stage: str, rows: dict[str, np.ndarray], layers: list[int], gated: bool, meta: dict
+    ) -> Path:
         """Save rows as ``RUN_DIR/{stage}/predictions.npz`` with the analysis package's writer."""
         from covis_lightning.analysis.predictions import predictions_path, save_predictions
 
         path = predictions_path(run_dir, stage)
         names = {int(g): str(n) for g, n in zip(rows["graph"], rows["graph_name"])}
         save_predictions(
-            path, probs=rows["prob"], labels=rows["label"], graph=rows["graph"], view_i=rows["i"], view_j=rows["j"],
-            graph_names=names, gate=rows["alpha"] if gated else None, layers=layers, overlap=rows["overlap"],
-            layer_probs=rows["layer_probs"], view_paths=_view_path_table(rows, sorted(names)), meta=meta,
+            path,
+            probs=rows["prob"],
+            labels=rows["label"],
+            graph=rows["graph"],
+            view_i=rows["i"],
+            view_j=rows["j"],
+            graph_names=names,
+            gate=rows["alpha"] if gated else None,
+            layers=layers,
+            overlap=rows["overlap"],
+            layer_probs=rows["layer_probs"],
+            view_paths=_view_path_table(rows, sorted(names)),
+            meta=meta,
         )
         return path
 
@@ -176,5 +187,7 @@ class GraphScoreCollector:
                 write_index_pairs(folder / "pairs.txt", selected, names)
             else:
                 missing = int((~np.isfinite(scores)).sum() // 2)
-                log.warning("graph %s: %d of %d pairs were not scored; pairs.txt not written", name, missing, n * (n - 1) // 2)
+                log.warning(
+                    "graph %s: %d of %d pairs were not scored; pairs.txt not written", name, missing, n * (n - 1) // 2
+                )
         return len(self.graphs)

@@ -24,8 +24,9 @@ from covis_lightning.sfm.selection import POLICIES
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m covis_lightning.sfm", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m covis_lightning.sfm", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--config", help="YAML file with defaults for the options below")
     p.add_argument("--scenes", nargs="+", help="Co-VisiON roots, saved_obs folders or photo folders")
     p.add_argument("--scores", help="predict output dir holding {scene}/scores.npy")
@@ -47,8 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--min-model-size", type=int, default=3)
     g.add_argument("--num-threads", type=int, default=-1)
     g = p.add_argument_group("retrieval baseline")
-    g.add_argument("--retrieval", default="auto", choices=DESCRIPTORS,
-                   help="auto = backbone when --backbone-weights is given, else colour_hist")
+    g.add_argument(
+        "--retrieval",
+        default="auto",
+        choices=DESCRIPTORS,
+        help="auto = backbone when --backbone-weights is given, else colour_hist",
+    )
     g.add_argument("--backbone-preset", default="vggt-1b")
     g.add_argument("--backbone-weights")
     g.add_argument("--backbone-layer", type=int)
@@ -82,25 +87,47 @@ def parse_config(argv: list[str] | None = None) -> tuple[ExperimentConfig, bool]
     args = parser.parse_args(argv)
     if not args.scenes or not args.out:
         parser.error("--scenes and --out are required (on the command line or in --config)")
-    colmap = ColmapOptions(camera_mode=args.camera_mode, camera_model=args.camera_model,
-                           hfov_deg=args.hfov_deg, max_image_size=args.max_image_size,
-                           max_num_features=args.max_num_features, min_num_inliers=args.min_num_inliers,
-                           min_model_size=args.min_model_size, num_threads=args.num_threads, seed=args.seed)
-    retrieval = RetrievalConfig(descriptor=args.retrieval, backbone_preset=args.backbone_preset,
-                                backbone_weights=args.backbone_weights, backbone_layer=args.backbone_layer,
-                                image_size=args.retrieval_image_size)
+    colmap = ColmapOptions(
+        camera_mode=args.camera_mode,
+        camera_model=args.camera_model,
+        hfov_deg=args.hfov_deg,
+        max_image_size=args.max_image_size,
+        max_num_features=args.max_num_features,
+        min_num_inliers=args.min_num_inliers,
+        min_model_size=args.min_model_size,
+        num_threads=args.num_threads,
+        seed=args.seed,
+    )
+    retrieval = RetrievalConfig(
+        descriptor=args.retrieval,
+        backbone_preset=args.backbone_preset,
+        backbone_weights=args.backbone_weights,
+        backbone_layer=args.backbone_layer,
+        image_size=args.retrieval_image_size,
+    )
     scenes = [args.scenes] if isinstance(args.scenes, str) else list(args.scenes)
-    config = ExperimentConfig(scenes=scenes, out=args.out, scores=args.scores, budget=args.budget,
-                              policy=args.policy, methods=list(args.methods), seed=args.seed,
-                              max_scenes=args.max_scenes, scene_filter=args.scene_filter,
-                              resume=args.resume, colmap=colmap, retrieval=retrieval)
+    config = ExperimentConfig(
+        scenes=scenes,
+        out=args.out,
+        scores=args.scores,
+        budget=args.budget,
+        policy=args.policy,
+        methods=list(args.methods),
+        seed=args.seed,
+        max_scenes=args.max_scenes,
+        scene_filter=args.scene_filter,
+        resume=args.resume,
+        colmap=colmap,
+        retrieval=retrieval,
+    )
     return config, args.verbose
 
 
 def main(argv: list[str] | None = None) -> int:
     config, verbose = parse_config(argv)
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
     from covis_lightning.sfm.colmap import import_pycolmap
 
     try:

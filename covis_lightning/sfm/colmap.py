@@ -50,8 +50,9 @@ def import_pycolmap() -> Any:
         raise ImportError(_INSTALL_HINT) from err
     major = int(str(pycolmap.__version__).split(".")[0])
     if major != 4:
-        raise ImportError(f"pycolmap {pycolmap.__version__} found, but covis_lightning.sfm "
-                          f"uses the 4.x API; {_INSTALL_HINT}")
+        raise ImportError(
+            f"pycolmap {pycolmap.__version__} found, but covis_lightning.sfm uses the 4.x API; {_INSTALL_HINT}"
+        )
     return pycolmap
 
 
@@ -119,8 +120,9 @@ def _image_size(path: Path) -> tuple[int, int]:
         return image.size
 
 
-def extract_features(image_root: str | os.PathLike, image_names: Sequence[str],
-                     database_path: str | os.PathLike, options: ColmapOptions) -> float:
+def extract_features(
+    image_root: str | os.PathLike, image_names: Sequence[str], database_path: str | os.PathLike, options: ColmapOptions
+) -> float:
     """SIFT features of ``image_names`` (relative to ``image_root``) into a new database.
 
     Returns the wall time in seconds. Raises FileNotFoundError naming a missing image.
@@ -141,8 +143,10 @@ def extract_features(image_root: str | os.PathLike, image_names: Sequence[str],
     if options.hfov_deg is not None:
         sizes = {_image_size(image_root / name) for name in image_names}
         if mode != "SINGLE" or len(sizes) != 1:
-            raise ValueError(f"hfov_deg needs camera_mode='single' and one image size in "
-                             f"{image_root}, got mode {options.camera_mode!r} and sizes {sorted(sizes)}")
+            raise ValueError(
+                f"hfov_deg needs camera_mode='single' and one image size in "
+                f"{image_root}, got mode {options.camera_mode!r} and sizes {sorted(sizes)}"
+            )
         width, height = sizes.pop()
         reader.camera_params = _camera_params(options.camera_model, options.hfov_deg, width, height)
     extraction = pycolmap.FeatureExtractionOptions()
@@ -153,12 +157,19 @@ def extract_features(image_root: str | os.PathLike, image_names: Sequence[str],
     try:
         camera_mode = pycolmap.CameraMode.__members__[mode]
     except KeyError:
-        raise ValueError(f"camera_mode must be one of single/auto/per_folder/per_image, "
-                         f"got {options.camera_mode!r}") from None
+        raise ValueError(
+            f"camera_mode must be one of single/auto/per_folder/per_image, got {options.camera_mode!r}"
+        ) from None
     start = time.perf_counter()
-    pycolmap.extract_features(database_path, image_root, image_names=list(image_names),
-                              camera_mode=camera_mode, reader_options=reader,
-                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    pycolmap.extract_features(
+        database_path,
+        image_root,
+        image_names=list(image_names),
+        camera_mode=camera_mode,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
     return time.perf_counter() - start
 
 
@@ -172,8 +183,7 @@ def database_image_names(database_path: str | os.PathLike) -> dict[str, int]:
         database.close()
 
 
-def match_pairs(database_path: str | os.PathLike, pairs_path: str | os.PathLike,
-                options: ColmapOptions) -> float:
+def match_pairs(database_path: str | os.PathLike, pairs_path: str | os.PathLike, options: ColmapOptions) -> float:
     """Match and geometrically verify exactly the pairs in ``pairs_path``; returns seconds.
 
     Every name in the file must be in the database (COLMAP would only log and skip it,
@@ -186,8 +196,9 @@ def match_pairs(database_path: str | os.PathLike, pairs_path: str | os.PathLike,
     for a, b in read_pairs(pairs_path):
         for name in (a, b):
             if name not in known:
-                raise ValueError(f"pairs file {pairs_path} names image {name!r}, which is not in "
-                                 f"the COLMAP database {database_path}")
+                raise ValueError(
+                    f"pairs file {pairs_path} names image {name!r}, which is not in the COLMAP database {database_path}"
+                )
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False
     matching.num_threads = options.num_threads
@@ -197,13 +208,19 @@ def match_pairs(database_path: str | os.PathLike, pairs_path: str | os.PathLike,
     verification.min_num_inliers = options.min_num_inliers
     verification.ransac.random_seed = options.seed
     start = time.perf_counter()
-    pycolmap.match_image_pairs(database_path, matching_options=matching, pairing_options=pairing,
-                               verification_options=verification, device=pycolmap.Device.cpu)
+    pycolmap.match_image_pairs(
+        database_path,
+        matching_options=matching,
+        pairing_options=pairing,
+        verification_options=verification,
+        device=pycolmap.Device.cpu,
+    )
     return time.perf_counter() - start
 
 
-def verified_pairs(database_path: str | os.PathLike, pairs: Sequence[NamePair],
-                   min_num_inliers: int = 15) -> list[bool]:
+def verified_pairs(
+    database_path: str | os.PathLike, pairs: Sequence[NamePair], min_num_inliers: int = 15
+) -> list[bool]:
     """For each pair tried, whether COLMAP verified it (valid geometry, >= min inliers)."""
     pycolmap = import_pycolmap()
     ids = database_image_names(database_path)
@@ -220,8 +237,12 @@ def verified_pairs(database_path: str | os.PathLike, pairs: Sequence[NamePair],
     return [int(pycolmap.image_pair_to_pair_id(ids[a], ids[b])) in good for a, b in pairs]
 
 
-def map_incremental(database_path: str | os.PathLike, image_root: str | os.PathLike,
-                    output_dir: str | os.PathLike, options: ColmapOptions) -> tuple[dict, float]:
+def map_incremental(
+    database_path: str | os.PathLike,
+    image_root: str | os.PathLike,
+    output_dir: str | os.PathLike,
+    options: ColmapOptions,
+) -> tuple[dict, float]:
     """Incremental mapping; returns ({model index: Reconstruction}, seconds)."""
     pycolmap = import_pycolmap()
     output_dir = Path(output_dir)
@@ -238,9 +259,15 @@ def map_incremental(database_path: str | os.PathLike, image_root: str | os.PathL
     return dict(models), time.perf_counter() - start
 
 
-def match_and_map(features_database: str | os.PathLike, image_root: str | os.PathLike,
-                  image_names: Sequence[str], pairs: Sequence[NamePair], work_dir: str | os.PathLike,
-                  options: ColmapOptions, time_extract_s: float = 0.0) -> SfMStats:
+def match_and_map(
+    features_database: str | os.PathLike,
+    image_root: str | os.PathLike,
+    image_names: Sequence[str],
+    pairs: Sequence[NamePair],
+    work_dir: str | os.PathLike,
+    options: ColmapOptions,
+    time_extract_s: float = 0.0,
+) -> SfMStats:
     """Run one method: copy the scene's feature database, match ``pairs``, map, collect stats.
 
     ``work_dir`` receives ``pairs.txt``, ``database.db`` and ``sparse/{k}/`` (COLMAP models).
@@ -262,18 +289,33 @@ def match_and_map(features_database: str | os.PathLike, image_root: str | os.Pat
         if best is None or model.num_reg_images() > best.num_reg_images():
             best_key, best = key, model
     stats = SfMStats(
-        n_images=len(image_names), n_pairs=n_pairs, verified_pairs=int(sum(verified)),
+        n_images=len(image_names),
+        n_pairs=n_pairs,
+        verified_pairs=int(sum(verified)),
         verification_ratio=(sum(verified) / n_pairs) if n_pairs else float("nan"),
         registered_images=int(best.num_reg_images()) if best is not None else 0,
         points3d=int(best.num_points3D()) if best is not None else 0,
         # COLMAP reports 0.0 for a model without points; that is "undefined", not "perfect"
-        mean_reproj_error=(float(best.compute_mean_reprojection_error())
-                           if best is not None and best.num_points3D() > 0 else float("nan")),
-        n_models=len(models), time_extract_s=time_extract_s, time_match_s=time_match,
-        time_map_s=time_map, time_s=time_extract_s + time_match + time_map,
+        mean_reproj_error=(
+            float(best.compute_mean_reprojection_error())
+            if best is not None and best.num_points3D() > 0
+            else float("nan")
+        ),
+        n_models=len(models),
+        time_extract_s=time_extract_s,
+        time_match_s=time_match,
+        time_map_s=time_map,
+        time_s=time_extract_s + time_match + time_map,
         model_dir=str(work_dir / "sparse" / str(best_key)) if best is not None else "",
     )
-    log.info("  %d/%d pairs verified, %d/%d images registered, %d points, reproj %.3f px, %.1f s",
-             stats.verified_pairs, n_pairs, stats.registered_images, stats.n_images,
-             stats.points3d, stats.mean_reproj_error, stats.time_s)
+    log.info(
+        "  %d/%d pairs verified, %d/%d images registered, %d points, reproj %.3f px, %.1f s",
+        stats.verified_pairs,
+        n_pairs,
+        stats.registered_images,
+        stats.n_images,
+        stats.points3d,
+        stats.mean_reproj_error,
+        stats.time_s,
+    )
     return stats

@@ -40,9 +40,9 @@ METHODS = ("exhaustive", "random", "covggt", "retrieval")
 class ExperimentConfig:
     scenes: list[str]
     out: str
-    scores: str | None = None            # predict output dir (per scene {name}/scores.npy)
+    scores: str | None = None  # predict output dir (per scene {name}/scores.npy)
     budget: float = 0.3
-    policy: str = "topk_percent"         # Co-VGGT selection policy
+    policy: str = "topk_percent"  # Co-VGGT selection policy
     methods: list[str] = field(default_factory=lambda: list(METHODS))
     seed: int = 0
     max_scenes: int | None = None
@@ -68,13 +68,15 @@ def select_scenes(config: ExperimentConfig) -> list[Scene]:
     if config.max_scenes is not None:
         scenes = scenes[: config.max_scenes]
     if not scenes:
-        raise ValueError(f"no scenes left in {config.scenes} after filter {config.scene_filter} "
-                         f"and max_scenes {config.max_scenes}")
+        raise ValueError(
+            f"no scenes left in {config.scenes} after filter {config.scene_filter} and max_scenes {config.max_scenes}"
+        )
     return scenes
 
 
-def method_pairs(method: str, scene: Scene, config: ExperimentConfig,
-                 scores: np.ndarray | None) -> tuple[list[tuple[int, int]], str]:
+def method_pairs(
+    method: str, scene: Scene, config: ExperimentConfig, scores: np.ndarray | None
+) -> tuple[list[tuple[int, int]], str]:
     """Index pairs of ``method`` on ``scene`` and a short description of the selection."""
     n = scene.n_images
     if method == "exhaustive":
@@ -115,8 +117,13 @@ def run_experiment(config: ExperimentConfig) -> list[dict]:
         methods.remove("covggt")
     scenes = select_scenes(config)
     out = Path(config.out)
-    log.info("SfM experiment: %d scenes x methods %s, budget %.0f%%, retrieval descriptor %s",
-             len(scenes), methods, 100 * config.budget, describe(config.retrieval))
+    log.info(
+        "SfM experiment: %d scenes x methods %s, budget %.0f%%, retrieval descriptor %s",
+        len(scenes),
+        methods,
+        100 * config.budget,
+        describe(config.retrieval),
+    )
     rows: list[dict] = []
     for s_idx, scene in enumerate(scenes, start=1):
         if scene.n_images < 2:
@@ -124,8 +131,14 @@ def run_experiment(config: ExperimentConfig) -> list[dict]:
             continue
         work = out / "work" / scene.slug
         scores = load_scene_scores(config.scores, scene) if "covggt" in methods else None
-        log.info("[%d/%d] %s: %d images, %d pairs", s_idx, len(scenes), scene.name,
-                 scene.n_images, scene.n_images * (scene.n_images - 1) // 2)
+        log.info(
+            "[%d/%d] %s: %d images, %d pairs",
+            s_idx,
+            len(scenes),
+            scene.name,
+            scene.n_images,
+            scene.n_images * (scene.n_images - 1) // 2,
+        )
         features_db, time_extract = _scene_features(scene, work, config)
         for method in methods:
             if method == "covggt" and scores is None:
@@ -139,13 +152,23 @@ def run_experiment(config: ExperimentConfig) -> list[dict]:
                 index_pairs, selection = method_pairs(method, scene, config, scores)
                 log.info("  %s (%s): %d pairs", method, selection, len(index_pairs))
                 name_pairs = [(scene.image_names[i], scene.image_names[j]) for i, j in index_pairs]
-                stats: SfMStats = match_and_map(features_db, scene.image_root, scene.image_names,
-                                                name_pairs, method_dir, config.colmap, time_extract)
-                row = {"scene": scene.name, "method": method,
-                       "budget": 1.0 if method == "exhaustive" else config.budget,
-                       "selection": selection,
-                       "pairs_connected": is_connected(scene.n_images, index_pairs),
-                       **{k: v for k, v in stats.to_dict().items() if k != "extra"}}
+                stats: SfMStats = match_and_map(
+                    features_db,
+                    scene.image_root,
+                    scene.image_names,
+                    name_pairs,
+                    method_dir,
+                    config.colmap,
+                    time_extract,
+                )
+                row = {
+                    "scene": scene.name,
+                    "method": method,
+                    "budget": 1.0 if method == "exhaustive" else config.budget,
+                    "selection": selection,
+                    "pairs_connected": is_connected(scene.n_images, index_pairs),
+                    **{k: v for k, v in stats.to_dict().items() if k != "extra"},
+                }
                 atomic_write_json(stats_file, row)
             rows.append(row)
         # after every scene, so an interrupted run still leaves its tables
@@ -158,6 +181,12 @@ def config_summary(config: ExperimentConfig) -> dict:
     from covis_lightning.sfm.colmap import import_pycolmap
 
     version = import_pycolmap().__version__
-    return {"budget": config.budget, "policy": config.policy, "seed": config.seed,
-            "scores": config.scores, "retrieval": describe(config.retrieval),
-            "pycolmap": version, "colmap": asdict(config.colmap)}
+    return {
+        "budget": config.budget,
+        "policy": config.policy,
+        "seed": config.seed,
+        "scores": config.scores,
+        "retrieval": describe(config.retrieval),
+        "pycolmap": version,
+        "colmap": asdict(config.colmap),
+    }

@@ -33,8 +33,9 @@ def oracle_scores(scene: Scene, stride: int = 2) -> np.ndarray:
     depths = np.load(scene.image_root / "saved_dep.npy", allow_pickle=False)
     poses = np.load(scene.image_root / "saved_pose.npy", allow_pickle=False)
     if len(depths) != scene.n_images or len(poses) != scene.n_images:
-        raise ValueError(f"{scene.image_root}: {len(depths)} depth maps and {len(poses)} poses "
-                         f"for {scene.n_images} views")
+        raise ValueError(
+            f"{scene.image_root}: {len(depths)} depth maps and {len(poses)} poses for {scene.n_images} views"
+        )
     pairs = all_pairs(scene.n_images)
     fractions = pair_fractions(depths, poses, pairs, stride=stride)
     scores = np.eye(scene.n_images)

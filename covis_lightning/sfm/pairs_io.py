@@ -35,10 +35,13 @@ def check_image_name(name: str, source: str | os.PathLike | None = None) -> str:
         raise ValueError(
             f"image name {name!r}{where} contains whitespace; the two-column pairs.txt format "
             "(COLMAP matches_importer / hloc) cannot represent it. Rename the file, e.g. "
-            "replace spaces with '_'.")
+            "replace spaces with '_'."
+        )
     if "\\" in name:
-        raise ValueError(f"image name {name!r}{where} contains a backslash; COLMAP stores "
-                         "names with forward slashes relative to the image root")
+        raise ValueError(
+            f"image name {name!r}{where} contains a backslash; COLMAP stores "
+            "names with forward slashes relative to the image root"
+        )
     return name
 
 
@@ -87,8 +90,7 @@ def write_pairs(path: str | os.PathLike, pairs: Iterable[NamePair]) -> int:
     return text.count("\n")
 
 
-def write_index_pairs(path: str | os.PathLike, pairs: Iterable[tuple[int, int]],
-                      names: Sequence[str]) -> int:
+def write_index_pairs(path: str | os.PathLike, pairs: Iterable[tuple[int, int]], names: Sequence[str]) -> int:
     """Write index pairs (i, j) as names ``names[i] names[j]``; returns the number written."""
     return write_pairs(path, [(names[i], names[j]) for i, j in pairs])
 
@@ -103,7 +105,9 @@ def read_pairs(path: str | os.PathLike) -> list[NamePair]:
                 continue
             fields = line.split()
             if len(fields) != 2:
-                raise ValueError(f"{path}:{lineno}: expected two image names, got {len(fields)} "
-                                 f"fields in {line!r} (names with spaces are not supported)")
+                raise ValueError(
+                    f"{path}:{lineno}: expected two image names, got {len(fields)} "
+                    f"fields in {line!r} (names with spaces are not supported)"
+                )
             pairs.append((fields[0], fields[1]))
     return pairs

@@ -16,16 +16,40 @@ import numpy as np
 
 from covis_lightning.io import atomic_write_text
 
-CSV_COLUMNS = ("scene", "method", "budget", "selection", "n_images", "n_pairs", "verified_pairs",
-               "verification_ratio", "registered_images", "points3d", "mean_reproj_error",
-               "n_models", "pairs_connected", "time_extract_s", "time_match_s", "time_map_s",
-               "time_s", "model_dir")
-METHOD_LABELS = {"exhaustive": "Exhaustive", "random": "Random top-k",
-                 "retrieval": "Retrieval top-k", "covggt": "Co-VGGT top-k"}
+CSV_COLUMNS = (
+    "scene",
+    "method",
+    "budget",
+    "selection",
+    "n_images",
+    "n_pairs",
+    "verified_pairs",
+    "verification_ratio",
+    "registered_images",
+    "points3d",
+    "mean_reproj_error",
+    "n_models",
+    "pairs_connected",
+    "time_extract_s",
+    "time_match_s",
+    "time_map_s",
+    "time_s",
+    "model_dir",
+)
+METHOD_LABELS = {
+    "exhaustive": "Exhaustive",
+    "random": "Random top-k",
+    "retrieval": "Retrieval top-k",
+    "covggt": "Co-VGGT top-k",
+}
 # (column title, row key, format)
-SUMMARY_COLUMNS = (("Reg. imgs", "registered_images", ".1f"), ("Points", "points3d", ".0f"),
-                   ("Verif. ratio", "verification_ratio", ".3f"),
-                   ("Reproj.", "mean_reproj_error", ".3f"), ("Time (s)", "time_s", ".1f"))
+SUMMARY_COLUMNS = (
+    ("Reg. imgs", "registered_images", ".1f"),
+    ("Points", "points3d", ".0f"),
+    ("Verif. ratio", "verification_ratio", ".3f"),
+    ("Reproj.", "mean_reproj_error", ".3f"),
+    ("Time (s)", "time_s", ".1f"),
+)
 
 
 def mean_std(values: list[float]) -> tuple[float, float, int]:
@@ -78,14 +102,40 @@ def summary_table(rows: list[dict]) -> str:
 
 
 def per_scene_table(rows: list[dict]) -> str:
-    head = ["Scene", "Method", "Images", "Pairs", "Verified", "Verif. ratio", "Reg. imgs",
-            "Points", "Reproj.", "Models", "Time (s)"]
+    head = [
+        "Scene",
+        "Method",
+        "Images",
+        "Pairs",
+        "Verified",
+        "Verif. ratio",
+        "Reg. imgs",
+        "Points",
+        "Reproj.",
+        "Models",
+        "Time (s)",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        lines.append("| " + " | ".join([
-            r["scene"], r["method"], str(r["n_images"]), str(r["n_pairs"]), str(r["verified_pairs"]),
-            f"{r['verification_ratio']:.3f}", str(r["registered_images"]), str(r["points3d"]),
-            f"{r['mean_reproj_error']:.3f}", str(r["n_models"]), f"{r['time_s']:.2f}"]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    r["scene"],
+                    r["method"],
+                    str(r["n_images"]),
+                    str(r["n_pairs"]),
+                    str(r["verified_pairs"]),
+                    f"{r['verification_ratio']:.3f}",
+                    str(r["registered_images"]),
+                    str(r["points3d"]),
+                    f"{r['mean_reproj_error']:.3f}",
+                    str(r["n_models"]),
+                    f"{r['time_s']:.2f}",
+                ]
+            )
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -94,11 +144,18 @@ def to_markdown(rows: list[dict], settings: dict) -> str:
     parts = ["# SfM pair selection (COLMAP incremental mapping)", ""]
     parts += [f"- {key}: `{value}`" for key, value in settings.items()]
     parts += [f"- selection of `{m}`: {sel}" for m, sel in selections.items()]
-    parts += ["- verification ratio: pairs with a valid two-view geometry and >= "
-              f"{settings.get('colmap', {}).get('min_num_inliers', 15)} inliers / pairs tried",
-              "- reg. imgs / points / reproj.: largest model; time: extraction + matching + mapping",
-              "", "## Mean ± std over scenes", "", summary_table(rows), "## Per scene", "",
-              per_scene_table(rows)]
+    parts += [
+        "- verification ratio: pairs with a valid two-view geometry and >= "
+        f"{settings.get('colmap', {}).get('min_num_inliers', 15)} inliers / pairs tried",
+        "- reg. imgs / points / reproj.: largest model; time: extraction + matching + mapping",
+        "",
+        "## Mean ± std over scenes",
+        "",
+        summary_table(rows),
+        "## Per scene",
+        "",
+        per_scene_table(rows),
+    ]
     return "\n".join(parts)
 
 

@@ -28,10 +28,10 @@ DESCRIPTORS = ("auto", "backbone", "colour_hist")
 
 @dataclass
 class RetrievalConfig:
-    descriptor: str = "auto"            # "auto" | "backbone" | "colour_hist"
+    descriptor: str = "auto"  # "auto" | "backbone" | "colour_hist"
     backbone_preset: str = "vggt-1b"
     backbone_weights: str | None = None  # .safetensors / .pt / hub id; None = untrained
-    backbone_layer: int | None = None    # 1-based; None = deepest
+    backbone_layer: int | None = None  # 1-based; None = deepest
     image_size: int = 518
     histogram_bins: int = 8
 
@@ -48,9 +48,9 @@ def colour_histograms(paths: Sequence[Path], bins: int = 8) -> np.ndarray:
     for path in paths:
         with Image.open(path) as image:
             rgb = np.asarray(image.convert("RGB"), dtype=np.int64)
-        q = (rgb * bins) // 256                     # [H, W, 3] in [0, bins)
+        q = (rgb * bins) // 256  # [H, W, 3] in [0, bins)
         codes = (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]
-        hist = np.bincount(codes.ravel(), minlength=bins ** 3).astype(np.float64)
+        hist = np.bincount(codes.ravel(), minlength=bins**3).astype(np.float64)
         rows.append(np.sqrt(hist / hist.sum()))
     return _l2_normalise(np.stack(rows))
 
@@ -64,18 +64,20 @@ def backbone_descriptors(paths: Sequence[Path], config: RetrievalConfig) -> np.n
 
     model = build_aggregator(config.backbone_preset, weights=config.backbone_weights or None)
     if not config.backbone_weights:
-        log.warning("retrieval: backbone %s has NO trained weights; its descriptors are those "
-                    "of a random network", config.backbone_preset)
+        log.warning(
+            "retrieval: backbone %s has NO trained weights; its descriptors are those of a random network",
+            config.backbone_preset,
+        )
     model.eval()
     layer = config.backbone_layer or model.depth
     size = min(config.image_size, getattr(model, "img_size", config.image_size))
     rows = []
     with torch.no_grad():
         for path in paths:
-            image = preprocess_image(load_image(path), mode="square", size=size,
-                                     patch_size=model.patch_size)
+            image = preprocess_image(load_image(path), mode="square", size=size, patch_size=model.patch_size)
             tokens = None
-            for got_layer, tokens in model.iter_layers(image[None, None], [layer], drop_special_tokens=True):
+            for got_layer, layer_tokens in model.iter_layers(image[None, None], [layer], drop_special_tokens=True):
+                tokens = layer_tokens
                 if got_layer == layer:
                     break
             rows.append(pool_tokens(tokens.float(), "mean")[0, 0].numpy())  # the zero-shot pooling: [2C]
@@ -93,8 +95,9 @@ def resolve_descriptor(config: RetrievalConfig) -> str:
     try:
         from covis_lightning.backbone import build_aggregator  # noqa: F401
     except ImportError:
-        log.warning("retrieval: covis_lightning.backbone.build_aggregator unavailable; "
-                    "falling back to colour histograms")
+        log.warning(
+            "retrieval: covis_lightning.backbone.build_aggregator unavailable; falling back to colour histograms"
+        )
         return "colour_hist"
     return "backbone"
 

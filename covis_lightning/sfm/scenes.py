@@ -32,8 +32,8 @@ _VIEW = re.compile(r"^best_color_(\d+)\.png$")
 
 @dataclass(frozen=True)
 class Scene:
-    name: str            # "Adrian-1/0" or the folder name
-    image_root: Path     # what COLMAP gets as image_path
+    name: str  # "Adrian-1/0" or the folder name
+    image_root: Path  # what COLMAP gets as image_path
     image_names: tuple[str, ...]  # relative to image_root, forward slashes, view order
 
     @property
@@ -51,8 +51,9 @@ def _natural_key(text: str) -> list:
 
 
 def _covision_scene(saved_obs: Path) -> Scene:
-    views = sorted(((int(m.group(1)), p.name) for p in saved_obs.iterdir()
-                    if (m := _VIEW.match(p.name))), key=lambda kv: kv[0])
+    views = sorted(
+        ((int(m.group(1)), p.name) for p in saved_obs.iterdir() if (m := _VIEW.match(p.name))), key=lambda kv: kv[0]
+    )
     if not views:
         raise ValueError(f"{saved_obs} has GroundTruth.csv but no best_color_{{k}}.png views")
     name = f"{saved_obs.parent.parent.name}/{saved_obs.parent.name}"
@@ -77,8 +78,9 @@ def discover_scenes(paths: list[str | Path]) -> list[Scene]:
         path = Path(raw)
         if not path.is_dir():
             raise FileNotFoundError(f"scene path {path} is not a directory")
-        graphs = sorted((gt.parent for gt in path.rglob("saved_obs/GroundTruth.csv")),
-                        key=lambda p: _natural_key(str(p)))
+        graphs = sorted(
+            (gt.parent for gt in path.rglob("saved_obs/GroundTruth.csv")), key=lambda p: _natural_key(str(p))
+        )
         if path.name == "saved_obs" and (path / "GroundTruth.csv").is_file():
             graphs = [path]
         if graphs:
@@ -86,8 +88,10 @@ def discover_scenes(paths: list[str | Path]) -> list[Scene]:
             continue
         scene = _folder_scene(path)
         if scene.n_images == 0:
-            raise ValueError(f"scene path {path} holds neither Co-VisiON graphs "
-                             f"(saved_obs/GroundTruth.csv) nor images {IMAGE_SUFFIXES}")
+            raise ValueError(
+                f"scene path {path} holds neither Co-VisiON graphs "
+                f"(saved_obs/GroundTruth.csv) nor images {IMAGE_SUFFIXES}"
+            )
         scenes.append(scene)
     names = [s.name for s in scenes]
     dupes = sorted({n for n in names if names.count(n) > 1})
@@ -123,19 +127,24 @@ def load_scene_scores(scores_dir: str | Path, scene: Scene) -> np.ndarray | None
         return None
     scores = np.load(path, allow_pickle=False)
     if scores.shape != (scene.n_images, scene.n_images):
-        raise ValueError(f"{path}: shape {scores.shape}, but scene {scene.name} has "
-                         f"{scene.n_images} images")
+        raise ValueError(f"{path}: shape {scores.shape}, but scene {scene.name} has {scene.n_images} images")
     edges = folder / "edges.csv"
     if edges.is_file():
         listed = _edge_names(edges)
         # predict may store paths; the last path component is unique per view
         for index, name in sorted(listed.items()):
             if index >= scene.n_images or Path(name).name != Path(scene.image_names[index]).name:
-                raise ValueError(f"{edges}: view {index} is {name!r}, but in scene {scene.name} it is "
-                                 f"{scene.image_names[index] if index < scene.n_images else 'absent'!r}")
+                raise ValueError(
+                    f"{edges}: view {index} is {name!r}, but in scene {scene.name} it is "
+                    f"{scene.image_names[index] if index < scene.n_images else 'absent'!r}"
+                )
     off_diagonal = ~np.eye(scene.n_images, dtype=bool)
     if not np.isfinite(scores[off_diagonal]).all():
-        log.warning("%s: %d pairs are not scored; Co-VGGT rows skipped for scene %s", path,
-                    int((~np.isfinite(scores[off_diagonal])).sum() // 2), scene.name)
+        log.warning(
+            "%s: %d pairs are not scored; Co-VGGT rows skipped for scene %s",
+            path,
+            int((~np.isfinite(scores[off_diagonal])).sum() // 2),
+            scene.name,
+        )
         return None
     return scores

@@ -61,8 +61,10 @@ def _check_scores(scores: np.ndarray) -> np.ndarray:
     bad = ~(np.isfinite(upper) & np.isfinite(lower))
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"scores must be finite off the diagonal; pair ({iu[k]}, {ju[k]}) is "
-                         f"{scores[iu[k], ju[k]]!r} / {scores[ju[k], iu[k]]!r}")
+        raise ValueError(
+            f"scores must be finite off the diagonal; pair ({iu[k]}, {ju[k]}) is "
+            f"{scores[iu[k], ju[k]]!r} / {scores[ju[k], iu[k]]!r}"
+        )
     if not np.allclose(upper, lower, rtol=1e-5, atol=1e-6):
         # A pairwise model may score (i, j) and (j, i) slightly differently; a pair is one
         # matching job for COLMAP, so it gets one score.
@@ -160,8 +162,13 @@ def select_mst_budget(scores: np.ndarray, fraction: float) -> list[Pair]:
     budget = budget_count(n, fraction)
     tree = set(maximum_spanning_tree(scores))
     if budget < len(tree):
-        log.warning("mst_budget: budget %d pairs < spanning tree of %d images (%d pairs); "
-                    "keeping the tree so every image is matched", budget, n, len(tree))
+        log.warning(
+            "mst_budget: budget %d pairs < spanning tree of %d images (%d pairs); "
+            "keeping the tree so every image is matched",
+            budget,
+            n,
+            len(tree),
+        )
     i, j, _ = ranked_pairs(scores)
     chosen: list[Pair] = []
     extra_left = max(0, budget - len(tree))

@@ -13,6 +13,13 @@ def tiny_arrays(seed: int = 0, graphs: int = 3, views: int = 4, layers=(15, 16, 
     gate /= gate.sum(1, keepdims=True)
     overlap = np.where(labels > 0, rng.uniform(0.05, 0.9, len(rows)), 0.0).astype(np.float32)
     return dict(
-        probs=probs, labels=labels, graph=graph, view_i=view_i, view_j=view_j, gate=gate, layers=list(layers),
-        overlap=overlap, graph_names=[f"Scene{g}-1/0" for g in range(graphs)],
+        probs=probs,
+        labels=labels,
+        graph=graph,
+        view_i=view_i,
+        view_j=view_j,
+        gate=gate,
+        layers=list(layers),
+        overlap=overlap,
+        graph_names=[f"Scene{g}-1/0" for g in range(graphs)],
     )

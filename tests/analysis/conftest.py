@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from analysis_fixtures import tiny_arrays
 from PIL import Image
 
-from analysis_fixtures import tiny_arrays
 from covis_lightning.analysis import predictions_path, save_predictions
 
 
@@ -22,6 +22,8 @@ def tiny_run(tmp_path):
             Image.fromarray(np.full((12, 20, 3), 40 * v + 10 * g, np.uint8)).save(images / name)
             row.append(name)
         view_paths.append(row)
-    save_predictions(predictions_path(run, "val"), **tiny_arrays(1), meta={"dataset": "gibson", "mode": "pairwise", "stage": "val"})
+    save_predictions(
+        predictions_path(run, "val"), **tiny_arrays(1), meta={"dataset": "gibson", "mode": "pairwise", "stage": "val"}
+    )
     save_predictions(predictions_path(run, "test"), **tiny_arrays(2), view_paths=view_paths, meta={"stage": "test"})
     return run, images

@@ -41,7 +41,9 @@ def test_calibration_figure_counts():
 
 def test_iou_curves_figure():
     grid = np.linspace(0, 1, 5)
-    fig = plots.plot_iou_curves({"val (per_graph)": (grid, np.array([0.5, 0.8, 0.6, 0.2, 0.0])), "val (pooled)": (grid, grid[::-1])})
+    fig = plots.plot_iou_curves(
+        {"val (per_graph)": (grid, np.array([0.5, 0.8, 0.6, 0.2, 0.0])), "val (pooled)": (grid, grid[::-1])}
+    )
     ax = fig.axes[0]
     assert ax.get_xlabel() == "threshold tau" and ax.get_ylabel() == "graph IoU"
     assert len(ax.lines) == 4  # two curves + two IoU* markers

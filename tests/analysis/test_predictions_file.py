@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 import torch
+from analysis_fixtures import tiny_arrays
 
 from covis_lightning.analysis import PredictionsFormatError, load_predictions, save_predictions
-from analysis_fixtures import tiny_arrays
 
 
 def test_round_trip_with_optional_keys(tmp_path):
@@ -15,7 +15,13 @@ def test_round_trip_with_optional_keys(tmp_path):
     arrays["probs"] = torch.from_numpy(arrays["probs"])  # tensors are accepted too
     layer_probs = np.random.default_rng(0).random((18, 3)).astype(np.float32)
     path = tmp_path / "test" / "predictions.npz"
-    save_predictions(path, **arrays, layer_probs=layer_probs, view_paths=[["a.png", "b.png"], ["c.png"], []], meta={"mode": "multiview"})
+    save_predictions(
+        path,
+        **arrays,
+        layer_probs=layer_probs,
+        view_paths=[["a.png", "b.png"], ["c.png"], []],
+        meta={"mode": "multiview"},
+    )
     loaded = load_predictions(path)
     assert loaded.num_pairs == 18 and loaded.num_graphs == 3 and loaded.has_gate
     assert loaded.probs.dtype == np.float32 and loaded.graph.dtype == np.int64
@@ -32,7 +38,12 @@ def test_round_trip_with_optional_keys(tmp_path):
 def test_no_gate_and_mapping_graph_names(tmp_path):
     path = tmp_path / "p.npz"
     saved = save_predictions(
-        path, probs=[0.2, 0.9], labels=[0.0, float("nan")], graph=[70, 12], view_i=[0, 1], view_j=[1, 2],
+        path,
+        probs=[0.2, 0.9],
+        labels=[0.0, float("nan")],
+        graph=[70, 12],
+        view_i=[0, 1],
+        view_j=[1, 2],
         graph_names={70: "B/0", 12: "A/0"},
     )
     loaded = load_predictions(path)

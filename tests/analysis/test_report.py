@@ -17,7 +17,9 @@ def test_analyze_run_writes_figures_and_page(tiny_run):
         calls.append((predictions.graph_names[graph], i, j))
         return np.random.default_rng(0).random((2, 3, 3)), [np.zeros((6, 6, 3))] * 2
 
-    report = analyze_run(run, data_root=data, num_graphs=2, attention_pair=("Scene0-1/0", 0, 2), attention_source=fake_attention)
+    report = analyze_run(
+        run, data_root=data, num_graphs=2, attention_pair=("Scene0-1/0", 0, 2), attention_source=fake_attention
+    )
     page = report.page.read_text()
     assert report.page == run / "analysis" / "report.md"
     assert "## gibson_pairwise_val" in page and "## test" in page and "## IoU vs threshold" in page
@@ -47,8 +49,15 @@ def test_images_are_found_through_data_root_only(tiny_run, caplog):
 def test_unlabelled_predictions_skip_metrics(tmp_path):
     from covis_lightning.analysis import predictions_path, save_predictions
 
-    save_predictions(predictions_path(tmp_path, "predict"), probs=[0.3, 0.8], labels=[np.nan, np.nan], graph=[0, 0],
-                     view_i=[0, 0], view_j=[1, 2], graph_names=["X/0"])
+    save_predictions(
+        predictions_path(tmp_path, "predict"),
+        probs=[0.3, 0.8],
+        labels=[np.nan, np.nan],
+        graph=[0, 0],
+        view_i=[0, 0],
+        view_j=[1, 2],
+        graph_names=["X/0"],
+    )
     report = analyze_run(tmp_path)
     assert "No labelled pairs" in report.page.read_text() and report.figures == {}
 

@@ -32,9 +32,7 @@ def _rope_1d(x, pos, freq):
 
 def _rope_2d(x, pos, freq):
     half = x.shape[-1] // 2
-    return torch.cat(
-        (_rope_1d(x[..., :half], pos[..., 0], freq), _rope_1d(x[..., half:], pos[..., 1], freq)), dim=-1
-    )
+    return torch.cat((_rope_1d(x[..., :half], pos[..., 0], freq), _rope_1d(x[..., half:], pos[..., 1], freq)), dim=-1)
 
 
 def _block(x, sd, prefix, heads, eps, qk_norm, pos=None, freq=None):
@@ -61,8 +59,19 @@ def _block(x, sd, prefix, heads, eps, qk_norm, pos=None, freq=None):
     return x + (h * g2 if g2 is not None else h), attn.mean(dim=1)
 
 
-def reference_aggregator(sd, images, *, patch, heads, depth, dino=None, qk_norm=True,
-                         freq=100.0, aa_order=("frame", "global"), aa_block_size=1):
+def reference_aggregator(
+    sd,
+    images,
+    *,
+    patch,
+    heads,
+    depth,
+    dino=None,
+    qk_norm=True,
+    freq=100.0,
+    aa_order=("frame", "global"),
+    aa_block_size=1,
+):
     """images [B,S,3,H,W] -> (list of depth tensors [B,S,P,2C], list of global attn [B,SP,SP]).
 
     ``dino``: None for the conv patch embed, else dict(depth=, heads=) of the DINOv2 stage.
@@ -77,8 +86,9 @@ def reference_aggregator(sd, images, *, patch, heads, depth, dino=None, qk_norm=
         t = F.conv2d(x, sd["patch_embed.proj.weight"], sd["patch_embed.proj.bias"], stride=patch)
         tokens = t.flatten(2).transpose(1, 2)
     else:
-        t = F.conv2d(x, sd["patch_embed.patch_embed.proj.weight"], sd["patch_embed.patch_embed.proj.bias"],
-                     stride=patch)
+        t = F.conv2d(
+            x, sd["patch_embed.patch_embed.proj.weight"], sd["patch_embed.patch_embed.proj.bias"], stride=patch
+        )
         t = t.flatten(2).transpose(1, 2)
         n = t.shape[0]
         t = torch.cat((sd["patch_embed.cls_token"].expand(n, -1, -1), t), dim=1)
@@ -95,7 +105,7 @@ def reference_aggregator(sd, images, *, patch, heads, depth, dino=None, qk_norm=
         for i in range(dino["depth"]):
             t, _ = _block(t, sd, f"patch_embed.blocks.{i}", dino["heads"], 1e-6, False)
         t = _ln(t, sd, "patch_embed.norm", 1e-6)
-        tokens = t[:, 1 + reg.shape[1]:]
+        tokens = t[:, 1 + reg.shape[1] :]
 
     def slots(tok):  # [1, 2, k, C] -> [B*S, k, C]
         first = tok[:, 0:1].expand(B, 1, *tok.shape[2:])
@@ -119,14 +129,16 @@ def reference_aggregator(sd, images, *, patch, heads, depth, dino=None, qk_norm=
             for _ in range(aa_block_size):
                 if kind == "frame":
                     tokens = tokens.reshape(B * S, P, C)
-                    tokens, _ = _block(tokens, sd, f"frame_blocks.{fi}", heads, 1e-5, qk_norm,
-                                       pos if use_pos else None, freq)
+                    tokens, _ = _block(
+                        tokens, sd, f"frame_blocks.{fi}", heads, 1e-5, qk_norm, pos if use_pos else None, freq
+                    )
                     fi += 1
                 else:
                     tokens = tokens.reshape(B, S * P, C)
                     gpos = pos.reshape(B, S * P, 2)
-                    tokens, a = _block(tokens, sd, f"global_blocks.{gi}", heads, 1e-5, qk_norm,
-                                       gpos if use_pos else None, freq)
+                    tokens, a = _block(
+                        tokens, sd, f"global_blocks.{gi}", heads, 1e-5, qk_norm, gpos if use_pos else None, freq
+                    )
                     global_attn.append(a)
                     gi += 1
                 inter[kind].append(tokens.reshape(B, S, P, C))

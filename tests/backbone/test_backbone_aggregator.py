@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from backbone_reference import reference_aggregator
+
 from covis_lightning.backbone import build_aggregator
 
 TSV = Path("/work/shared/specs/vggt_1b_aggregator_keys.tsv")
@@ -69,8 +69,14 @@ def test_every_layer_matches_the_naive_reference(preset, dino, size, kw):
     images = torch.rand(2, 3, 3, *size)
     sd = {k: v.double() for k, v in model.state_dict().items()}
     ref, _ = reference_aggregator(
-        sd, images.double(), patch=14, heads=4, depth=model.depth, dino=dino,
-        aa_order=model.aa_order, aa_block_size=model.aa_block_size,
+        sd,
+        images.double(),
+        patch=14,
+        heads=4,
+        depth=model.depth,
+        dino=dino,
+        aa_order=model.aa_order,
+        aa_block_size=model.aa_block_size,
     )
     with torch.no_grad():
         out32 = model(images)

@@ -30,11 +30,20 @@ def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", cache: Pat
             "enable_model_summary": False,
             "num_sanity_val_steps": 0,  # the tests check real validation epochs only
             "log_every_n_steps": 1,
-            "logger": {"class_path": "lightning.pytorch.loggers.CSVLogger",
-                       "init_args": {"save_dir": str(tmp / "runs"), "name": "t"}},
+            "logger": {
+                "class_path": "lightning.pytorch.loggers.CSVLogger",
+                "init_args": {"save_dir": str(tmp / "runs"), "name": "t"},
+            },
         },
-        "model": {"backbone": "tiny", "layers": "all", "proj_dim": 32, "num_queries": 2,
-                  "summary_heads": 2, "gradient_checkpointing": False, **model},
+        "model": {
+            "backbone": "tiny",
+            "layers": "all",
+            "proj_dim": 32,
+            "num_queries": 2,
+            "summary_heads": 2,
+            "gradient_checkpointing": False,
+            **model,
+        },
         "data": {
             "mode": mode,
             "train_roots": [str(root.gibson_root)],
@@ -57,7 +66,6 @@ def last_value(rows: list[dict[str, str]], key: str) -> float:
     values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
     assert values, f"{key} was never logged"
     return values[-1]
-
 
 
 FAST = ["--trainer.limit_train_batches=2", "--trainer.limit_val_batches=2", "--trainer.limit_test_batches=2"]
@@ -118,15 +126,26 @@ def test_test_and_predict_from_checkpoint(trained, cli_dir):
     # test adds the AnalysisReport callback: report + adjacency figures with the views' images
     predictions = load_predictions(run / "test" / "predictions.npz")
     assert predictions.view_paths is not None
-    used = {(int(g), int(v)) for g, a, b in zip(predictions.graph, predictions.view_i, predictions.view_j) for v in (a, b)}
+    used = {
+        (int(g), int(v)) for g, a, b in zip(predictions.graph, predictions.view_i, predictions.view_j) for v in (a, b)
+    }
     assert all(Path(predictions.view_paths[g, v]).is_file() for g, v in used)
     report = (run / "analysis" / "report.md").read_text()
     assert "adjacency" in report and list((run / "analysis").glob("*adjacency*.png"))
 
     out = cli_dir / "pred"
     # A second run in the same folder must not collide on config.yaml.
-    main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), f"--model.predict_dir={out}",
-          "--model.predict_budget=0.5"])
+    main(
+        [
+            "predict",
+            "-c",
+            str(cfg),
+            "--ckpt_path",
+            str(ckpt),
+            f"--model.predict_dir={out}",
+            "--model.predict_budget=0.5",
+        ]
+    )
     second = only_version(cli_dir / "runs")
     assert second != run and (second / "config.yaml").is_file() and (run / "config.yaml").is_file()
     scores = sorted(out.rglob("scores.npy"))
@@ -165,8 +184,15 @@ def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root,
 
 
 def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir, index_cache, capsys):
-    cfg = write_config(cli_dir / "zs.yaml", synthetic_root, cli_dir, cache=index_cache, head="zero_shot", layers="2-4",
-                       zero_shot_pooling="mean_max")
+    cfg = write_config(
+        cli_dir / "zs.yaml",
+        synthetic_root,
+        cli_dir,
+        cache=index_cache,
+        head="zero_shot",
+        layers="2-4",
+        zero_shot_pooling="mean_max",
+    )
     main(["validate", "-c", str(cfg), "--trainer.limit_val_batches=2"])
     run = only_version(cli_dir / "runs")
     assert 0.0 <= last_value(read_metrics(run), "val/auc_per_graph") <= 1.0
@@ -175,10 +201,19 @@ def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir
     assert "zero_shot" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("extra", [
-    ["--model.finetune_blocks=1", "--model.head=single", "--model.layers=4", "--model.lr=1e-5", "--model.weight_decay=1e-5"],
-    ["--model.regression_weight=0.5", "--model.scheduler=plateau", "--early_stopping.patience=2"],
-])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        [
+            "--model.finetune_blocks=1",
+            "--model.head=single",
+            "--model.layers=4",
+            "--model.lr=1e-5",
+            "--model.weight_decay=1e-5",
+        ],
+        ["--model.regression_weight=0.5", "--model.scheduler=plateau", "--early_stopping.patience=2"],
+    ],
+)
 def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, index_cache, extra):
     cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
     main(["fit", "-c", str(cfg), *FAST, *extra])
@@ -211,8 +246,17 @@ def test_fast_dev_run_writes_no_outputs(trained, cli_dir, caplog):
     assert "fast_dev_run: test predictions not written (fast_dev_run writes no outputs)" in messages
     assert "fast_dev_run: predictions not written (set model.predict_dir to keep them)" in messages
     # an explicit predict_dir is still honoured
-    main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.fast_dev_run=1",
-          f"--model.predict_dir={cli_dir / 'pred'}"])
+    main(
+        [
+            "predict",
+            "-c",
+            str(cfg),
+            "--ckpt_path",
+            str(ckpt),
+            "--trainer.fast_dev_run=1",
+            f"--model.predict_dir={cli_dir / 'pred'}",
+        ]
+    )
     assert sorted((cli_dir / "pred").rglob("scores.npy"))
 
 
@@ -221,13 +265,18 @@ def test_extends_composes_and_interpolates(synthetic_root, cli_dir, index_cache,
     base = cli_dir / "base"
     base.mkdir()
     (base / "data.yaml").write_text(yaml.safe_dump({"data": yaml.safe_load(full.read_text())["data"]}))
-    (base / "all.yaml").write_text(yaml.safe_dump({
-        "extends": ["data.yaml"],
-        "trainer": yaml.safe_load(full.read_text())["trainer"],
-        "model": yaml.safe_load(full.read_text())["model"],
-    }))
+    (base / "all.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "extends": ["data.yaml"],
+                "trainer": yaml.safe_load(full.read_text())["trainer"],
+                "model": yaml.safe_load(full.read_text())["model"],
+            }
+        )
+    )
     (cli_dir / "exp.yaml").write_text(
-        "extends: [base/all.yaml]\nmodel:\n  lr: ${oc.env:COVIS_TEST_LR,0.001}\n  pair_features: simple\n")
+        "extends: [base/all.yaml]\nmodel:\n  lr: ${oc.env:COVIS_TEST_LR,0.001}\n  pair_features: simple\n"
+    )
     assert [p.split("/")[-1] for p in expand_config_file(cli_dir / "exp.yaml")] == ["data.yaml", "all.yaml", "exp.yaml"]
     monkeypatch.setenv("COVIS_TEST_LR", "0.0042")
     with pytest.raises(SystemExit) as exit_info:
@@ -259,9 +308,17 @@ def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, ind
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
-    main(["fit", "-c", str(cfg), *FAST,
-          "--trainer.logger=lightning.pytorch.loggers.WandbLogger",
-          f"--trainer.logger.init_args.save_dir={cli_dir}", "--trainer.logger.init_args.project=covis-test"])
+    main(
+        [
+            "fit",
+            "-c",
+            str(cfg),
+            *FAST,
+            "--trainer.logger=lightning.pytorch.loggers.WandbLogger",
+            f"--trainer.logger.init_args.save_dir={cli_dir}",
+            "--trainer.logger.init_args.project=covis-test",
+        ]
+    )
     # In a CLI process wandb's exit hook finishes the run; in-process the records are flushed
     # to the .wandb file only when the run finishes (under load they may not be there yet).
     wandb.finish()
@@ -279,8 +336,17 @@ def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, ind
 @pytest.mark.slow  # ~60 s on 2 shared cores
 def test_short_training_run_loss_falls(synthetic_root, cli_dir, index_cache):
     cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache, lr=3e-3)
-    main(["fit", "-c", str(cfg), "--trainer.max_epochs=4", "--trainer.limit_train_batches=3",
-          "--trainer.limit_val_batches=1", "--data.batch_size=16"])
+    main(
+        [
+            "fit",
+            "-c",
+            str(cfg),
+            "--trainer.max_epochs=4",
+            "--trainer.limit_train_batches=3",
+            "--trainer.limit_val_batches=1",
+            "--data.batch_size=16",
+        ]
+    )
     rows = read_metrics(only_version(cli_dir / "runs"))
     losses = [float(r["train/loss_epoch"]) for r in rows if r.get("train/loss_epoch")]
     assert len(losses) == 4
@@ -295,8 +361,18 @@ def test_ddp_two_processes_match_one_process(trained, cli_dir):
     # per multiview batch, 1 batch per rank would be a different set; use pairwise, all pairs.
     results = {}
     for devices, strategy in ((1, "auto"), (2, "ddp_spawn")):
-        main(["validate", "-c", str(cfg), "--ckpt_path", str(ckpt), f"--trainer.devices={devices}",
-              f"--trainer.strategy={strategy}", "--model.save_predictions=false"])
+        main(
+            [
+                "validate",
+                "-c",
+                str(cfg),
+                "--ckpt_path",
+                str(ckpt),
+                f"--trainer.devices={devices}",
+                f"--trainer.strategy={strategy}",
+                "--model.save_predictions=false",
+            ]
+        )
         results[devices] = read_metrics(only_version(cli_dir / "runs"))[-1]
     for key in ("val/auc_per_graph", "val/iou_star_per_graph", "val/auc_pooled", "val/bce", "val/gate_pos/L04"):
         assert float(results[2][key]) == pytest.approx(float(results[1][key]), abs=1e-6), key

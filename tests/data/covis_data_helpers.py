@@ -27,8 +27,12 @@ def write_graph(
         Image.new("RGB", size, (10 * k % 255, 50, 90)).save(obs / f"best_color_{k}.png")
     prefix = f"./temp/More_vis/{scene}/{floor}/saved_obs"
     if rows is None:
-        labels = labels if labels is not None else {(i, j): (i + j) % 2 for i in range(views) for j in range(i + 1, views)}
-        rows = [[f"{prefix}/best_color_{i}.png", f"{prefix}/best_color_{j}.png", str(v)] for (i, j), v in labels.items()]
+        labels = (
+            labels if labels is not None else {(i, j): (i + j) % 2 for i in range(views) for j in range(i + 1, views)}
+        )
+        rows = [
+            [f"{prefix}/best_color_{i}.png", f"{prefix}/best_color_{j}.png", str(v)] for (i, j), v in labels.items()
+        ]
     text = "image_1,image_2,label\n" + "".join(",".join(r) + "\n" for r in rows)
     (obs / "GroundTruth.csv").write_text(text)
     return obs
@@ -37,5 +41,3 @@ def write_graph(
 def csv_row(scene: str, floor: str, i: int, j: int, label: str) -> list[str]:
     prefix = f"./temp/More_vis/{scene}/{floor}/saved_obs"
     return [f"{prefix}/best_color_{i}.png", f"{prefix}/best_color_{j}.png", label]
-
-

@@ -14,8 +14,13 @@ SIZE = 28
 
 
 def _dm(synthetic_root, tmp_path, **kw):
-    args = dict(train_roots=[str(synthetic_root.gibson_root)], split_file=str(synthetic_root.gibson_split),
-                image_size=SIZE, cache_dir=str(tmp_path / "cache"), batch_size=4)
+    args = dict(
+        train_roots=[str(synthetic_root.gibson_root)],
+        split_file=str(synthetic_root.gibson_split),
+        image_size=SIZE,
+        cache_dir=str(tmp_path / "cache"),
+        batch_size=4,
+    )
     args.update(kw)
     return CoVisionDataModule(**args)
 
@@ -84,7 +89,8 @@ def _first_batches(dm, epoch, count=2):
 def test_seeded_reproducible_order_and_augmentation(synthetic_root, tmp_path):
     kw = dict(swap_pairs=True, hflip=True, color_jitter=0.3)
     a, b = _dm(synthetic_root, tmp_path, **kw), _dm(synthetic_root, tmp_path, **kw)
-    a.setup("fit"); b.setup("fit")
+    a.setup("fit")
+    b.setup("fit")
     for x, y in zip(_first_batches(a, 0), _first_batches(b, 0)):
         assert torch.equal(x["images"], y["images"]) and x["graph_name"] == y["graph_name"]
         assert torch.equal(x["view_index"], y["view_index"])
@@ -133,20 +139,33 @@ def test_protocols_and_cross_domain(synthetic_root, tmp_path):
 def test_benchmark_protocol_picks_official_scenes(synthetic_root, tmp_path):
     root = tmp_path / "gvgg"
     src = synthetic_root.gibson_root / "temp" / "More_vis"
-    for k, scene_dir in enumerate(sorted(src.iterdir())):
+    for _k, scene_dir in enumerate(sorted(src.iterdir())):
         base, version = scene_dir.name.split("-")
         new_base = "Sumas" if base == "Synth000" else base
         shutil.copytree(scene_dir, root / "temp" / "More_vis" / f"{new_base}-{version}")
-    dm = CoVisionDataModule(train_roots=[str(root)], protocol="benchmark", split_missing="warn", image_size=SIZE, cache_dir=str(tmp_path / "c"))
-    dm.setup("fit"); dm.setup("test")
+    dm = CoVisionDataModule(
+        train_roots=[str(root)],
+        protocol="benchmark",
+        split_missing="warn",
+        image_size=SIZE,
+        cache_dir=str(tmp_path / "c"),
+    )
+    dm.setup("fit")
+    dm.setup("test")
     assert {g.base_scene for g in dm.graphs["test"]} == {"Sumas"}
     assert "Sumas" not in {g.base_scene for g in dm.graphs["train"] + dm.graphs["val"]}
 
 
 def test_split_with_absent_scene_stops(synthetic_root, tmp_path):
-    dm = CoVisionDataModule(train_roots=[str(synthetic_root.gibson_root)], split_file="/work/shared/fixtures/covision/multiview_2026_0.8.json",
-                            image_size=SIZE, cache_dir=str(tmp_path))
-    with pytest.raises(DataFormatError, match=r"multiview_2026_0.8.json names 500 graph\(s\) that the dataset does not have"):
+    dm = CoVisionDataModule(
+        train_roots=[str(synthetic_root.gibson_root)],
+        split_file="/work/shared/fixtures/covision/multiview_2026_0.8.json",
+        image_size=SIZE,
+        cache_dir=str(tmp_path),
+    )
+    with pytest.raises(
+        DataFormatError, match=r"multiview_2026_0.8.json names 500 graph\(s\) that the dataset does not have"
+    ):
         dm.setup("fit")
 
 
@@ -182,8 +201,15 @@ def test_predict_folder_unlabelled(tmp_path):
 def test_synthetic_if_missing_generates_roots(tmp_path):
     roots = [str(tmp_path / "demo" / "gvgg")]
     split = tmp_path / "demo" / "split.json"
-    dm = CoVisionDataModule(train_roots=roots, val_roots=[str(tmp_path / "demo" / "hvgg" / "part*")], split_file=str(split),
-                            synthetic_if_missing=True, synthetic_size=24, image_size=SIZE, cache_dir=str(tmp_path / "c"))
+    dm = CoVisionDataModule(
+        train_roots=roots,
+        val_roots=[str(tmp_path / "demo" / "hvgg" / "part*")],
+        split_file=str(split),
+        synthetic_if_missing=True,
+        synthetic_size=24,
+        image_size=SIZE,
+        cache_dir=str(tmp_path / "c"),
+    )
     dm.prepare_data()
     dm.setup("fit")
     assert split.is_file() and len(dm.datasets["train"]) > 0 and {g.dataset for g in dm.graphs["val"]} == {"hm3d"}
@@ -192,8 +218,15 @@ def test_synthetic_if_missing_generates_roots(tmp_path):
 def test_synthetic_options_size_the_generated_root(tmp_path):
     root = tmp_path / "small" / "gvgg"
     options = {"gibson_scenes": 3, "gibson_versions": 1, "max_floors": 1, "min_views": 3, "max_views": 3}
-    dm = CoVisionDataModule(train_roots=[str(root)], split_file=str(tmp_path / "small" / "split.json"), synthetic_if_missing=True,
-                            synthetic_size=24, synthetic_options=options, image_size=SIZE, cache_dir=str(tmp_path / "c"))
+    dm = CoVisionDataModule(
+        train_roots=[str(root)],
+        split_file=str(tmp_path / "small" / "split.json"),
+        synthetic_if_missing=True,
+        synthetic_size=24,
+        synthetic_options=options,
+        image_size=SIZE,
+        cache_dir=str(tmp_path / "c"),
+    )
     dm.prepare_data()
     assert len(list(root.rglob("GroundTruth.csv"))) == 3  # 3 scenes x 1 version x 1 floor
     assert all(len(list(p.parent.glob("best_color_*.png"))) == 3 for p in root.rglob("GroundTruth.csv"))
@@ -202,8 +235,17 @@ def test_synthetic_options_size_the_generated_root(tmp_path):
 
 
 def test_collate_rejects_mixed_shapes():
-    a = {"images": torch.zeros(2, 3, 28, 28), "pairs": torch.tensor([[0, 1]]), "label": torch.zeros(1), "strength": torch.zeros(1),
-         "overlap": torch.zeros(1), "graph_id": 0, "view_index": torch.arange(2), "graph_name": "a", "view_names": ["x", "y"]}
+    a = {
+        "images": torch.zeros(2, 3, 28, 28),
+        "pairs": torch.tensor([[0, 1]]),
+        "label": torch.zeros(1),
+        "strength": torch.zeros(1),
+        "overlap": torch.zeros(1),
+        "graph_id": 0,
+        "view_index": torch.arange(2),
+        "graph_name": "a",
+        "view_names": ["x", "y"],
+    }
     b = dict(a, images=torch.zeros(2, 3, 14, 28), graph_name="b")
     with pytest.raises(ValueError, match="different preprocessed shapes"):
         collate_graphs([a, b])
@@ -214,9 +256,18 @@ def test_lightning_cli_can_configure_it():
 
     parser = ArgumentParser()
     parser.add_class_arguments(CoVisionDataModule, "data")
-    cfg = parser.parse_args(["--data.train_roots=[a]", "--data.mode=multiview", "--data.pose_convention.hfov_deg=80",
-                             "--data.protocol=benchmark", "--data.max_pairs_per_graph=4"])
-    assert cfg.data.mode == "multiview" and cfg.data.pose_convention.hfov_deg == 80 and cfg.data.max_pairs_per_graph == 4
+    cfg = parser.parse_args(
+        [
+            "--data.train_roots=[a]",
+            "--data.mode=multiview",
+            "--data.pose_convention.hfov_deg=80",
+            "--data.protocol=benchmark",
+            "--data.max_pairs_per_graph=4",
+        ]
+    )
+    assert (
+        cfg.data.mode == "multiview" and cfg.data.pose_convention.hfov_deg == 80 and cfg.data.max_pairs_per_graph == 4
+    )
     with pytest.raises(SystemExit):
         parser.parse_args(["--data.train_roots=[a]", "--data.protocol=other"])
 
@@ -231,7 +282,9 @@ def test_lightning_fit_sets_epochs_reproducibly(synthetic_root, tmp_path):
             self.seen = []
 
         def training_step(self, batch, _):
-            self.seen.append((self.current_epoch, tuple(batch["graph_name"]), tuple(map(tuple, batch["view_index"].tolist()))))
+            self.seen.append(
+                (self.current_epoch, tuple(batch["graph_name"]), tuple(map(tuple, batch["view_index"].tolist())))
+            )
             return (self.w * batch["images"].mean()).sum() + self.w.square().sum()
 
         def configure_optimizers(self):
@@ -240,8 +293,17 @@ def test_lightning_fit_sets_epochs_reproducibly(synthetic_root, tmp_path):
     runs = []
     for _ in range(2):
         model = Recorder()
-        trainer = L.Trainer(max_epochs=2, limit_train_batches=2, limit_val_batches=0, logger=False, enable_checkpointing=False,
-                            enable_progress_bar=False, enable_model_summary=False, accelerator="cpu", default_root_dir=str(tmp_path))
+        trainer = L.Trainer(
+            max_epochs=2,
+            limit_train_batches=2,
+            limit_val_batches=0,
+            logger=False,
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            accelerator="cpu",
+            default_root_dir=str(tmp_path),
+        )
         trainer.fit(model, datamodule=_dm(synthetic_root, tmp_path, swap_pairs=True))
         runs.append(model.seen)
     assert runs[0] == runs[1]

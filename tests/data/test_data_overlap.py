@@ -25,9 +25,9 @@ def test_configurable_convention_changes_the_geometry():
     assert ov.covisible_fraction(depth, pose_a, depth, pose_b, high) == 1.0
     # depth stored in units of 10 m, rescaled by depth_scale, gives the same answer as metres
     scaled = ov.PoseConvention(depth_scale=10.0)
-    assert ov.covisible_fraction(depth / 10, pose_a, depth / 10, ov.pose_row([0.5, 0, 0], 0.0), scaled) == pytest.approx(
-        ov.covisible_fraction(depth, pose_a, depth, ov.pose_row([0.5, 0, 0], 0.0))
-    )
+    assert ov.covisible_fraction(
+        depth / 10, pose_a, depth / 10, ov.pose_row([0.5, 0, 0], 0.0), scaled
+    ) == pytest.approx(ov.covisible_fraction(depth, pose_a, depth, ov.pose_row([0.5, 0, 0], 0.0)))
     # yaw in radians vs degrees
     rad = ov.PoseConvention(yaw_in_degrees=False)
     r1, _ = ov.camera_to_world(ov.pose_row([0, 0, 0], np.pi / 2), rad)
@@ -63,6 +63,10 @@ def test_synthetic_round_trip(synthetic_root, tmp_path):
     assert diffs.mean() < 0.01 and np.quantile(diffs, 0.95) < 0.05
     assert agree.mean() >= 0.97
     # the wrong convention (yaw clockwise) breaks the round trip: the test can fail
-    wrong = load_index(roots, cache_dir=str(tmp_path), settings=OverlapSettings(stride=1, convention=ov.PoseConvention(yaw_sign=-1.0)))
-    wrong_diffs = np.concatenate([np.abs(np.asarray(g.fractions) - synthetic_root.fractions[n]).ravel() for n, g in wrong.items()])
+    wrong = load_index(
+        roots, cache_dir=str(tmp_path), settings=OverlapSettings(stride=1, convention=ov.PoseConvention(yaw_sign=-1.0))
+    )
+    wrong_diffs = np.concatenate(
+        [np.abs(np.asarray(g.fractions) - synthetic_root.fractions[n]).ravel() for n, g in wrong.items()]
+    )
     assert wrong_diffs.mean() > 3 * diffs.mean()

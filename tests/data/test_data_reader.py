@@ -5,13 +5,12 @@ import time
 
 import numpy as np
 import pytest
+from covis_data_helpers import csv_row, write_graph
 from PIL import Image
 
 from covis_lightning.data import reader
 from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.reader import OverlapSettings, load_index
-
-from covis_data_helpers import csv_row, write_graph
 
 NO_OVERLAP = OverlapSettings(compute=False)
 
@@ -73,7 +72,12 @@ def test_missing_ground_truth_skips_graph_with_warning(tmp_path, cache_dir, capl
 
 
 def test_non_numeric_label_rows_are_skipped_with_warning(tmp_path, cache_dir, caplog):
-    rows = [csv_row("Adrian-1", "0", 0, 1, "1"), ["image_1", "image_2", "label"], csv_row("Adrian-1", "0", 0, 2, "0"), csv_row("Adrian-1", "0", 1, 2, "1")]
+    rows = [
+        csv_row("Adrian-1", "0", 0, 1, "1"),
+        ["image_1", "image_2", "label"],
+        csv_row("Adrian-1", "0", 0, 2, "0"),
+        csv_row("Adrian-1", "0", 1, 2, "1"),
+    ]
     obs = write_graph(tmp_path / "gvgg", rows=rows)
     with caplog.at_level(logging.WARNING):
         g = _load(tmp_path / "gvgg", cache_dir)["Adrian-1/0"]
@@ -83,7 +87,11 @@ def test_non_numeric_label_rows_are_skipped_with_warning(tmp_path, cache_dir, ca
 
 @pytest.mark.parametrize("bad", ["2", "0.5", "-1"])
 def test_label_outside_01_stops(tmp_path, cache_dir, bad):
-    rows = [csv_row("Adrian-1", "0", 0, 1, bad), csv_row("Adrian-1", "0", 0, 2, "0"), csv_row("Adrian-1", "0", 1, 2, "1")]
+    rows = [
+        csv_row("Adrian-1", "0", 0, 1, bad),
+        csv_row("Adrian-1", "0", 0, 2, "0"),
+        csv_row("Adrian-1", "0", 1, 2, "1"),
+    ]
     obs = write_graph(tmp_path / "gvgg", rows=rows)
     with pytest.raises(DataFormatError, match=f"{obs / 'GroundTruth.csv'} line 2: label '{bad}' is not 0 or 1"):
         _load(tmp_path / "gvgg", cache_dir)

@@ -26,7 +26,9 @@ def _skeleton(root: Path, names: set[str]) -> None:
         for k in range(2):
             os.link(png, obs / f"best_color_{k}.png")
         prefix = f"./temp/More_vis/{scene}/{floor}/saved_obs"
-        (obs / "GroundTruth.csv").write_text(f"image_1,image_2,label\n{prefix}/best_color_0.png,{prefix}/best_color_1.png,1\n")
+        (obs / "GroundTruth.csv").write_text(
+            f"image_1,image_2,label\n{prefix}/best_color_0.png,{prefix}/best_color_1.png,1\n"
+        )
 
 
 def test_real_split_files_load_and_resolve(tmp_path):
@@ -67,7 +69,11 @@ def test_malformed_split_files(tmp_path):
     bad.write_text(json.dumps({"train": [{"scene_version": "A-1"}]}))
     with pytest.raises(DataFormatError, match=r"train\[0\] .* lacks scene_version/split_id"):
         sp.load_split(bad)
-    bad.write_text(json.dumps({"train": [{"scene_version": "A-1", "split_id": 0}], "val": [{"scene_version": "A-1", "split_id": "0"}]}))
+    bad.write_text(
+        json.dumps(
+            {"train": [{"scene_version": "A-1", "split_id": 0}], "val": [{"scene_version": "A-1", "split_id": "0"}]}
+        )
+    )
     with pytest.raises(DataFormatError, match="in train and in val"):
         sp.load_split(bad)
 
@@ -75,7 +81,9 @@ def test_malformed_split_files(tmp_path):
 def _entries(bases: int, versions: int, floors: int = 2):
     return [
         {"scene_version": f"S{b:02d}-{v}", "split_id": str(f)}
-        for b in range(bases) for v in range(1, versions + 1) for f in range(floors)
+        for b in range(bases)
+        for v in range(1, versions + 1)
+        for f in range(floors)
     ]
 
 
@@ -88,7 +96,9 @@ def test_generated_split_is_scene_disjoint_seeded_and_in_schema(tmp_path, ratio,
     assert not train_bases & val_bases
     assert len(train_bases) == round(ratio * 20)
     assert len(split["train"]) + len(split["val"]) == len(entries)
-    assert split == sp.make_split(list(reversed(entries)), ratio, seed=7, dataset_type=dataset)  # input order irrelevant
+    assert split == sp.make_split(
+        list(reversed(entries)), ratio, seed=7, dataset_type=dataset
+    )  # input order irrelevant
     assert split != sp.make_split(entries, ratio, seed=8, dataset_type=dataset)
     path = tmp_path / "split.json"
     sp.write_split(path, split)
@@ -104,7 +114,13 @@ def test_benchmark_test_list():
     bases = {n: sp.base_scene_of(n.split("/")[0]) for n in available}
     names = sp.benchmark_test_names(available, bases)
     assert len(names) == 100 and "Adrian-1/0" not in names
-    del available["Sumas-1/0"], available["Sumas-2/0"], available["Sumas-3/0"], available["Sumas-4/0"], available["Sumas-5/0"]
+    del (
+        available["Sumas-1/0"],
+        available["Sumas-2/0"],
+        available["Sumas-3/0"],
+        available["Sumas-4/0"],
+        available["Sumas-5/0"],
+    )
     with pytest.raises(DataFormatError, match=r"1 of 20 test scenes have no graph.*Sumas"):
         sp.benchmark_test_names(available, bases)
     assert len(sp.benchmark_test_names(available, bases, missing="warn")) == 95

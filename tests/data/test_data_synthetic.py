@@ -23,7 +23,9 @@ def test_layout_and_files(synthetic_root):
     hm3d = list((synthetic_root.hm3d_root).glob("part*/temp/More_vis/*.basis/*/saved_obs/GroundTruth.csv"))
     assert len(hm3d) >= 4 and {p.parts[-7] for p in hm3d} == {"parta", "partb"}
     split = load_split(synthetic_root.gibson_split)
-    assert set(split.sets["train"]) | set(split.sets["val"]) == {k for k in synthetic_root.labels if k.startswith("Synth")}
+    assert set(split.sets["train"]) | set(split.sets["val"]) == {
+        k for k in synthetic_root.labels if k.startswith("Synth")
+    }
 
 
 def test_labels_balanced_with_hard_pairs(synthetic_root):
@@ -41,10 +43,12 @@ def test_same_room_views_look_alike():
     same, diff = [], []
     for _ in range(6):
         r1, r2 = rng.choice(scene.rooms, 2, replace=False)
+
         def view(room):
             x0, x1, z0, z1 = scene.room_bounds(room)
             pos = np.array([(x0 + x1) / 2, 1.5, (z0 + z1) / 2])
             return synthetic.render_view(scene, pos, float(rng.integers(0, 12) * 30), 32, 32)[0].reshape(-1, 3).mean(0)
+
         a, b, c = view(r1), view(r1), view(r2)
         same.append(np.abs(a - b).sum())
         diff.append(np.abs(a - c).sum())
@@ -52,18 +56,43 @@ def test_same_room_views_look_alike():
 
 
 def test_deterministic_by_seed(tmp_path):
-    config = SyntheticConfig(gibson_scenes=1, gibson_versions=1, hm3d_scenes=1, max_floors=1, min_views=3, max_views=3, width=24, height=24)
+    config = SyntheticConfig(
+        gibson_scenes=1, gibson_versions=1, hm3d_scenes=1, max_floors=1, min_views=3, max_views=3, width=24, height=24
+    )
     a = generate_dataset(tmp_path / "a", config)
     b = generate_dataset(tmp_path / "b", config)
     c = generate_dataset(tmp_path / "c", SyntheticConfig(**{**config.__dict__, "seed": 1}))
     rel = "temp/More_vis/Synth000-1/0/saved_obs"
     for name in ("GroundTruth.csv", "saved_dep.npy", "saved_pose.npy", "best_color_2.png"):
         assert filecmp.cmp(a.gibson_root / rel / name, b.gibson_root / rel / name, shallow=False)
-    assert not filecmp.cmp(a.gibson_root / rel / "saved_pose.npy", c.gibson_root / rel / "saved_pose.npy", shallow=False)
+    assert not filecmp.cmp(
+        a.gibson_root / rel / "saved_pose.npy", c.gibson_root / rel / "saved_pose.npy", shallow=False
+    )
 
 
 def test_cli(tmp_path, capsys):
-    assert synthetic.main(["--out", str(tmp_path), "--gibson-scenes", "1", "--gibson-versions", "1", "--hm3d-scenes", "1",
-                           "--max-floors", "1", "--min-views", "3", "--max-views", "3", "--size", "24"]) == 0
+    assert (
+        synthetic.main(
+            [
+                "--out",
+                str(tmp_path),
+                "--gibson-scenes",
+                "1",
+                "--gibson-versions",
+                "1",
+                "--hm3d-scenes",
+                "1",
+                "--max-floors",
+                "1",
+                "--min-views",
+                "3",
+                "--max-views",
+                "3",
+                "--size",
+                "24",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "positive" in out and (tmp_path / "gvgg").is_dir() and (tmp_path / "splits").is_dir()

@@ -25,7 +25,9 @@ DEMO = Path(__file__).resolve().parents[2] / "experiments" / "demo.yaml"
 def all_positive(predictions) -> dict:
     """Per-graph IoU* / AUC of predicting every pair co-visible."""
     metric = GraphIoU(protocol="per_graph")
-    metric.update(torch.ones(predictions.num_pairs), torch.from_numpy(predictions.labels), torch.from_numpy(predictions.graph))
+    metric.update(
+        torch.ones(predictions.num_pairs), torch.from_numpy(predictions.labels), torch.from_numpy(predictions.graph)
+    )
     return {key: float(value) for key, value in metric.compute().items() if key in ("iou_star", "auc")}
 
 
@@ -33,8 +35,16 @@ def all_positive(predictions) -> dict:
 def test_shortened_demo_beats_all_positive(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     shutil.copy(DEMO, tmp_path / "demo.yaml")
-    main(["fit", "-c", "demo.yaml", "--trainer.max_epochs=4", "--trainer.enable_progress_bar=false",
-          "--trainer.enable_model_summary=false"])
+    main(
+        [
+            "fit",
+            "-c",
+            "demo.yaml",
+            "--trainer.max_epochs=4",
+            "--trainer.enable_progress_bar=false",
+            "--trainer.enable_model_summary=false",
+        ]
+    )
     run = sorted((tmp_path / "runs" / "demo").glob("version_*"))[-1]
     with open(run / "metrics.csv") as handle:
         rows = [r for r in csv.DictReader(handle) if r.get("val/auc_per_graph")]

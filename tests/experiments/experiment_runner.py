@@ -23,7 +23,8 @@ NOT_ROWS = ("base", "scale", "splits")
 
 def experiment_configs() -> list[Path]:
     return sorted(
-        p for p in EXPERIMENTS.rglob("*.yaml")
+        p
+        for p in EXPERIMENTS.rglob("*.yaml")
         if not set(p.relative_to(EXPERIMENTS).parts[:-1]) & set(NOT_ROWS) and not p.name.startswith("sfm")
     )
 
@@ -60,5 +61,5 @@ def smoke_overrides(config: Path, synthetic_root, workdir: Path, cache: Path) ->
 def trains_on_gibson(config: Path) -> bool:
     expanded = [Path(p) for p in expand_config_file(config)]
     return (EXPERIMENTS / "base" / "gibson.yaml").resolve() in expanded and not any(
-        p.name == "hm3d.yaml" for p in expanded[expanded.index((EXPERIMENTS / "base" / "gibson.yaml").resolve()):]
+        p.name == "hm3d.yaml" for p in expanded[expanded.index((EXPERIMENTS / "base" / "gibson.yaml").resolve()) :]
     )

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import yaml
+from experiment_runner import EXPERIMENTS, experiment_configs, set_fixture_env, smoke_overrides, subcommand_for
 
 from covis_lightning.cli import main
-from experiment_runner import EXPERIMENTS, experiment_configs, set_fixture_env, smoke_overrides, subcommand_for
 
 CONFIGS = experiment_configs()
 
@@ -15,24 +15,49 @@ def test_every_table_row_has_a_config():
     names = {p.relative_to(EXPERIMENTS).as_posix() for p in CONFIGS}
     expected = {
         # Tables 1 / 2
-        *(f"{m}_{d}{z}.yaml" for m in ("pairwise", "multiview") for d in ("gibson", "hm3d") for z in ("", "_zero_shot")),
+        *(
+            f"{m}_{d}{z}.yaml"
+            for m in ("pairwise", "multiview")
+            for d in ("gibson", "hm3d")
+            for z in ("", "_zero_shot")
+        ),
         # aggregator ablation
-        *(f"ablation/aggregator/{d}_{a}.yaml" for d in ("gibson", "hm3d")
-          for a in ("simple", "product", "absolute", "standard", "full")),
+        *(
+            f"ablation/aggregator/{d}_{a}.yaml"
+            for d in ("gibson", "hm3d")
+            for a in ("simple", "product", "absolute", "standard", "full")
+        ),
         # layer-count ablation
-        *(f"ablation/layers/{m}_{r}.yaml" for m in ("pairwise", "multiview")
-          for r in ("1-24", "14-24", "19-24", "21-24", "24", "1-12")),
+        *(
+            f"ablation/layers/{m}_{r}.yaml"
+            for m in ("pairwise", "multiview")
+            for r in ("1-24", "14-24", "19-24", "21-24", "24", "1-12")
+        ),
         # cross-domain
-        *(f"cross_domain/{m}_{a}_to_{b}.yaml" for m in ("pairwise", "multiview")
-          for a, b in (("gibson", "hm3d"), ("hm3d", "gibson"))),
+        *(
+            f"cross_domain/{m}_{a}_to_{b}.yaml"
+            for m in ("pairwise", "multiview")
+            for a, b in (("gibson", "hm3d"), ("hm3d", "gibson"))
+        ),
         # zero-shot layer ablation
-        *(f"zero_shot_layers/{d}_{m}_{r}.yaml" for d in ("gibson", "hm3d") for m in ("pairwise", "multiview")
-          for r in ("1-24", "4-24", "9-24", "14-24", "16-24", "19-24", "21-24", "24")),
+        *(
+            f"zero_shot_layers/{d}_{m}_{r}.yaml"
+            for d in ("gibson", "hm3d")
+            for m in ("pairwise", "multiview")
+            for r in ("1-24", "4-24", "9-24", "14-24", "16-24", "19-24", "21-24", "24")
+        ),
         # supplement
-        "supplement/multiview_on_pairwise_gibson.yaml", "supplement/multiview_on_pairwise_hm3d.yaml",
-        *(f"supplement/finetune_{m}_{s}_mlp.yaml" for m in ("pairwise", "multiview") for s in ("80m", "175m", "335m", "1.2b")),
-        "supplement/finetune_pairwise_1.2b_moe.yaml", "supplement/finetune_multiview_1.2b_moe.yaml",
-        "supplement/regression_pairwise.yaml", "supplement/regression_multiview.yaml",
+        "supplement/multiview_on_pairwise_gibson.yaml",
+        "supplement/multiview_on_pairwise_hm3d.yaml",
+        *(
+            f"supplement/finetune_{m}_{s}_mlp.yaml"
+            for m in ("pairwise", "multiview")
+            for s in ("80m", "175m", "335m", "1.2b")
+        ),
+        "supplement/finetune_pairwise_1.2b_moe.yaml",
+        "supplement/finetune_multiview_1.2b_moe.yaml",
+        "supplement/regression_pairwise.yaml",
+        "supplement/regression_multiview.yaml",
         "demo.yaml",
     }
     assert expected <= names, sorted(expected - names)
@@ -53,7 +78,9 @@ def test_rows_state_only_their_differences():
 def test_config_runs_one_batch(config, synthetic_root, tmp_path, monkeypatch, index_cache):
     monkeypatch.chdir(tmp_path)
     set_fixture_env(monkeypatch, synthetic_root)
-    cli = main([subcommand_for(config), "-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)])
+    cli = main(
+        [subcommand_for(config), "-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)]
+    )
     metrics = cli.trainer.callback_metrics
     assert "val/auc_per_graph" in metrics, sorted(metrics)
     assert 0.0 <= float(metrics["val/auc_per_graph"]) <= 1.0

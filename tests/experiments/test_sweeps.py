@@ -9,14 +9,20 @@ from pathlib import Path
 
 import pytest
 import yaml
+from experiment_runner import REPO, SWEEPS, set_fixture_env, smoke_overrides
 
 from covis_lightning.cli import build_cli, main
-from experiment_runner import REPO, SWEEPS, set_fixture_env, smoke_overrides
 
 SWEEP_FILES = sorted(SWEEPS.glob("*.yaml"))
 AXES = {  # every ablation axis of the paper has a sweep
-    "layers_pairwise", "layers_multiview", "zero_shot_layers_pairwise", "zero_shot_layers_multiview",
-    "aggregators", "cross_domain", "finetune_sizes", "regression_weight",
+    "layers_pairwise",
+    "layers_multiview",
+    "zero_shot_layers_pairwise",
+    "zero_shot_layers_multiview",
+    "aggregators",
+    "cross_domain",
+    "finetune_sizes",
+    "regression_weight",
 }
 
 
@@ -48,9 +54,12 @@ def cli_args(command: list[str]) -> list[str]:
     """The arguments after ``python -m covis_lightning``, with repo-relative config paths."""
     assert command[:3] == ["python", "-m", "covis_lightning"], command
     args = command[3:]
-    return [str(REPO / a) if a.startswith("experiments/") else
-            (f"--config={REPO / a.split('=', 1)[1]}" if a.startswith("--config=experiments/") else a)
-            for a in args]
+    return [
+        str(REPO / a)
+        if a.startswith("experiments/")
+        else (f"--config={REPO / a.split('=', 1)[1]}" if a.startswith("--config=experiments/") else a)
+        for a in args
+    ]
 
 
 def effective_config(sweep: dict, point: dict) -> Path:

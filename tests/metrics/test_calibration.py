@@ -34,7 +34,9 @@ def test_ece_mce_agree_with_reliability_data():
     weights = rel["count"][filled].double() / rel["count"].sum()
     assert float(out["ece"]) == pytest.approx(float((gaps * weights).sum()), abs=1e-5)
     assert float(out["mce"]) == pytest.approx(float(gaps.max()), abs=1e-5)
-    assert float(out["ece"]) == pytest.approx(float(binary_calibration_error(probs, labels.long(), n_bins=15)), abs=1e-7)
+    assert float(out["ece"]) == pytest.approx(
+        float(binary_calibration_error(probs, labels.long(), n_bins=15)), abs=1e-7
+    )
 
 
 def test_brier_and_threshold_stats_hand_computed():

@@ -54,7 +54,9 @@ def test_per_graph_edge_protocol_and_split_updates():
     whole.update(probs, labels, graph, overlap)
     split = DifficultyIoU(thresholds=GRID, edge_protocol="per_graph")
     for index in range(len(probs)):  # one pair at a time: graph stats must add up across updates
-        split.update(probs[index : index + 1], labels[index : index + 1], graph[index : index + 1], overlap[index : index + 1])
+        split.update(
+            probs[index : index + 1], labels[index : index + 1], graph[index : index + 1], overlap[index : index + 1]
+        )
     a, b = whole.compute(), split.compute()
     for key, value in a.items():
         assert torch.allclose(value.double(), b[key].double(), equal_nan=True), key

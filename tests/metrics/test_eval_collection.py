@@ -20,7 +20,14 @@ def test_keys_and_values():
     metrics.update(probs, labels, graph, overlap)
     out = metrics.compute()
     assert set(out) <= set(scalar_keys("val"))
-    for key in ("val/iou_star_per_graph", "val/auc_per_graph", "val/iou_star_pooled", "val/auc_pooled", "val/ece", "val/accuracy_at_tau_star"):
+    for key in (
+        "val/iou_star_per_graph",
+        "val/auc_per_graph",
+        "val/iou_star_pooled",
+        "val/auc_pooled",
+        "val/ece",
+        "val/accuracy_at_tau_star",
+    ):
         assert key in out and isinstance(out[key], float)
     reference = GraphIoU(protocol="per_graph")
     reference.update(probs, labels, graph)

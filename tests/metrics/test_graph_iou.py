@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from covis_lightning.metrics import GraphIoU, functional as F
+from covis_lightning.metrics import GraphIoU
+from covis_lightning.metrics import functional as F
 from covis_lightning.metrics._rows import COMPACT_EVERY
 
 GRID = [0.0, 0.5, 1.0]

@@ -17,13 +17,16 @@ def test_eval_mode_and_leafspec_warnings_are_silenced_but_others_are_not():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         silence_lightning_notices()
-        warnings.warn("Found 629 module(s) in eval mode at the start of training. This may lead to ...")
+        warnings.warn("Found 629 module(s) in eval mode at the start of training. This may lead to ...", stacklevel=2)
         _pytree.LeafSpec()  # torch's own FutureWarning, raised from Lightning's loop code on every fit
-        warnings.warn("Found 3 module(s) in eval mode at the start of validation")  # not the filtered text
-        warnings.warn("`isinstance(treespec, LeafSpec)` is deprecated", UserWarning)  # other category
+        # not the filtered text:
+        warnings.warn("Found 3 module(s) in eval mode at the start of validation", stacklevel=2)
+        warnings.warn("`isinstance(treespec, LeafSpec)` is deprecated", UserWarning, stacklevel=2)  # other category
     messages = [str(w.message) for w in caught]
-    assert messages == ["Found 3 module(s) in eval mode at the start of validation",
-                        "`isinstance(treespec, LeafSpec)` is deprecated"]
+    assert messages == [
+        "Found 3 module(s) in eval mode at the start of validation",
+        "`isinstance(treespec, LeafSpec)` is deprecated",
+    ]
 
 
 def test_torch_really_warns_on_leafspec_without_the_filter():

@@ -56,7 +56,9 @@ def test_random_backbone_is_reproducible_across_global_seeds():
 
 
 def test_finetune_last_block_gets_gradients():
-    model = CoVisModel(backbone="tiny", layers="4", head="single", finetune_blocks=1, lr=1e-5, weight_decay=1e-5).train()
+    model = CoVisModel(
+        backbone="tiny", layers="4", head="single", finetune_blocks=1, lr=1e-5, weight_decay=1e-5
+    ).train()
     model(IMAGES, PAIRS).logit.sum().backward()
     assert model.backbone.frame_blocks[3].attn.qkv.weight.grad is not None
     assert model.backbone.frame_blocks[0].attn.qkv.weight.grad is None
@@ -102,8 +104,12 @@ def test_patch_stage_reuse_gives_the_same_scores():
     views = torch.rand(4, 3, 56, 56)
     pairs = [(0, 1), (0, 2), (1, 3), (2, 3)]
     images = torch.stack([views[[i, j]] for i, j in pairs])  # [4, 2, 3, H, W]
-    batch = {"images": images, "pairs": torch.tensor([[b, 0, 1] for b in range(4)]),
-             "view_index": torch.tensor(pairs), "graph_name": ["scene"] * 4}
+    batch = {
+        "images": images,
+        "pairs": torch.tensor([[b, 0, 1] for b in range(4)]),
+        "view_index": torch.tensor(pairs),
+        "graph_name": ["scene"] * 4,
+    }
     with torch.no_grad():
         cached = model(images, batch["pairs"], patch_tokens=model._cached_patch_tokens(batch))
         plain = model(images, batch["pairs"])

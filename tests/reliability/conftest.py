@@ -7,9 +7,9 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from reliability_helpers import run_dirs, tiny_config, write_yaml
 
 from covis_lightning.cli import main
-from reliability_helpers import run_dirs, tiny_config, write_yaml
 
 
 @pytest.fixture()
@@ -36,10 +36,14 @@ def trained_run(synthetic_root, tmp_path_factory) -> SimpleNamespace:
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        cfg = write_yaml(tmp / "cfg.yaml", tiny_config(synthetic_root, tmp, name="trained",
-                                                        trainer={"max_epochs": 1, "limit_train_batches": 3}))
+        cfg = write_yaml(
+            tmp / "cfg.yaml",
+            tiny_config(synthetic_root, tmp, name="trained", trainer={"max_epochs": 1, "limit_train_batches": 3}),
+        )
         main(["fit", "-c", str(cfg)])
     finally:
         torch.set_num_threads(before)
     run = run_dirs(tmp / "runs", "trained")[-1]
-    return SimpleNamespace(tmp=tmp, cfg=cfg, ckpt=run / "checkpoints" / "last.ckpt", run=run, root=synthetic_root.gibson_root)
+    return SimpleNamespace(
+        tmp=tmp, cfg=cfg, ckpt=run / "checkpoints" / "last.ckpt", run=run, root=synthetic_root.gibson_root
+    )

@@ -30,31 +30,69 @@ def write_split(path: Path, train=TRAIN_GRAPHS, val=VAL_GRAPHS) -> Path:
     def entries(graphs):
         return [{"scene_version": s, "split_id": f} for s, f in graphs]
 
-    path.write_text(json.dumps({"info": {"dataset_type": "gibson", "source": "tests/reliability"},
-                                "train": entries(train), "val": entries(val)}))
+    path.write_text(
+        json.dumps(
+            {
+                "info": {"dataset_type": "gibson", "source": "tests/reliability"},
+                "train": entries(train),
+                "val": entries(val),
+            }
+        )
+    )
     return path
 
 
-def tiny_config(root, tmp: Path, *, name: str = "r", split: Path | None = None, model: dict | None = None,
-                data: dict | None = None, trainer: dict | None = None) -> dict:
+def tiny_config(
+    root,
+    tmp: Path,
+    *,
+    name: str = "r",
+    split: Path | None = None,
+    model: dict | None = None,
+    data: dict | None = None,
+    trainer: dict | None = None,
+) -> dict:
     """A complete config dict for the synthetic fixture and the tiny backbone (CPU, 1 device)."""
     split = split or write_split(tmp / "split.json")
     return {
         "seed_everything": 7,
         "trainer": {
-            "accelerator": "cpu", "devices": 1, "max_epochs": 2,
-            "enable_progress_bar": False, "enable_model_summary": False, "log_every_n_steps": 1,
+            "accelerator": "cpu",
+            "devices": 1,
+            "max_epochs": 2,
+            "enable_progress_bar": False,
+            "enable_model_summary": False,
+            "log_every_n_steps": 1,
             "num_sanity_val_steps": 0,
             "default_root_dir": str(tmp / "runs"),
-            "logger": {"class_path": "lightning.pytorch.loggers.CSVLogger",
-                       "init_args": {"save_dir": str(tmp / "runs"), "name": name}},
+            "logger": {
+                "class_path": "lightning.pytorch.loggers.CSVLogger",
+                "init_args": {"save_dir": str(tmp / "runs"), "name": name},
+            },
             **(trainer or {}),
         },
-        "model": {"backbone": "tiny", "layers": "all", "proj_dim": 16, "num_queries": 2, "summary_heads": 2,
-                  "gradient_checkpointing": False, "lr": 3e-3, **(model or {})},
-        "data": {"mode": "pairwise", "train_roots": [str(root.gibson_root)] if root else [], "split_file": str(split),
-                 "image_size": 28, "batch_size": 4, "cache_dir": str(tmp / "cache"),
-                 "swap_pairs": True, "hflip": True, "color_jitter": 0.2, **(data or {})},
+        "model": {
+            "backbone": "tiny",
+            "layers": "all",
+            "proj_dim": 16,
+            "num_queries": 2,
+            "summary_heads": 2,
+            "gradient_checkpointing": False,
+            "lr": 3e-3,
+            **(model or {}),
+        },
+        "data": {
+            "mode": "pairwise",
+            "train_roots": [str(root.gibson_root)] if root else [],
+            "split_file": str(split),
+            "image_size": 28,
+            "batch_size": 4,
+            "cache_dir": str(tmp / "cache"),
+            "swap_pairs": True,
+            "hflip": True,
+            "color_jitter": 0.2,
+            **(data or {}),
+        },
     }
 
 
@@ -65,7 +103,11 @@ def write_yaml(path: Path, config: dict) -> Path:
 
 def run_dirs(runs: Path, name: str = "r") -> list[Path]:
     folder = runs / name
-    return sorted((p for p in folder.iterdir() if p.name.startswith("version_")), key=lambda p: int(p.name.split("_")[1])) if folder.is_dir() else []
+    return (
+        sorted((p for p in folder.iterdir() if p.name.startswith("version_")), key=lambda p: int(p.name.split("_")[1]))
+        if folder.is_dir()
+        else []
+    )
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, str]]:
@@ -102,8 +144,14 @@ def subprocess_env(**extra: str) -> dict[str, str]:
 
 def cli_subprocess(args: list[str], cwd: Path, timeout: float = 120, **env: str) -> subprocess.CompletedProcess:
     """``python -m covis_lightning ARGS`` as a user runs it (a fresh interpreter)."""
-    return subprocess.run([sys.executable, "-m", "covis_lightning", *args], cwd=cwd, env=subprocess_env(**env),
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "covis_lightning", *args],
+        cwd=cwd,
+        env=subprocess_env(**env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 class KillAtStep(Callback):

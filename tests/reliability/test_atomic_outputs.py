@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reliability_helpers import REPO, write_split
 
 from covis_lightning import io as cio
 from covis_lightning.analysis.predictions import PREDICTIONS_VERSION, load_predictions, save_predictions
 from covis_lightning.data import CoVisionDataModule
 from covis_lightning.model.predict_writer import GraphScoreCollector
 from covis_lightning.sfm.pairs_io import read_pairs, write_pairs
-from reliability_helpers import REPO, write_split
 
 
 class Interrupted(Exception):
@@ -29,8 +29,15 @@ def _no_temp_files(folder: Path) -> None:
 
 def _predictions(path: Path, probs) -> None:
     n = len(probs)
-    save_predictions(path, probs=np.asarray(probs, np.float32), labels=np.zeros(n, np.float32), graph=np.zeros(n, np.int64),
-                     view_i=np.zeros(n, np.int64), view_j=np.arange(1, n + 1), graph_names={0: "G/0"})
+    save_predictions(
+        path,
+        probs=np.asarray(probs, np.float32),
+        labels=np.zeros(n, np.float32),
+        graph=np.zeros(n, np.int64),
+        view_i=np.zeros(n, np.int64),
+        view_j=np.arange(1, n + 1),
+        graph_names={0: "G/0"},
+    )
 
 
 def test_interrupted_text_write_keeps_the_old_file(tmp_path, monkeypatch):
@@ -90,8 +97,10 @@ def test_interrupted_score_matrix_write_keeps_old_scores(tmp_path, monkeypatch):
 
     monkeypatch.setattr(cio.np, "save", crash)
     collector = GraphScoreCollector()
-    collector.graphs["G/0"] = {"names": {0: "a", 1: "b", 2: "c"},
-                               "edges": {(0, 1): (0.9, -1), (0, 2): (0.1, -1), (1, 2): (0.5, -1)}}
+    collector.graphs["G/0"] = {
+        "names": {0: "a", 1: "b", 2: "c"},
+        "edges": {(0, 1): (0.9, -1), (0, 2): (0.1, -1), (1, 2): (0.5, -1)},
+    }
     with pytest.raises(Interrupted):
         collector.write(tmp_path, policy="topk_percent", budget=0.5)
     monkeypatch.undo()
@@ -129,8 +138,9 @@ def test_damaged_index_cache_is_rebuilt_not_trusted(synthetic_root, tmp_path, ca
     cache = tmp_path / "cache"
 
     def graphs():
-        dm = CoVisionDataModule(train_roots=[str(synthetic_root.gibson_root)], split_file=str(split),
-                                image_size=28, cache_dir=str(cache))
+        dm = CoVisionDataModule(
+            train_roots=[str(synthetic_root.gibson_root)], split_file=str(split), image_size=28, cache_dir=str(cache)
+        )
         dm.setup("fit")
         return {g.name: (g.pairs, g.labels) for g in dm.graphs["train"]}
 
@@ -149,7 +159,9 @@ IN_PLACE_OK = {
     "covis_lightning/data/synthetic.py": "writes inside a temporary root that is renamed into place at the end",
     "covis_lightning/reliability.py": "mentions torch.save in a message only",
 }
-WRITE_CALL = re.compile(r"\bnp\.save[z]?\(|\btorch\.save\(|\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\(")
+WRITE_CALL = re.compile(
+    r"\bnp\.save[z]?\(|\btorch\.save\(|\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\("
+)
 
 
 def test_no_in_place_writes_in_the_package():

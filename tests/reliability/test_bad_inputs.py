@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from reliability_helpers import tiny_config, write_split, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions, save_predictions
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights, parse_layers
 from covis_lightning.backbone.preprocess import load_image
 from covis_lightning.cli import main
 from covis_lightning.data import CoVisionDataModule
-from reliability_helpers import tiny_config, write_split, write_yaml
 
 MORE_VIS = Path("temp") / "More_vis"
 GRAPHS = {"Synth003-2": "0", "Synth004-2": "0", "Synth003-1": "0"}
@@ -56,8 +56,9 @@ def obs(root: Path, scene: str = "Synth003-2") -> Path:
 def mini_config(synthetic_root, tmp: Path, **sections) -> Path:
     root = mini_root(synthetic_root, tmp)
     split = write_split(tmp / "split.json", train=[("Synth003-2", "0"), ("Synth004-2", "0")], val=[("Synth003-1", "0")])
-    config = tiny_config(None, tmp, split=split, data={"train_roots": [str(root)]},
-                         trainer={"max_epochs": 1, "limit_train_batches": 1})
+    config = tiny_config(
+        None, tmp, split=split, data={"train_roots": [str(root)]}, trainer={"max_epochs": 1, "limit_train_batches": 1}
+    )
     for section, values in sections.items():
         config[section].update(values)
     return write_yaml(tmp / "cfg.yaml", config)
@@ -107,7 +108,9 @@ def case_missing_config_file(ctx):
 # --------------------------------------------------------------------------- checkpoints
 def case_checkpoint_of_another_head(ctx):
     run = ctx.trained
-    return cli_error(ctx.capsys, ["validate", "-c", str(run.cfg), "--ckpt_path", str(run.ckpt), "--model.head=standard"])
+    return cli_error(
+        ctx.capsys, ["validate", "-c", str(run.cfg), "--ckpt_path", str(run.ckpt), "--model.head=standard"]
+    )
 
 
 def case_truncated_checkpoint(ctx):
@@ -203,8 +206,18 @@ def case_predict_folder_with_one_image(ctx):
     folder = ctx.tmp / "photos"
     folder.mkdir()
     shutil.copy(next(obs(mini_root(ctx.root, ctx.tmp)).glob("best_color_0.png")), folder / "only.png")
-    return cli_error(ctx.capsys, ["predict", "-c", str(run.cfg), "--ckpt_path", str(run.ckpt),
-                                  f"--data.predict_folder={folder}", f"--model.predict_dir={ctx.tmp / 'out'}"])
+    return cli_error(
+        ctx.capsys,
+        [
+            "predict",
+            "-c",
+            str(run.cfg),
+            "--ckpt_path",
+            str(run.ckpt),
+            f"--data.predict_folder={folder}",
+            f"--model.predict_dir={ctx.tmp / 'out'}",
+        ],
+    )
 
 
 # --------------------------------------------------------------------------- images
@@ -223,8 +236,15 @@ def case_corrupt_image_in_dataset(ctx):
 # --------------------------------------------------------------------------- outputs read back
 def case_truncated_predictions_file(ctx):
     path = ctx.tmp / "val" / "predictions.npz"
-    save_predictions(path, probs=np.array([0.2, 0.8], np.float32), labels=np.array([0, 1], np.float32),
-                     graph=np.array([0, 0]), view_i=np.array([0, 0]), view_j=np.array([1, 2]), graph_names={0: "G/0"})
+    save_predictions(
+        path,
+        probs=np.array([0.2, 0.8], np.float32),
+        labels=np.array([0, 1], np.float32),
+        graph=np.array([0, 0]),
+        view_i=np.array([0, 0]),
+        view_j=np.array([1, 2]),
+        graph_names={0: "G/0"},
+    )
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     return api_error(load_predictions, path)
@@ -234,7 +254,10 @@ def case_truncated_predictions_file(ctx):
 CASES = {
     "config key typo (model.layerz)": (case_config_key_typo, ["layerz"]),
     'layer range "25-30" on the 24-layer VGGT': (case_layers_25_30_on_vggt_1b, ["25-30", "24"]),
-    'layer range "14-24" on the 4-layer tiny preset': (case_paper_layers_on_tiny_preset, ["model.layers", "14-24", "4"]),
+    'layer range "14-24" on the 4-layer tiny preset': (
+        case_paper_layers_on_tiny_preset,
+        ["model.layers", "14-24", "4"],
+    ),
     'layer spec "late"': (case_layers_not_a_range, ["model.layers", "late"]),
     "zero-shot head with fit": (case_zero_shot_with_fit, ["zero_shot", "fit"]),
     "single-layer head over 4 layers": (case_single_head_with_many_layers, ["single", "model.layers"]),
@@ -247,7 +270,10 @@ CASES = {
     "split naming a graph not in the root": (case_split_names_unknown_graph, ["Nowhere-1/0", "split.json"]),
     "split file that is not JSON": (case_split_file_not_json, ["split.json", "JSON"]),
     "data root that does not exist": (case_missing_data_root, ["no_such_root"]),
-    "GroundTruth.csv with a conflicting duplicate pair": (case_csv_conflicting_duplicate_pair, ["GroundTruth.csv", "conflicting"]),
+    "GroundTruth.csv with a conflicting duplicate pair": (
+        case_csv_conflicting_duplicate_pair,
+        ["GroundTruth.csv", "conflicting"],
+    ),
     "NaN in rel_mat.npy (warn + ignore policy)": (case_nan_in_rel_mat, ["rel_mat.npy", "ignoring"]),
     "symbolic-link loop in the data root": (case_symlink_loop_in_data_root, ["Loop-1", "symbolic-link loop"]),
     "graph folder with one image": (case_graph_with_one_image, ["saved_obs", "2 views"]),
@@ -280,6 +306,8 @@ def test_consistent_duplicate_rows_are_counted_once(synthetic_root, tmp_path):
     rows = csv.read_text().splitlines()
     csv.write_text("\n".join(rows + rows[1:4]) + "\n")
     split = write_split(tmp_path / "split.json", train=[("Synth003-2", "0")], val=[("Synth003-1", "0")])
-    dm = CoVisionDataModule(train_roots=[str(root)], split_file=str(split), image_size=28, cache_dir=str(tmp_path / "c"))
+    dm = CoVisionDataModule(
+        train_roots=[str(root)], split_file=str(split), image_size=28, cache_dir=str(tmp_path / "c")
+    )
     dm.setup("fit")
     assert len(dm.datasets["train"]) == 6  # 4 views -> 6 pairs, duplicates merged

@@ -4,28 +4,40 @@ and every validation pair is scored exactly once although 15 pairs do not split 
 from __future__ import annotations
 
 import numpy as np
+from reliability_helpers import REPO, VAL_PAIRS, cli_subprocess, final_val_metrics, run_dirs, tiny_config, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions
 from covis_lightning.cli import main
-from reliability_helpers import REPO, VAL_PAIRS, cli_subprocess, final_val_metrics, run_dirs, tiny_config, write_yaml
 
 
 def _pairs(run):
     predictions = load_predictions(run / "val" / "predictions.npz")
-    return predictions, [(int(g), int(i), int(j)) for g, i, j in zip(predictions.graph, predictions.view_i, predictions.view_j)]
+    return predictions, [
+        (int(g), int(i), int(j)) for g, i, j in zip(predictions.graph, predictions.view_i, predictions.view_j)
+    ]
 
 
 def test_two_rank_validation_equals_one_rank_and_scores_each_pair_once(trained_run, tmp_path):
-    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(None, tmp_path, name="ddp", split=trained_run.tmp / "split.json",
-                                                        data={"train_roots": [str(trained_run.root)],
-                                                              "eval_batch_size": 4}))
+    cfg = write_yaml(
+        tmp_path / "cfg.yaml",
+        tiny_config(
+            None,
+            tmp_path,
+            name="ddp",
+            split=trained_run.tmp / "split.json",
+            data={"train_roots": [str(trained_run.root)], "eval_batch_size": 4},
+        ),
+    )
     ckpt = ["--ckpt_path", str(trained_run.ckpt)]
     main(["validate", "-c", str(cfg), *ckpt])
     one = run_dirs(tmp_path / "runs", "ddp")[-1]
 
     ddp = REPO / "experiments" / "scale" / "ddp.yaml"  # the shipped config, on CPU (gloo)
-    done = cli_subprocess(["validate", "-c", str(cfg), "-c", str(ddp), *ckpt, "--trainer.accelerator=cpu", "--trainer.devices=2"],
-                          cwd=tmp_path, timeout=240)
+    done = cli_subprocess(
+        ["validate", "-c", str(cfg), "-c", str(ddp), *ckpt, "--trainer.accelerator=cpu", "--trainer.devices=2"],
+        cwd=tmp_path,
+        timeout=240,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     two = run_dirs(tmp_path / "runs", "ddp")[-1]
     assert two != one

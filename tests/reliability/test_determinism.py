@@ -5,9 +5,16 @@ from __future__ import annotations
 
 import pytest
 import torch
+from reliability_helpers import (
+    assert_same_tensors,
+    final_val_metrics,
+    run_dirs,
+    tiny_config,
+    trained_tensors,
+    write_yaml,
+)
 
 from covis_lightning.cli import main
-from reliability_helpers import assert_same_tensors, final_val_metrics, run_dirs, tiny_config, trained_tensors, write_yaml
 
 
 def _fit(root, tmp, name: str, *extra: str):

@@ -10,11 +10,20 @@ import time
 
 import pytest
 import torch
+from reliability_helpers import (
+    REPO,
+    assert_same_tensors,
+    cli_subprocess,
+    final_val_metrics,
+    run_dirs,
+    subprocess_env,
+    tiny_config,
+    trained_tensors,
+    write_yaml,
+)
 
 from covis_lightning.cli import main
 from covis_lightning.reliability import resolve_last_checkpoint
-from reliability_helpers import (REPO, assert_same_tensors, cli_subprocess, final_val_metrics, run_dirs,
-                                 subprocess_env, tiny_config, trained_tensors, write_yaml)
 
 # 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
 # kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and
@@ -24,8 +33,10 @@ EVERY = ["--checkpoint.every_n_train_steps=2"]
 
 def test_sigkill_mid_epoch_then_ckpt_path_last_equals_uninterrupted(synthetic_root, tmp_path):
     cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="resume"))
-    kill = write_yaml(tmp_path / "kill.yaml", {"trainer": {"callbacks": [
-        {"class_path": "reliability_helpers.KillAtStep", "init_args": {"step": 11}}]}})
+    kill = write_yaml(
+        tmp_path / "kill.yaml",
+        {"trainer": {"callbacks": [{"class_path": "reliability_helpers.KillAtStep", "init_args": {"step": 11}}]}},
+    )
     pythonpath = f"{REPO / 'tests' / 'reliability'}"
 
     killed = cli_subprocess(["fit", "-c", str(cfg), "-c", str(kill), *EVERY], cwd=tmp_path, PYTHONPATH=pythonpath)
@@ -44,8 +55,9 @@ def test_sigkill_mid_epoch_then_ckpt_path_last_equals_uninterrupted(synthetic_ro
     got, want = final_val_metrics(resumed), final_val_metrics(straight)
     assert want and got == want
     assert torch.load(resumed / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 14
-    assert_same_tensors(trained_tensors(resumed / "checkpoints" / "last.ckpt"),
-                        trained_tensors(straight / "checkpoints" / "last.ckpt"))
+    assert_same_tensors(
+        trained_tensors(resumed / "checkpoints" / "last.ckpt"), trained_tensors(straight / "checkpoints" / "last.ckpt")
+    )
 
 
 def test_ckpt_path_last_without_an_earlier_run_starts_from_scratch(synthetic_root, tmp_path):
@@ -55,10 +67,17 @@ def test_ckpt_path_last_without_an_earlier_run_starts_from_scratch(synthetic_roo
 
 def test_sigterm_saves_last_checkpoint_at_the_next_step(synthetic_root, tmp_path):
     """A plain SIGTERM (preemption) mid-epoch: last.ckpt is written at once, the fit stops early."""
-    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="term",
-                                                         trainer={"max_epochs": 50}))
-    proc = subprocess.Popen([sys.executable, "-m", "covis_lightning", "fit", "-c", str(cfg)], cwd=tmp_path,
-                            env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    cfg = write_yaml(
+        tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="term", trainer={"max_epochs": 50})
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "covis_lightning", "fit", "-c", str(cfg)],
+        cwd=tmp_path,
+        env=subprocess_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         metrics = None
@@ -84,10 +103,24 @@ def test_sigterm_saves_last_checkpoint_at_the_next_step(synthetic_root, tmp_path
 def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
     """SaveOnSignal(signals=["SIGUSR1"]) in trainer.callbacks: the step in flight finishes, last.ckpt
     holds it, and the fit stops (SystemExit, like Lightning's own SIGTERM exit)."""
-    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="usr1", trainer={
-        "max_epochs": 3,
-        "callbacks": [{"class_path": "covis_lightning.reliability.SaveOnSignal", "init_args": {"signals": ["SIGUSR1"]}},
-                      {"class_path": "reliability_helpers.SignalAtStep", "init_args": {"step": 3, "signal_name": "SIGUSR1"}}]}))
+    cfg = write_yaml(
+        tmp_path / "cfg.yaml",
+        tiny_config(
+            synthetic_root,
+            tmp_path,
+            name="usr1",
+            trainer={
+                "max_epochs": 3,
+                "callbacks": [
+                    {"class_path": "covis_lightning.reliability.SaveOnSignal", "init_args": {"signals": ["SIGUSR1"]}},
+                    {
+                        "class_path": "reliability_helpers.SignalAtStep",
+                        "init_args": {"step": 3, "signal_name": "SIGUSR1"},
+                    },
+                ],
+            },
+        ),
+    )
     previous = signal.getsignal(signal.SIGUSR1)
     with pytest.raises(SystemExit):
         main(["fit", "-c", str(cfg)])
@@ -98,10 +131,20 @@ def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
 
 def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_path):
     """Two experiments share one logger folder: 'last' picks the run of the SAME data/architecture."""
-    ours = tiny_config(synthetic_root, tmp_path, name="shared", trainer={"max_epochs": 1, "limit_train_batches": 1},
-                       model={"pair_features": "full"})
-    other = tiny_config(synthetic_root, tmp_path, name="shared", trainer={"max_epochs": 1, "limit_train_batches": 1},
-                        model={"pair_features": "simple"})
+    ours = tiny_config(
+        synthetic_root,
+        tmp_path,
+        name="shared",
+        trainer={"max_epochs": 1, "limit_train_batches": 1},
+        model={"pair_features": "full"},
+    )
+    other = tiny_config(
+        synthetic_root,
+        tmp_path,
+        name="shared",
+        trainer={"max_epochs": 1, "limit_train_batches": 1},
+        model={"pair_features": "simple"},
+    )
     main(["fit", "-c", str(write_yaml(tmp_path / "ours.yaml", ours))])
     ours_run = run_dirs(tmp_path / "runs", "shared")[-1]
     main(["fit", "-c", str(write_yaml(tmp_path / "other.yaml", other))])  # newer, but another experiment
@@ -111,12 +154,21 @@ def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_pat
 def test_sigterm_during_validation_saves_the_trained_epoch(synthetic_root, tmp_path):
     """SIGTERM that lands in a validation loop: Lightning raises before any further training step
     ends; SaveOnSignal still writes last.ckpt holding every finished step (epoch 1 trained)."""
-    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="termval",
-                                                         trainer={"max_epochs": 5, "limit_train_batches": 3}))
-    hook = write_yaml(tmp_path / "hook.yaml", {"trainer": {"callbacks": [
-        {"class_path": "reliability_helpers.SignalInValidation", "init_args": {"epoch": 1}}]}})
-    run = cli_subprocess(["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path,
-                         PYTHONPATH=f"{REPO / 'tests' / 'reliability'}")
+    cfg = write_yaml(
+        tmp_path / "cfg.yaml",
+        tiny_config(synthetic_root, tmp_path, name="termval", trainer={"max_epochs": 5, "limit_train_batches": 3}),
+    )
+    hook = write_yaml(
+        tmp_path / "hook.yaml",
+        {
+            "trainer": {
+                "callbacks": [{"class_path": "reliability_helpers.SignalInValidation", "init_args": {"epoch": 1}}]
+            }
+        },
+    )
+    run = cli_subprocess(
+        ["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path, PYTHONPATH=f"{REPO / 'tests' / 'reliability'}"
+    )
     out = run.stdout + run.stderr
     assert "received SIGTERM" in out, out[-2000:]
     state = torch.load(run_dirs(tmp_path / "runs", "termval")[-1] / "checkpoints" / "last.ckpt", weights_only=True)

@@ -92,8 +92,10 @@ def test_safetensors_weights_load(tmp_path):
 
 @pytest.mark.parametrize("field,value", [("layers", "2-4"), ("pair_features", "simple"), ("head", "standard")])
 def test_head_checkpoint_with_other_architecture_names_the_field(trained_run, capsys, field, value):
-    message = _cli_error(capsys, ["validate", "-c", str(trained_run.cfg), "--ckpt_path", str(trained_run.ckpt),
-                                  f"--model.{field}={value}"])
+    message = _cli_error(
+        capsys,
+        ["validate", "-c", str(trained_run.cfg), "--ckpt_path", str(trained_run.ckpt), f"--model.{field}={value}"],
+    )
     assert f"model.{field}" in message and str(trained_run.ckpt) in message
 
 

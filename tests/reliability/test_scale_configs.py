@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 import yaml
+from reliability_helpers import REPO, tiny_config, write_yaml
 
 from covis_lightning.backbone import build_aggregator
 from covis_lightning.cli import main
-from reliability_helpers import REPO, tiny_config, write_yaml
 
 SCALE = REPO / "experiments" / "scale"
 EXPERIMENT = REPO / "experiments" / "pairwise_gibson.yaml"
@@ -41,12 +41,16 @@ def test_multinode_config_requeues_under_slurm(capsys):
 
 
 def test_fsdp_config_wraps_and_checkpoints_every_vggt_block(capsys):
-    config = printed_config(capsys, REPO / "experiments" / "supplement" / "finetune_multiview_1.2b_moe.yaml",
-                            SCALE / "fsdp.yaml")
+    config = printed_config(
+        capsys, REPO / "experiments" / "supplement" / "finetune_multiview_1.2b_moe.yaml", SCALE / "fsdp.yaml"
+    )
     strategy = config["trainer"]["strategy"]
     assert strategy["class_path"].endswith("FSDPStrategy")
     assert config["model"]["finetune_blocks"] == "all" and config["model"]["gradient_checkpointing"] is False
-    wrap, checkpointed = strategy["init_args"]["auto_wrap_policy"], strategy["init_args"]["activation_checkpointing_policy"]
+    wrap, checkpointed = (
+        strategy["init_args"]["auto_wrap_policy"],
+        strategy["init_args"]["activation_checkpointing_policy"],
+    )
     assert wrap == checkpointed
     # the class paths resolve to the classes the aggregator is built from
     import importlib
@@ -64,8 +68,18 @@ def test_fsdp_on_cpu_is_one_clear_error(synthetic_root, tmp_path, capsys):
     """Lightning 2.6's FSDPStrategy needs CUDA: on CPU the user gets one line, not a traceback."""
     cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path))
     with pytest.raises(SystemExit) as exit_info:
-        main(["fit", "-c", str(cfg), "-c", str(SCALE / "fsdp.yaml"), "--trainer.accelerator=cpu",
-              "--trainer.devices=1", "--trainer.precision=32-true"])
+        main(
+            [
+                "fit",
+                "-c",
+                str(cfg),
+                "-c",
+                str(SCALE / "fsdp.yaml"),
+                "--trainer.accelerator=cpu",
+                "--trainer.devices=1",
+                "--trainer.precision=32-true",
+            ]
+        )
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fsdp" in err[0].lower() and "GPU" in err[0]

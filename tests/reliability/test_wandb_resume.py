@@ -3,19 +3,28 @@
 
 from __future__ import annotations
 
+from reliability_helpers import tiny_config, write_yaml
+
 from covis_lightning.cli import main
 from covis_lightning.reliability import WANDB_ID_FILE, continue_wandb_run
-from reliability_helpers import tiny_config, write_yaml
 
 
 def test_resumed_fit_continues_the_wandb_run(synthetic_root, tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     monkeypatch.setenv("WANDB_DIR", str(tmp_path))
-    logger = {"class_path": "lightning.pytorch.loggers.WandbLogger",
-              "init_args": {"project": "p", "save_dir": str(tmp_path / "runs")}}
-    cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, trainer={
-        "max_epochs": 1, "limit_train_batches": 2, "limit_val_batches": 1, "logger": logger}))
+    logger = {
+        "class_path": "lightning.pytorch.loggers.WandbLogger",
+        "init_args": {"project": "p", "save_dir": str(tmp_path / "runs")},
+    }
+    cfg = write_yaml(
+        tmp_path / "cfg.yaml",
+        tiny_config(
+            synthetic_root,
+            tmp_path,
+            trainer={"max_epochs": 1, "limit_train_batches": 2, "limit_val_batches": 1, "logger": logger},
+        ),
+    )
 
     first = main(["fit", "-c", str(cfg)])
     run_id = first.trainer.logger.version
@@ -30,7 +39,13 @@ def test_resumed_fit_continues_the_wandb_run(synthetic_root, tmp_path, monkeypat
 
 def test_explicit_wandb_id_in_the_config_wins(tmp_path):
     (tmp_path / WANDB_ID_FILE).write_text("stored\n")
-    config = {"trainer": {"logger": {"class_path": "lightning.pytorch.loggers.WandbLogger",
-                                     "init_args": {"project": "p", "id": "mine"}}}}
+    config = {
+        "trainer": {
+            "logger": {
+                "class_path": "lightning.pytorch.loggers.WandbLogger",
+                "init_args": {"project": "p", "id": "mine"},
+            }
+        }
+    }
     assert continue_wandb_run(config, tmp_path / "last.ckpt") is None
     assert config["trainer"]["logger"]["init_args"]["id"] == "mine"

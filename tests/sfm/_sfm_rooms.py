@@ -31,8 +31,9 @@ def _face_texture(rng: np.random.Generator, size: int) -> np.ndarray:
     return tex / tex.max()
 
 
-def _render(textures: list[np.ndarray], position: np.ndarray, yaw: float, width: int,
-            height: int, hfov_deg: float) -> np.ndarray:
+def _render(
+    textures: list[np.ndarray], position: np.ndarray, yaw: float, width: int, height: int, hfov_deg: float
+) -> np.ndarray:
     """Ray-cast one view: [height, width, 3] uint8. Camera looks along yaw in the xy plane."""
     f = 0.5 * width / math.tan(math.radians(hfov_deg) / 2)
     u, v = np.meshgrid(np.arange(width) + 0.5 - width / 2, np.arange(height) + 0.5 - height / 2)
@@ -60,9 +61,17 @@ def _render(textures: list[np.ndarray], position: np.ndarray, yaw: float, width:
     return (colour * 255).clip(0, 255).astype(np.uint8)
 
 
-def make_room(root: Path, scene: str, n_views: int = 6, width: int = 160, height: int = 120,
-              seed: int = 0, hfov_deg: float = 90.0, yaw_step_deg: float = 25.0,
-              step_m: float = 0.35) -> tuple[Path, np.ndarray]:
+def make_room(
+    root: Path,
+    scene: str,
+    n_views: int = 6,
+    width: int = 160,
+    height: int = 120,
+    seed: int = 0,
+    hfov_deg: float = 90.0,
+    yaw_step_deg: float = 25.0,
+    step_m: float = 0.35,
+) -> tuple[Path, np.ndarray]:
     """Render one room; returns (saved_obs dir, co-visibility [N, N] in [0, 1])."""
     rng = np.random.default_rng(seed)
     size = int(2 * ROOM_HALF.max() * TEXELS_PER_M)
@@ -81,7 +90,9 @@ def make_room(root: Path, scene: str, n_views: int = 6, width: int = 160, height
     rows = ["image_1,image_2,label"]
     for i in range(n_views):
         for j in range(i + 1, n_views):
-            rows.append(f"./temp/More_vis/{scene}-1/0/saved_obs/best_color_{i}.png,"
-                        f"./temp/More_vis/{scene}-1/0/saved_obs/best_color_{j}.png,{int(covis[i, j] > 0.2)}")
+            rows.append(
+                f"./temp/More_vis/{scene}-1/0/saved_obs/best_color_{i}.png,"
+                f"./temp/More_vis/{scene}-1/0/saved_obs/best_color_{j}.png,{int(covis[i, j] > 0.2)}"
+            )
     (out / "GroundTruth.csv").write_text("\n".join(rows) + "\n")
     return out, covis

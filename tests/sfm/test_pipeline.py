@@ -16,8 +16,11 @@ from covis_lightning.sfm.pairs_io import read_pairs  # noqa: E402
 
 pycolmap = import_pycolmap()
 pycolmap.logging.minloglevel = 2
-VALID = {int(v) for k, v in pycolmap.TwoViewGeometryConfiguration.__members__.items()
-         if k not in ("UNDEFINED", "DEGENERATE", "WATERMARK")}
+VALID = {
+    int(v)
+    for k, v in pycolmap.TwoViewGeometryConfiguration.__members__.items()
+    if k not in ("UNDEFINED", "DEGENERATE", "WATERMARK")
+}
 ROOM = dict(width=224, height=168, step_m=0.5, yaw_step_deg=20)
 
 
@@ -47,9 +50,15 @@ def test_smallest_scene_three_views(tmp_path):
     names = [f"best_color_{k}.png" for k in range(3)]
     options = ColmapOptions(hfov_deg=90, num_threads=2)
     seconds = extract_features(root, names, tmp_path / "features.db", options)
-    stats = match_and_map(tmp_path / "features.db", root, names,
-                          [(names[0], names[1]), (names[1], names[2]), (names[0], names[2])],
-                          tmp_path / "run", options, seconds)
+    stats = match_and_map(
+        tmp_path / "features.db",
+        root,
+        names,
+        [(names[0], names[1]), (names[1], names[2]), (names[0], names[2])],
+        tmp_path / "run",
+        options,
+        seconds,
+    )
     assert stats.registered_images >= 2 and stats.points3d > 0
     assert_consistent(stats, tmp_path / "run", names)
 
@@ -60,8 +69,9 @@ def test_pairs_naming_unknown_image_fail_before_matching(tmp_path):
     options = ColmapOptions(num_threads=1)
     extract_features(root, names, tmp_path / "features.db", options)
     with pytest.raises(ValueError, match="'best_color_7.png', which is not in the COLMAP database"):
-        match_and_map(tmp_path / "features.db", root, names, [(names[0], "best_color_7.png")],
-                      tmp_path / "run", options)
+        match_and_map(
+            tmp_path / "features.db", root, names, [(names[0], "best_color_7.png")], tmp_path / "run", options
+        )
 
 
 def test_cli_on_two_synthetic_scenes(tmp_path):
@@ -74,12 +84,30 @@ def test_cli_on_two_synthetic_scenes(tmp_path):
         (scores_dir / f"{scene}-1" / "0").mkdir(parents=True)
         np.save(scores_dir / f"{scene}-1" / "0" / "scores.npy", covis)
     out = tmp_path / "out"
-    assert main(["--scenes", str(tmp_path / "data"), "--scores", str(scores_dir), "--budget", "0.3",
-                 "--out", str(out), "--hfov-deg", "90", "--num-threads", "2"]) == 0
+    assert (
+        main(
+            [
+                "--scenes",
+                str(tmp_path / "data"),
+                "--scores",
+                str(scores_dir),
+                "--budget",
+                "0.3",
+                "--out",
+                str(out),
+                "--hfov-deg",
+                "90",
+                "--num-threads",
+                "2",
+            ]
+        )
+        == 0
+    )
 
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [(r["scene"], r["method"]) for r in rows] == [
-        (s, m) for s in ("Alpha-1/0", "Bravo-1/0") for m in ("exhaustive", "random", "covggt", "retrieval")]
+        (s, m) for s in ("Alpha-1/0", "Bravo-1/0") for m in ("exhaustive", "random", "covggt", "retrieval")
+    ]
     for r in rows:
         work = out / "work" / r["scene"].replace("/", "_") / r["method"]
         n_match_rows, n_verified = database_counts(work / "database.db")
@@ -88,10 +116,11 @@ def test_cli_on_two_synthetic_scenes(tmp_path):
         if int(r["registered_images"]):
             assert pycolmap.Reconstruction(r["model_dir"]).num_points3D() == int(r["points3d"])
         if r["method"] == "exhaustive":
-            assert int(r["registered_images"]) >= 5   # of 6: exhaustive reconstructs the room
-        if r["method"] == "covggt":   # top-30% of the oracle = the adjacent views
+            assert int(r["registered_images"]) >= 5  # of 6: exhaustive reconstructs the room
+        if r["method"] == "covggt":  # top-30% of the oracle = the adjacent views
             assert set(read_pairs(work / "pairs.txt")) == {
-                (f"best_color_{k}.png", f"best_color_{k + 1}.png") for k in range(5)}
+                (f"best_color_{k}.png", f"best_color_{k + 1}.png") for k in range(5)
+            }
     markdown = (out / "results.md").read_text()
     assert "colour_hist8^3" in markdown and "| Co-VGGT top-k | 30% | 2 |" in markdown
 

@@ -70,7 +70,7 @@ def test_colour_histogram_retrieval_prefers_similar_colours(tmp_path):
         paths.append(tmp_path / f"{k}.png")
         Image.new("RGB", (16, 16), colour).save(paths[-1])
     sims = retrieval_scores(paths, RetrievalConfig(descriptor="auto"))
-    assert describe(RetrievalConfig()) == "colour_hist8^3"   # auto without weights
+    assert describe(RetrievalConfig()) == "colour_hist8^3"  # auto without weights
     assert sims[0, 2] > sims[0, 1] and np.allclose(np.diag(sims), 1.0)
 
 
@@ -86,14 +86,14 @@ def test_yaml_config_defaults_and_overrides(tmp_path):
 
 
 def test_summary_mean_std_and_nan_reprojection():
-    assert mean_std([1.0, 3.0]) == (2.0, pytest.approx(2 ** 0.5), 2)
+    assert mean_std([1.0, 3.0]) == (2.0, pytest.approx(2**0.5), 2)
     base = dict(budget=1.0, registered_images=8, points3d=100, verification_ratio=0.9, time_s=1.0)
-    rows = [dict(base, method="exhaustive", mean_reproj_error=0.3),
-            dict(base, method="exhaustive", mean_reproj_error=0.5),
-            dict(base, method="random", budget=0.3, registered_images=4, points3d=50,
-                 mean_reproj_error=float("nan")),
-            dict(base, method="random", budget=0.3, registered_images=4, points3d=50,
-                 mean_reproj_error=0.2)]
+    rows = [
+        dict(base, method="exhaustive", mean_reproj_error=0.3),
+        dict(base, method="exhaustive", mean_reproj_error=0.5),
+        dict(base, method="random", budget=0.3, registered_images=4, points3d=50, mean_reproj_error=float("nan")),
+        dict(base, method="random", budget=0.3, registered_images=4, points3d=50, mean_reproj_error=0.2),
+    ]
     table = summary_table(rows)
     assert "| Exhaustive | 100% | 2 | 8.0 ± 0.0 | 100 ± 0 | 0.900 ± 0.000 | 0.400 ± 0.141 |" in table
     assert "0.200 ± 0.000 (n=1)" in table and "| 50% | 50% |" in table

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from covis_lightning.sfm.selection import (
-    all_pairs, budget_count, is_connected, maximum_spanning_tree, random_pairs, select_pairs)
+    all_pairs,
+    budget_count,
+    is_connected,
+    maximum_spanning_tree,
+    random_pairs,
+    select_pairs,
+)
 
 
 def sym(n, values):
@@ -27,8 +33,8 @@ def test_threshold_keeps_pairs_at_or_above_t_in_rank_order():
 
 
 def test_topk_percent_uses_ceil_budget_and_ignores_diagonal():
-    assert budget_count(4, 0.3) == 2          # ceil(0.3 * 6) = 2
-    assert budget_count(5, 0.3) == 3          # 0.3 * 10 = 3.0000000000000004 -> 3, not 4
+    assert budget_count(4, 0.3) == 2  # ceil(0.3 * 6) = 2
+    assert budget_count(5, 0.3) == 3  # 0.3 * 10 = 3.0000000000000004 -> 3, not 4
     assert select_pairs(CLUSTERS, "topk_percent", 0.3) == [(0, 1), (2, 3)]
     assert len(select_pairs(CLUSTERS, "topk_percent", 1.0)) == 6
     with pytest.raises(ValueError, match="0.3 for 30%"):
@@ -39,7 +45,7 @@ def test_ties_break_by_i_then_j_and_asymmetry_is_averaged():
     flat = np.full((4, 4), 0.5)
     assert select_pairs(flat, "topk_percent", 0.5) == [(0, 1), (0, 2), (0, 3)]
     asym = np.zeros((3, 3))
-    asym[0, 1], asym[1, 0] = 1.0, 0.0   # mean 0.5
+    asym[0, 1], asym[1, 0] = 1.0, 0.0  # mean 0.5
     asym[1, 2], asym[2, 1] = 0.6, 0.6
     assert select_pairs(asym, "topk_percent", 0.33) == [(1, 2)]
 
@@ -77,7 +83,7 @@ def test_maximum_spanning_tree_is_maximal_and_spanning():
 
 def test_mst_budget_connects_what_topk_leaves_fragmented():
     topk = select_pairs(CLUSTERS, "topk_percent", 0.3)
-    assert not is_connected(4, topk)            # the two clusters stay apart
+    assert not is_connected(4, topk)  # the two clusters stay apart
     mst = select_pairs(CLUSTERS, "mst_budget", 0.3)
     assert is_connected(4, mst)
     assert set(mst) == {(0, 1), (2, 3), (1, 2)}  # tree (3 pairs) beats the 2-pair budget
@@ -89,7 +95,7 @@ def test_mst_budget_connects_what_topk_leaves_fragmented():
 def test_mst_budget_connected_on_random_matrices(seed):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 12))
-    m = rng.random((n, n)) ** 4   # heavy-tailed: top-k alone often fragments
+    m = rng.random((n, n)) ** 4  # heavy-tailed: top-k alone often fragments
     for fraction in (0.05, 0.3, 0.6):
         pairs = select_pairs(m, "mst_budget", fraction)
         assert is_connected(n, pairs)
