@@ -10,7 +10,7 @@ from backbone_reference import reference_aggregator
 
 from covis_lightning.backbone import build_aggregator
 
-TSV = Path("/work/shared/specs/vggt_1b_aggregator_keys.tsv")
+TSV = Path(__file__).resolve().parents[1] / "fixtures" / "specs" / "vggt_1b_aggregator_keys.tsv"
 TINY_DINO = dict(depth=2, heads=4)
 
 

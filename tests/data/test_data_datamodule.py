@@ -1,4 +1,5 @@
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ from covis_lightning.backbone.preprocess import ImageLoadError
 from covis_lightning.data import CoVisionDataModule, collate_graphs
 from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.splits import load_split
+
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "covision"
 
 SIZE = 28
 
@@ -159,7 +162,7 @@ def test_benchmark_protocol_picks_official_scenes(synthetic_root, tmp_path):
 def test_split_with_absent_scene_stops(synthetic_root, tmp_path):
     dm = CoVisionDataModule(
         train_roots=[str(synthetic_root.gibson_root)],
-        split_file="/work/shared/fixtures/covision/multiview_2026_0.8.json",
+        split_file=str(FIXTURES / "multiview_2026_0.8.json"),
         image_size=SIZE,
         cache_dir=str(tmp_path),
     )

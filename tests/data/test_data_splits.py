@@ -9,7 +9,7 @@ from covis_lightning.data import splits as sp
 from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.reader import OverlapSettings, load_index
 
-FIXTURES = Path("/work/shared/fixtures/covision")
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "covision"
 MULTIVIEW = FIXTURES / "multiview_2026_0.8.json"
 PAIRVIEW = FIXTURES / "pairview_gibson_2026_0.8.json"
 

@@ -8,7 +8,7 @@ import torch
 
 from covis_lightning.metrics import GraphIoU
 
-FIXTURE = Path("/work/shared/fixtures/covision/val_predictions.npz")
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "covision" / "val_predictions.npz"
 
 
 def numpy_research_protocol(probs: np.ndarray, labels: np.ndarray) -> tuple[float, float, float]:

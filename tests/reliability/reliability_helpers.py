@@ -135,19 +135,27 @@ def assert_same_tensors(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) 
         assert torch.equal(a[key], b[key]), f"tensor {key} differs"
 
 
-def subprocess_env(**extra: str) -> dict[str, str]:
+def subprocess_env(*pythonpath: Path, **extra: str) -> dict[str, str]:
+    """The child's environment. PYTHONPATH starts with THIS checkout, then ``pythonpath``, then whatever the
+    caller had: extended, never replaced, so the child imports the code under test even when another copy
+    of the package is installed in the interpreter."""
     env = dict(os.environ)
     env.update({"PYTHONHASHSEED": "0", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled", **extra})
+    inherited = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *map(str, pythonpath), *inherited])
     env.pop("PYTEST_CURRENT_TEST", None)
     return env
 
 
-def cli_subprocess(args: list[str], cwd: Path, timeout: float = 120, **env: str) -> subprocess.CompletedProcess:
-    """``python -m covis_lightning ARGS`` as a user runs it (a fresh interpreter)."""
+def cli_subprocess(
+    args: list[str], cwd: Path, timeout: float = 120, pythonpath: tuple[Path, ...] = (), **env: str
+) -> subprocess.CompletedProcess:
+    """``python -m covis_lightning ARGS`` as a user runs it (a fresh interpreter); ``pythonpath`` is added
+    after this checkout (see subprocess_env)."""
     return subprocess.run(
         [sys.executable, "-m", "covis_lightning", *args],
         cwd=cwd,
-        env=subprocess_env(**env),
+        env=subprocess_env(*pythonpath, **env),
         capture_output=True,
         text=True,
         timeout=timeout,

@@ -28,6 +28,8 @@ from covis_lightning.reliability import resolve_last_checkpoint
 # 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
 # kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and
 # step 11 is lost. Both runs' last.ckpt is then written at step 14, the final weights.
+# The child imports reliability_helpers (the KillAtStep callback) from here, after this checkout.
+HELPERS = REPO / "tests" / "reliability"
 EVERY = ["--checkpoint.every_n_train_steps=2"]
 
 
@@ -37,9 +39,7 @@ def test_sigkill_mid_epoch_then_ckpt_path_last_equals_uninterrupted(synthetic_ro
         tmp_path / "kill.yaml",
         {"trainer": {"callbacks": [{"class_path": "reliability_helpers.KillAtStep", "init_args": {"step": 11}}]}},
     )
-    pythonpath = f"{REPO / 'tests' / 'reliability'}"
-
-    killed = cli_subprocess(["fit", "-c", str(cfg), "-c", str(kill), *EVERY], cwd=tmp_path, PYTHONPATH=pythonpath)
+    killed = cli_subprocess(["fit", "-c", str(cfg), "-c", str(kill), *EVERY], cwd=tmp_path, pythonpath=(HELPERS,))
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
     first = run_dirs(tmp_path / "runs", "resume")[-1]
     saved = torch.load(first / "checkpoints" / "last.ckpt", weights_only=True)
@@ -166,10 +166,24 @@ def test_sigterm_during_validation_saves_the_trained_epoch(synthetic_root, tmp_p
             }
         },
     )
-    run = cli_subprocess(
-        ["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path, PYTHONPATH=f"{REPO / 'tests' / 'reliability'}"
-    )
+    run = cli_subprocess(["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path, pythonpath=(HELPERS,))
     out = run.stdout + run.stderr
     assert "received SIGTERM" in out, out[-2000:]
     state = torch.load(run_dirs(tmp_path / "runs", "termval")[-1] / "checkpoints" / "last.ckpt", weights_only=True)
     assert state["global_step"] == 6  # 2 epochs x 3 steps: epoch 1's training is not lost
+
+
+def test_child_process_imports_this_checkout_and_keeps_the_callers_pythonpath(tmp_path, monkeypatch):
+    """A decoy ``covis_lightning`` first on the caller's PYTHONPATH must lose to this checkout, and the
+    caller's other entries must survive (PYTHONPATH extended, not replaced)."""
+    decoy = tmp_path / "decoy"
+    (decoy / "covis_lightning").mkdir(parents=True)
+    (decoy / "covis_lightning" / "__init__.py").write_text("")
+    (decoy / "decoy_marker.py").write_text("")
+    monkeypatch.setenv("PYTHONPATH", str(decoy))
+    code = "import covis_lightning, decoy_marker; print(covis_lightning.__file__)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=subprocess_env(HELPERS), capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(REPO / "covis_lightning" / "__init__.py")
