@@ -2,6 +2,10 @@
 
 A crash or a kill mid-write leaves the previous file (or nothing) in place, never a
 truncated file that a later run would trust.
+
+Permissions: the finished file gets the mode a plain ``open(path, "w")`` would give it
+(0666 minus the umask: 0644 under umask 022), not mkstemp's private 0600, so outputs on a
+shared machine stay readable to collaborators.
 """
 
 from __future__ import annotations
@@ -17,6 +21,19 @@ from typing import IO, Any
 import numpy as np
 
 
+def _current_umask() -> int:
+    """The process umask. Linux reports it in /proc (read-only, thread-safe); elsewhere it can
+    only be read by setting it, so set it straight back."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file beside ``path``; on a clean exit fsync and rename it onto ``path``."""
@@ -27,6 +44,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iter
         with os.fdopen(fd, mode, **kwargs) as handle:
             yield handle
             handle.flush()
+            os.fchmod(handle.fileno(), 0o666 & ~_current_umask())  # mkstemp made it 0600
             os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:

@@ -177,3 +177,19 @@ def test_no_in_place_writes_in_the_package():
     # savefig into an atomic_open handle is atomic: accept it when the previous line opens one
     offenders = [o for o in offenders if "savefig(handle" not in o]
     assert not offenders, "\n".join(offenders)
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_atomic_outputs_honour_the_umask(tmp_path, umask, mode):
+    """Outputs get 0666 minus the umask like a plain open(), not mkstemp's private 0600."""
+    import os
+
+    old = os.umask(umask)
+    try:
+        cio.atomic_write_text(tmp_path / "a.txt", "x")
+        cio.atomic_save_npy(tmp_path / "b.npy", np.zeros(2))
+        write_pairs(tmp_path / "pairs.txt", [("a.jpg", "b.jpg")])
+    finally:
+        os.umask(old)
+    for name in ("a.txt", "b.npy", "pairs.txt"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == mode, name
