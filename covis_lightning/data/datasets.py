@@ -5,7 +5,7 @@ A sample is one graph-shaped dict (S views); `collate_graphs` stacks B samples:
     images      [B, S, 3, H, W] float32 in [0, 1]   (S = max views; zero padding)
     pairs       [P, 3] int64 (b, i, j), i < j index images[b]
     label       [P] float32 in {0, 1} (nan when unlabelled)
-    strength    [P] float32 rel_mat value, else the label (nan when unlabelled)
+    strength    [P] float32 in [0, 1]: rel_mat value clipped to [0, 1], else the label (nan when unlabelled)
     overlap     [P] float32 co-visible fraction from depth + pose (nan when unknown)
     graph       [P] int64 global graph id (index into the dataset's graph list)
     view_index  [B, S] int64 view number inside its graph, -1 for padding
@@ -68,6 +68,17 @@ class ImageLoader:
         return preprocess_image(load_image(path), mode=self.mode, size=self.size, patch_size=self.patch_size)
 
 
+def strength_target(rel_values: Sequence[float]) -> torch.Tensor:
+    """The regression target from rel_mat entries: clipped to [0, 1] (docs/metrics.md).
+
+    rel_mat.npy is a view-selection score, not an overlap ratio, and real files hold values
+    above 1; the strength branch predicts a sigmoid in [0, 1], so an unclipped target would
+    put a floor under the MSE that no prediction can reach. Clipping (not dividing by the
+    graph's max) keeps every in-range value as the research code used it. nan stays nan.
+    """
+    return torch.tensor(list(rel_values), dtype=torch.float32).clamp(0.0, 1.0)
+
+
 def _split_index(item) -> tuple[int, int | None]:
     if isinstance(item, (tuple, list)):
         return int(item[0]), int(item[1])
@@ -95,7 +106,7 @@ class _GraphDataset(Dataset):
         graph = self.graphs[g]
         label = torch.tensor([graph.labels[p] for p in pair_ids], dtype=torch.float32)
         if graph.strength is not None:
-            strength = torch.tensor([graph.strength[p] for p in pair_ids], dtype=torch.float32)
+            strength = strength_target([graph.strength[p] for p in pair_ids])
         else:
             strength = label.clone()
         ov = self._overlap[g]

@@ -25,6 +25,7 @@ from covis_lightning.metrics.difficulty import BIN_NAMES, DifficultyIoU
 from covis_lightning.metrics.graph_iou import DEFAULT_THRESHOLDS, GraphIoU
 
 GRAPH_KEYS = ("iou_star", "tau_star", "auc")
+GRAPH_AVG_KEY = "iou_star_avg_of_graphs"
 CALIBRATION_KEYS = (
     "ece",
     "mce",
@@ -96,6 +97,8 @@ class EvalMetrics(torch.nn.Module):
         for protocol in ("per_graph", "pooled"):
             for key in GRAPH_KEYS:
                 out[self.key(f"{key}_{protocol}")] = float(full[protocol][key])
+        # the other reading of IoU*: each graph's own best IoU, averaged (docs/metrics.md)
+        out[self.key(GRAPH_AVG_KEY)] = float(full["per_graph"]["iou_star_avg_of_graphs"])
         for key in CALIBRATION_KEYS:
             if key in full["calibration"]:
                 out[self.key(key)] = float(full["calibration"][key])
@@ -122,6 +125,7 @@ def build_eval_metrics(prefix: str, **kwargs) -> EvalMetrics:
 def scalar_keys(prefix: str, difficulty: bool = True) -> list[str]:
     """Every key ``EvalMetrics.compute`` can emit (difficulty keys only for non-empty bins)."""
     names = [f"{key}_{protocol}" for protocol in ("per_graph", "pooled") for key in GRAPH_KEYS]
+    names.append(GRAPH_AVG_KEY)
     names += list(CALIBRATION_KEYS)
     if difficulty:
         names += list(DIFFICULTY_KEYS)

@@ -58,7 +58,9 @@ class GraphIoU(RowStateMixin, Metric):
     graph [P] long (needed for per_graph; ignored for pooled)).
 
     compute() -> dict: "iou_star", "tau_star", "auc" (scalars, float64), "curve" [T],
-    "thresholds" [T], "num_graphs", "num_pairs".
+    "thresholds" [T], "num_graphs", "num_pairs", and "iou_star_avg_of_graphs": each graph's own
+    best IoU (its own threshold), averaged over graphs (the second reading of "computed per
+    scenario and averaged"; equal to iou_star for pooled, docs/metrics.md).
     """
 
     full_state_update = False
@@ -134,6 +136,7 @@ def summarise_histograms(all_hist: Tensor, pos_hist: Tensor, thresholds: Tensor,
         nan = torch.tensor(float("nan"), dtype=torch.float64, device=thresholds.device)
         return {
             "iou_star": nan,
+            "iou_star_avg_of_graphs": nan.clone(),
             "tau_star": nan.clone(),
             "auc": nan.clone(),
             "curve": torch.full_like(thresholds, float("nan")),
@@ -141,10 +144,13 @@ def summarise_histograms(all_hist: Tensor, pos_hist: Tensor, thresholds: Tensor,
             "num_graphs": torch.tensor(0),
             "num_pairs": torch.tensor(0),
         }
-    curve = F.iou_from_counts(*F.counts_from_histograms(all_hist, pos_hist), eps=eps).mean(0)
+    curves = F.iou_from_counts(*F.counts_from_histograms(all_hist, pos_hist), eps=eps)  # [G, T]
+    curve = curves.mean(0)
     best, tau = F.iou_star(curve, thresholds)
     return {
         "iou_star": best,
+        # max then mean (each graph at its own tau*) >= mean then max (one tau* for the split)
+        "iou_star_avg_of_graphs": curves.max(dim=1).values.mean(),
         "tau_star": tau,
         "auc": F.trapezoid_auc(curve, thresholds),
         "curve": curve,

@@ -35,6 +35,17 @@ def test_keys_and_values():
     assert "val/edge_hard_iou_star" in out and "val/graph_easy_auc" in out
 
 
+def test_both_iou_star_readings_are_logged_under_distinct_keys():
+    # the docs/metrics.md worked example: one threshold for the split vs one per graph
+    probs = torch.tensor([0.9, 0.6, 0.2, 0.4, 0.3, 0.1])
+    labels = torch.tensor([1.0, 0, 0, 1, 1, 0])
+    metrics = build_eval_metrics("val", thresholds=[0.0, 0.5, 1.0])
+    metrics.update(probs, labels, torch.tensor([0, 0, 0, 1, 1, 1]))
+    out = metrics.compute()
+    assert out["val/iou_star_per_graph"] == 0.5
+    assert abs(out["val/iou_star_avg_of_graphs"] - (1 / 2 + 2 / 3) / 2) < 1e-12
+
+
 def test_no_overlap_gives_no_difficulty_keys_and_reset_works():
     probs, labels, graph, _ = synthetic()
     metrics = build_eval_metrics("test/")

@@ -126,3 +126,20 @@ def test_empty_metric_gives_nan():
     with pytest.warns(UserWarning, match="before the ``update``"):
         out = GraphIoU(protocol="pooled").compute()
     assert math.isnan(float(out["iou_star"])) and int(out["num_pairs"]) == 0
+
+
+def test_the_two_iou_star_readings_differ_on_the_worked_example():
+    """docs/metrics.md worked example: max of the mean curve vs mean of each graph's max."""
+    # graph 0 (p .9 .6 .2 | y 1 0 0): curve [1/3, 1/2, 0] -> own IoU* 1/2 at tau 0.5
+    # graph 1 (p .4 .3 .1 | y 1 1 0): curve [2/3, 0, 0]   -> own IoU* 2/3 at tau 0
+    out = run([0.9, 0.6, 0.2, 0.4, 0.3, 0.1], [1, 0, 0, 1, 1, 0], graph=[0, 0, 0, 1, 1, 1], thresholds=GRID)
+    assert out["curve"].tolist() == pytest.approx([0.5, 0.25, 0.0])
+    assert float(out["iou_star"]) == pytest.approx(0.5) and float(out["tau_star"]) == 0.0
+    assert float(out["iou_star_avg_of_graphs"]) == pytest.approx((1 / 2 + 2 / 3) / 2)
+
+
+def test_the_two_readings_agree_on_one_graph_and_under_pooling():
+    probs, labels = [0.9, 0.6, 0.2, 0.4, 0.3, 0.1], [1, 0, 0, 1, 1, 0]
+    for kwargs in ({"graph": [3] * 6}, {"graph": [0, 0, 0, 1, 1, 1], "protocol": "pooled"}):
+        out = run(probs, labels, thresholds=GRID, **kwargs)
+        assert float(out["iou_star_avg_of_graphs"]) == pytest.approx(float(out["iou_star"]))
