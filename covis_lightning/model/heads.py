@@ -30,10 +30,28 @@ class HeadOutput:
     strength_logit: torch.Tensor | None = None
 
 
+class HeadDropout(nn.Dropout):
+    """nn.Dropout whose mask is drawn from ``generator`` when one is set: a head's own random
+    stream (model/head.py), so its masks do not depend on what else draws random numbers.
+    Without a generator it is plain nn.Dropout."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__(p)
+        self.generator: torch.Generator | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0 or self.generator is None:
+            return super().forward(x)
+        if self.p >= 1.0:
+            return x * 0.0
+        keep = torch.rand(x.shape, generator=self.generator, device=x.device, dtype=x.dtype) >= self.p
+        return x * keep / (1.0 - self.p)
+
+
 def _mlp(in_dim: int, hidden: tuple[int, ...], dropout: float) -> nn.Sequential:
     layers: list[nn.Module] = []
     for width in hidden:
-        layers += [nn.Linear(in_dim, width), nn.GELU(), nn.Dropout(dropout)]
+        layers += [nn.Linear(in_dim, width), nn.GELU(), HeadDropout(dropout)]
         in_dim = width
     layers.append(nn.Linear(in_dim, 1))
     return nn.Sequential(*layers)
