@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image, UnidentifiedImageError
+from PIL import Image, ImageOps, UnidentifiedImageError
 
 logger = logging.getLogger(__name__)
 
@@ -62,8 +62,13 @@ def load_image(path: str | os.PathLike) -> Image.Image:
 
     RGBA / LA / transparent palette images are composited on white; grayscale and palette
     images are converted. Raises ``ImageLoadError`` naming the file when it is missing,
-    not an image, truncated or corrupt. (EXIF orientation is not applied, matching the
-    released VGGT loader.)
+    not an image, truncated or corrupt.
+
+    EXIF orientation IS applied (``ImageOps.exif_transpose``): a phone photo stored sideways
+    with an "Orientation: rotate 90" tag is scored upright, as every viewer shows it, so a
+    rotated copy of a photo scores like its twin. (The released VGGT loader ignores the
+    tag; Co-VisiON renders carry none, so training data is unaffected. COLMAP reads the
+    stored pixels without the tag: docs/sfm.md.)
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
@@ -71,7 +76,7 @@ def load_image(path: str | os.PathLike) -> Image.Image:
     try:
         with Image.open(path) as img:
             img.load()  # force decoding now so truncation errors surface here, with the name
-            return to_rgb(img)
+            return to_rgb(ImageOps.exif_transpose(img))
     except UnidentifiedImageError:
         raise ImageLoadError(f"not a readable image file: {path}") from None
     except (OSError, SyntaxError, ValueError) as exc:  # truncated / corrupt data

@@ -1,7 +1,5 @@
 """Co-VisiON data: reader + index cache, splits, datasets, DataModule, synthetic scenes."""
 
-from .datamodule import CoVisionDataModule
-from .datasets import Augment, FolderDataset, MultiviewDataset, PairwiseDataset, SeededSampler, collate_graphs
 from .errors import DataFormatError
 from .overlap import PoseConvention, benchmark_label, pair_fractions, reduce_fractions
 from .reader import GraphRecord, OverlapSettings, load_index
@@ -32,10 +30,25 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    # lazy, so that `python -m covis_lightning.data.synthetic` does not import itself twice
-    if name in ("SyntheticConfig", "generate_dataset"):
-        from . import synthetic
+_LAZY = {
+    # torch / Lightning modules load on first use, so that the light readers (reader, overlap)
+    # cost no Lightning import for `python -m covis_lightning.sfm`; synthetic is lazy so that
+    # `python -m covis_lightning.data.synthetic` does not import itself twice
+    "CoVisionDataModule": "datamodule",
+    "Augment": "datasets",
+    "FolderDataset": "datasets",
+    "MultiviewDataset": "datasets",
+    "PairwiseDataset": "datasets",
+    "SeededSampler": "datasets",
+    "collate_graphs": "datasets",
+    "SyntheticConfig": "synthetic",
+    "generate_dataset": "synthetic",
+}
 
-        return getattr(synthetic, name)
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(name)

@@ -41,7 +41,7 @@ from .datasets import (
 )
 from .errors import DataFormatError
 from .overlap import OverlapReduce, PoseConvention
-from .reader import GraphRecord, OverlapSettings, find_images, load_index
+from .reader import GraphRecord, OverlapSettings, list_images, load_index
 
 logger = logging.getLogger(__name__)
 
@@ -265,7 +265,7 @@ class CoVisionDataModule(L.LightningDataModule):
         if self.synthetic_if_missing:
             self._make_missing_synthetic_roots()  # no-op when prepare_data already ran
         if stage == "predict" and self.predict_folder:
-            files = find_images(self.predict_folder)
+            files = [Path(self.predict_folder) / name for name in list_images(self.predict_folder)]
             self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=Path(self.predict_folder).name)
             return
         if not self.graphs:

@@ -36,7 +36,7 @@ import json
 import logging
 import os
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -191,6 +191,18 @@ def fingerprint(root: Path, settings: OverlapSettings) -> str:
     return h.hexdigest()
 
 
+def graph_identity(scene_dir: str, floor: str) -> tuple[str, str, str]:
+    """(dataset, scene_version, graph name) of the graph in ``{scene_dir}/{floor}/saved_obs``.
+
+    The one place a graph gets its name: HM3D folders ``{id}.basis`` drop the suffix, so
+    ``00000-BZGmYkAFNTi.basis/0`` is graph ``00000-BZGmYkAFNTi/0`` in predict's output folders,
+    the split files and the SfM tool alike.
+    """
+    dataset = "hm3d" if scene_dir.endswith(".basis") else "gibson"
+    scene_version = scene_dir[: -len(".basis")] if dataset == "hm3d" else scene_dir
+    return dataset, scene_version, f"{scene_version}/{floor}"
+
+
 # ----------------------------------------------------------------------------- parsing
 def _parse_label(text: str) -> float | None:
     try:
@@ -306,8 +318,7 @@ def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings)
     if not csv_path.is_file():
         logger.warning("skipping graph %s: no %s", obs, CSV_NAME)
         return None
-    dataset = "hm3d" if scene_dir.endswith(".basis") else "gibson"
-    scene_version = scene_dir[: -len(".basis")] if dataset == "hm3d" else scene_dir
+    dataset, scene_version, name = graph_identity(scene_dir, floor)
     views = list_views(obs)
     if len(views) < 2:
         raise DataFormatError(f"{obs}: a graph needs at least 2 views (best_color_k.png), found {len(views)}")
@@ -345,7 +356,7 @@ def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings)
                 fractions = [(float(a), float(b)) for a, b in fr]
 
     return GraphRecord(
-        name=f"{scene_version}/{floor}",
+        name=name,
         dataset=dataset,
         scene_version=scene_version,
         base_scene=base_scene_of(scene_version, dataset),
@@ -443,19 +454,99 @@ def load_index(
     return graphs
 
 
-def find_images(
-    folder: str | os.PathLike, extensions: Iterable[str] = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
-) -> list[Path]:
-    """Image files of a plain folder, in natural (numeric) order."""
+# ----------------------------------------------------------------------------- photo folders
+# What COLMAP (pycolmap 4.2) and the model both read. WebP, GIF, HEIC... are readable by PIL
+# but not by COLMAP's image reader, so they are left out (with a warning naming them) rather
+# than scored by predict and then missing from the reconstruction.
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+UNSUPPORTED_IMAGE_EXTENSIONS = (".webp", ".gif", ".heic", ".heif", ".avif", ".jxl", ".jp2")
+
+
+def image_sort_key(name: str) -> tuple[list, str]:
+    """The one image order of a photo folder: natural (img2 before img10), case-insensitive
+    (a.jpg before B.jpg), then the exact name so the order is total."""
+    return [int(tok) if tok.isdigit() else tok.casefold() for tok in re.split(r"(\d+)", name)], name
+
+
+def image_name_problem(name: str) -> str | None:
+    """Why ``name`` cannot be an image name in pairs.txt / a COLMAP database, or None.
+
+    pairs.txt is two names per line split at white space, without quoting; a line starting
+    with '#' is a comment; COLMAP stores names with forward slashes.
+    """
+    if not name:
+        return "is empty"
+    if any(ch.isspace() for ch in name):
+        return "contains white space"
+    if name.startswith("#"):
+        return "starts with '#' (a comment line in pairs.txt)"
+    if "\\" in name:
+        return "contains a backslash"
+    if not name.isprintable():
+        return "contains a control character"
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return "is not valid UTF-8"
+    return None
+
+
+def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:
+    """Names of the images of a photo folder, in the one order predict and sfm both use.
+
+    Policy (docs/sfm.md):
+    - top level only: subfolders are not searched (a log line says how many were passed over);
+    - extensions :data:`IMAGE_EXTENSIONS`, any case; other files are ignored, known image
+      formats COLMAP cannot read get a warning naming them;
+    - hidden files (``.name``, including macOS AppleDouble ``._IMG_1.jpg``) are ignored;
+    - a symbolic link to an image file is listed under the link's name; a broken link is an error;
+    - order :func:`image_sort_key`;
+    - names that pairs.txt or COLMAP cannot hold (:func:`image_name_problem`) are refused with
+      ONE DataFormatError listing every such file, before anything is computed.
+    """
     folder = Path(folder)
     if not folder.is_dir():
-        raise DataFormatError(f"predict folder not found: {folder}")
-    exts = {e.lower() for e in extensions}
-    files = sorted(
-        (p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in exts), key=lambda p: natural_key(p.name)
-    )
-    if len(files) < 2:
+        raise DataFormatError(f"image folder not found: {folder}")
+    names, unsupported, bad, subfolders = [], [], [], 0
+    for entry in os.scandir(folder):
+        if entry.name.startswith("."):
+            continue
+        if entry.is_dir():  # follows links; a link to a folder is a subfolder
+            subfolders += 1
+            continue
+        suffix = os.path.splitext(entry.name)[1].lower()
+        if suffix in UNSUPPORTED_IMAGE_EXTENSIONS:
+            unsupported.append(entry.name)
+            continue
+        if suffix not in IMAGE_EXTENSIONS:
+            continue
+        if not entry.is_file():  # a broken symbolic link (or a fifo named like an image)
+            bad.append(f"{entry.name!r} (a broken link or not a regular file)")
+            continue
+        problem = image_name_problem(entry.name)
+        if problem:
+            bad.append(f"{entry.name!r} ({problem})")
+            continue
+        names.append(entry.name)
+    if bad:
         raise DataFormatError(
-            f"predict folder {folder} needs at least 2 images ({', '.join(sorted(exts))}), found {len(files)}"
+            f"image folder {folder}: {len(bad)} file(s) cannot be used, rename or remove them "
+            f"(e.g. spaces to '_'): {', '.join(sorted(bad))}"
         )
-    return files
+    if unsupported:
+        logger.warning(
+            "image folder %s: ignoring %d file(s) COLMAP cannot read (use %s): %s",
+            folder,
+            len(unsupported),
+            "/".join(IMAGE_EXTENSIONS),
+            ", ".join(sorted(unsupported)),
+        )
+    if subfolders:
+        logger.info("image folder %s: %d subfolder(s) not searched (top level only)", folder, subfolders)
+    names.sort(key=image_sort_key)
+    if len(names) < min_images:
+        raise DataFormatError(
+            f"image folder {folder} needs at least {min_images} images "
+            f"({', '.join(IMAGE_EXTENSIONS)}), found {len(names)}"
+        )
+    return names

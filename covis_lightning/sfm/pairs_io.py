@@ -19,6 +19,7 @@ import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path, PurePosixPath
 
+from covis_lightning.data.reader import image_name_problem
 from covis_lightning.io import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -27,20 +28,18 @@ NamePair = tuple[str, str]
 
 
 def check_image_name(name: str, source: str | os.PathLike | None = None) -> str:
-    """Return ``name`` if a pairs file can carry it, else raise ValueError naming ``source``."""
+    """Return ``name`` if a pairs file can carry it, else raise ValueError naming ``source``.
+
+    The rule is ``covis_lightning.data.reader.image_name_problem``, the same one the folder
+    listing applies before predict scores anything.
+    """
     where = f" (file {source})" if source is not None else ""
-    if not name:
-        raise ValueError(f"empty image name{where}")
-    if any(ch.isspace() for ch in name):
+    problem = image_name_problem(name)
+    if problem:
         raise ValueError(
-            f"image name {name!r}{where} contains whitespace; the two-column pairs.txt format "
+            f"image name {name!r}{where} {problem}; the two-column pairs.txt format "
             "(COLMAP matches_importer / hloc) cannot represent it. Rename the file, e.g. "
             "replace spaces with '_'."
-        )
-    if "\\" in name:
-        raise ValueError(
-            f"image name {name!r}{where} contains a backslash; COLMAP stores "
-            "names with forward slashes relative to the image root"
         )
     return name
 

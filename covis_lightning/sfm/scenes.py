@@ -1,11 +1,13 @@
 """Scenes for the SfM experiment: Co-VisiON graphs or plain photo folders, and their scores.
 
-A *scene* is one image root plus an ordered list of image names relative to it:
-- Co-VisiON: every ``.../{scene_version}/{floor}/saved_obs/`` holding ``GroundTruth.csv``
-  (the benchmark's rule for a graph); views ``best_color_{k}.png`` in NUMERIC order of k;
-  scene name ``"{scene_version}/{floor}"`` (the data package's ``graph_name``).
-- A plain folder (the user's photos): every .jpg/.jpeg/.png below it, in natural order
-  (``img2`` before ``img10``); scene name = the folder's name.
+A *scene* is one image root plus an ordered list of image names relative to it. Which
+images, in which order and under which name is decided by :mod:`covis_lightning.data.reader`
+alone, so predict and sfm always agree:
+- Co-VisiON: every ``.../{scene_dir}/{floor}/saved_obs/`` holding ``GroundTruth.csv``, at
+  any depth; views ``best_color_{k}.png`` in numeric order (``reader.list_views``); scene
+  name ``reader.graph_identity`` (``Adrian-1/0``; HM3D ``00000-BZGmYkAFNTi/0``, no ``.basis``).
+- A plain folder (the user's photos): ``reader.list_images`` (top level, natural
+  case-insensitive order, names pairs.txt cannot hold refused); scene name = folder name.
 
 Score matrices from ``python -m covis_lightning predict``: for scene ``name`` the file
 ``{scores_dir}/{name}/scores.npy`` (N x N, rows in the scene's view order; a DDP predict's
@@ -24,10 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from covis_lightning.data.reader import CSV_NAME, IMAGE_EXTENSIONS, graph_identity, list_images, list_views
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
-_VIEW = re.compile(r"^best_color_(\d+)\.png$")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -46,58 +47,54 @@ class Scene:
         return re.sub(r"[^A-Za-z0-9._-]+", "_", self.name)
 
 
-def _natural_key(text: str) -> list:
-    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", text)]
-
-
-def _covision_scene(saved_obs: Path) -> Scene:
-    views = sorted(
-        ((int(m.group(1)), p.name) for p in saved_obs.iterdir() if (m := _VIEW.match(p.name))), key=lambda kv: kv[0]
-    )
+def covision_scene(saved_obs: Path) -> Scene:
+    """The graph in a ``saved_obs`` folder, named and ordered as the data reader does."""
+    views = list_views(saved_obs)
     if not views:
-        raise ValueError(f"{saved_obs} has GroundTruth.csv but no best_color_{{k}}.png views")
-    name = f"{saved_obs.parent.parent.name}/{saved_obs.parent.name}"
-    return Scene(name, saved_obs, tuple(n for _, n in views))
+        raise ValueError(f"{saved_obs} has {CSV_NAME} but no best_color_{{k}}.png views")
+    _, _, name = graph_identity(saved_obs.parent.parent.name, saved_obs.parent.name)
+    return Scene(name, saved_obs, tuple(views))
 
 
-def _folder_scene(folder: Path) -> Scene:
-    from covis_lightning.sfm.pairs_io import colmap_image_name
-
-    images = [p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
-    names = sorted((colmap_image_name(p, folder) for p in images), key=_natural_key)
-    return Scene(folder.name, folder, tuple(names))
+def folder_scene(folder: Path, min_images: int = 2) -> Scene:
+    """A folder of photos (``reader.list_images``: the same list and order predict scores)."""
+    return Scene(folder.name, folder, tuple(list_images(folder, min_images=min_images)))
 
 
 def discover_scenes(paths: list[str | Path]) -> list[Scene]:
     """Scenes under ``paths``: Co-VisiON roots (any depth) or plain image folders.
 
-    Raises FileNotFoundError for a missing path and ValueError for a path with no scene.
+    Raises FileNotFoundError for a missing path and ValueError (DataFormatError) for a path
+    with no scene.
     """
     scenes: list[Scene] = []
     for raw in paths:
         path = Path(raw)
         if not path.is_dir():
             raise FileNotFoundError(f"scene path {path} is not a directory")
-        graphs = sorted(
-            (gt.parent for gt in path.rglob("saved_obs/GroundTruth.csv")), key=lambda p: _natural_key(str(p))
-        )
-        if path.name == "saved_obs" and (path / "GroundTruth.csv").is_file():
+        if path.name == "saved_obs" and (path / CSV_NAME).is_file():
             graphs = [path]
+        else:
+            graphs = sorted((gt.parent for gt in path.rglob(f"saved_obs/{CSV_NAME}")), key=lambda p: str(p))
         if graphs:
-            scenes.extend(_covision_scene(g) for g in graphs)
+            found = sorted((covision_scene(g) for g in graphs), key=lambda s: _graph_sort_key(s.name))
+            scenes.extend(found)
             continue
-        scene = _folder_scene(path)
-        if scene.n_images == 0:
+        if not any(p.suffix.lower() in IMAGE_EXTENSIONS for p in path.iterdir()):
             raise ValueError(
                 f"scene path {path} holds neither Co-VisiON graphs "
-                f"(saved_obs/GroundTruth.csv) nor images {IMAGE_SUFFIXES}"
+                f"(saved_obs/{CSV_NAME}) nor images {IMAGE_EXTENSIONS} at its top level"
             )
-        scenes.append(scene)
+        scenes.append(folder_scene(path))
     names = [s.name for s in scenes]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise ValueError(f"several scenes share the names {dupes}; pass them in separate runs")
     return scenes
+
+
+def _graph_sort_key(name: str) -> list:
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
 
 
 def _edge_names(edges_csv: Path) -> dict[int, str]:

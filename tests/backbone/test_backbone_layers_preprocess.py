@@ -154,3 +154,21 @@ def test_preprocess_images_pads_mixed_crop_shapes_with_white(tmp_path, caplog):
     assert "different shapes" in caplog.text
     square = preprocess_images([_photo(10, 20), _photo(30, 20)], mode="square", size=28)
     assert square.shape == (2, 3, 28, 28)
+
+
+@pytest.mark.parametrize("fmt", ["PNG", "JPEG"])
+def test_load_image_applies_exif_orientation(tmp_path, fmt):
+    """A photo stored sideways with Orientation=6 ("rotate 90 CW to view") loads upright."""
+    rng = np.random.default_rng(0)
+    upright = np.kron(rng.integers(0, 256, (5, 8, 3), dtype=np.uint8), np.ones((8, 8, 1), np.uint8))  # 40x64
+    stored = np.ascontiguousarray(np.rot90(upright, 1))  # what the phone wrote: 64x40
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    suffix = ".png" if fmt == "PNG" else ".jpg"
+    Image.fromarray(stored).save(tmp_path / f"tagged{suffix}", format=fmt, exif=exif, quality=100)
+    Image.fromarray(stored).save(tmp_path / f"plain{suffix}", format=fmt, quality=100)
+    tagged = np.asarray(load_image(tmp_path / f"tagged{suffix}"), dtype=np.float64)
+    assert tagged.shape == upright.shape  # 40 rows x 64 columns: upright
+    tolerance = 0 if fmt == "PNG" else 15.0  # JPEG chroma loss; a wrong turn is ~80
+    assert np.abs(tagged - upright).mean() <= tolerance
+    assert np.asarray(load_image(tmp_path / f"plain{suffix}")).shape == stored.shape  # no tag: as stored

@@ -25,15 +25,19 @@ def test_covision_views_in_numeric_order(tmp_path):
     assert scene.image_names == tuple(f"best_color_{k}.png" for k in range(12))  # 10, 11 last
 
 
-def test_photo_folder_with_subdirs_and_refused_spaces(tmp_path):
-    for rel in ["b/img10.JPG", "b/img2.jpg", "a.png"]:
-        (tmp_path / "photos" / rel).parent.mkdir(parents=True, exist_ok=True)
-        Image.new("RGB", (6, 9)).save(tmp_path / "photos" / rel, format="PNG")
-    (scene,) = discover_scenes([tmp_path / "photos"])
-    assert scene.image_names == ("a.png", "b/img2.jpg", "b/img10.JPG")
-    Image.new("RGB", (6, 9)).save(tmp_path / "photos" / "my photo.png")
-    with pytest.raises(ValueError, match="my photo.png"):
-        discover_scenes([tmp_path / "photos"])
+def test_hm3d_graph_names_agree_with_the_data_reader(tmp_path):
+    """sfm names a graph as data.reader does: no '.basis' suffix, so predict's folders are found."""
+    from covis_lightning.data.reader import OverlapSettings, load_index
+
+    obs = covision_graph(tmp_path, scene="00000-BZGmYkAFNTi.basis", floor="0", n=3)
+    rows = [f"best_color_{i}.png,best_color_{j}.png,1" for i in range(3) for j in range(i + 1, 3)]
+    (obs / "GroundTruth.csv").write_text("image_1,image_2,label\n" + "\n".join(rows) + "\n")
+    (scene,) = discover_scenes([tmp_path])
+    index = load_index([str(tmp_path / "gvgg")], cache_dir=tmp_path / "cache", settings=OverlapSettings(compute=False))
+    assert scene.name == "00000-BZGmYkAFNTi/0" == next(iter(index))
+
+
+def test_missing_scene_path(tmp_path):
     with pytest.raises(FileNotFoundError, match="nowhere"):
         discover_scenes([tmp_path / "nowhere"])
 
