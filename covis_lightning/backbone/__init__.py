@@ -2,11 +2,15 @@
 
 from .aggregator import PRESETS, Aggregator, build_aggregator
 from .layers import parse_layers
+from .precision import PRECISIONS, resolve_precision
 from .preprocess import ImageLoadError, load_image, preprocess_image, preprocess_images
+from .reuse import PatchTokenCache
 from .weights import WeightLoadError, load_aggregator_weights
 
 __all__ = [
+    "PRECISIONS",
     "PRESETS",
+    "PatchTokenCache",
     "Aggregator",
     "ImageLoadError",
     "WeightLoadError",
@@ -16,4 +20,5 @@ __all__ = [
     "parse_layers",
     "preprocess_image",
     "preprocess_images",
+    "resolve_precision",
 ]

@@ -7,7 +7,6 @@ Layers are 1-based (Co-VGGT "L17" = entry 16 of the released output_list).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 from collections.abc import Iterator, Sequence
 
@@ -18,6 +17,8 @@ from torch.utils.checkpoint import checkpoint
 from .blocks import Block
 from .dinov2 import DINOV2_VARIANTS, DinoV2, PatchEmbed
 from .layers import LayerSpec, parse_layers
+from .precision import DTYPES
+from .reuse import PatchTokenCache
 from .rope import Rope, token_positions
 
 logger = logging.getLogger(__name__)
@@ -32,8 +33,8 @@ class Aggregator(nn.Module):
 
     Attributes: ``depth``, ``embed_dim``, ``out_dim`` (2*embed_dim), ``patch_size``,
     ``img_size``, ``num_special_tokens`` (1 camera + registers), ``gradient_checkpointing``
-    (per block, only while training with grad enabled), ``cuda_autocast`` (dtype used for
-    autocast when the input is on CUDA, None for fp32; CPU always runs in the input dtype).
+    (per block, only while training with grad enabled), ``precision`` ("fp32" or "bf16",
+    see :meth:`set_precision`; built fp32).
     """
 
     def __init__(
@@ -55,7 +56,6 @@ class Aggregator(nn.Module):
         aa_block_size: int = 1,
         patch_embed: str = "dinov2_vitl14_reg",
         patch_embed_dims: Sequence[int] | None = None,
-        cuda_autocast: torch.dtype | None = torch.bfloat16,
         gradient_checkpointing: bool = False,
     ) -> None:
         super().__init__()
@@ -76,7 +76,7 @@ class Aggregator(nn.Module):
         self.num_register_tokens = num_register_tokens
         self.num_special_tokens = 1 + num_register_tokens  # = patch_start_idx
         self.rope_freq = rope_freq
-        self.cuda_autocast = cuda_autocast
+        self.precision = "fp32"
         self.gradient_checkpointing = gradient_checkpointing
         self.patch_embed_name = patch_embed
 
@@ -120,11 +120,35 @@ class Aggregator(nn.Module):
         self._mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 1, 3, 1, 1)
         self._std = torch.tensor(IMAGENET_STD, device=device).view(1, 1, 3, 1, 1)
 
+    def set_precision(self, precision: str) -> Aggregator:
+        """Run the backbone in "fp32" or "bf16" (see covis_lightning.backbone.precision).
+
+        bf16 casts, once and in place, the weights of every block's attention (qkv, q/k norms,
+        proj) and MLP, and the patch conv: the modules whose inputs are already rounded. The
+        block LayerNorms (they read the fp32 residual stream), LayerScale, the special tokens,
+        pos_embed and the final DINOv2 norm stay fp32, so layer outputs stay fp32. Only for a
+        frozen backbone: bf16 weights are no master weights to train. "fp32" casts back (exact
+        for the values; the bits lost by a bf16 round are not restored).
+        """
+        if precision not in DTYPES:
+            raise ValueError(f"precision must be one of {sorted(DTYPES)}, got {precision!r}")
+        dtype = DTYPES[precision]
+        if dtype != torch.float32 and any(p.requires_grad for p in self.parameters()):
+            raise ValueError("bf16 backbone precision needs a frozen backbone (no trainable blocks)")
+        blocks = [*self.frame_blocks, *self.global_blocks]
+        if isinstance(self.patch_embed, DinoV2):
+            blocks += list(self.patch_embed.blocks)
+            conv = self.patch_embed.patch_embed
+        else:
+            conv = self.patch_embed
+        for block in blocks:
+            block.attn.to(dtype)  # qkv, q_norm, k_norm, proj
+            block.mlp.to(dtype)
+        conv.to(dtype)
+        self.precision = precision
+        return self
+
     # ----------------------------------------------------------------- helpers
-    def _autocast(self, device: torch.device):
-        if device.type == "cuda" and self.cuda_autocast is not None:
-            return torch.autocast("cuda", dtype=self.cuda_autocast)
-        return contextlib.nullcontext()
 
     def _run_block(self, block: nn.Module, x: torch.Tensor, rope: Rope | None = None) -> torch.Tensor:
         if self.gradient_checkpointing and self.training and torch.is_grad_enabled():
@@ -153,12 +177,11 @@ class Aggregator(nn.Module):
         """
         images = self._check_images(images)
         b, s, _, h, w = images.shape
-        with self._autocast(images.device):
-            x = ((images - self._mean) / self._std).reshape(b * s, 3, h, w)
-            if isinstance(self.patch_embed, DinoV2):
-                tokens = self.patch_embed(x, run_block=self._run_block)
-            else:
-                tokens = self.patch_embed(x)
+        x = ((images - self._mean) / self._std).reshape(b * s, 3, h, w)
+        if isinstance(self.patch_embed, DinoV2):
+            tokens = self.patch_embed(x, run_block=self._run_block)
+        else:
+            tokens = self.patch_embed(x)
         return tokens.reshape(b, s, h // self.patch_size, w // self.patch_size, -1)
 
     def _special_tokens(self, s: int) -> torch.Tensor:
@@ -194,12 +217,11 @@ class Aggregator(nn.Module):
         n_special = self.num_special_tokens
         p = n_special + gh * gw
 
-        with self._autocast(device):
-            specials = self._special_tokens(s).unsqueeze(0).expand(b, -1, -1, -1)
-            # cat type-promotes: fp32 special tokens keep the residual stream fp32 under
-            # autocast even when the conv patch stage returns bf16 (as the released code).
-            tokens = torch.cat((specials, patch_tokens.reshape(b, s, gh * gw, c)), dim=2)
-            tokens = tokens.reshape(b * s, p, c)
+        specials = self._special_tokens(s).unsqueeze(0).expand(b, -1, -1, -1)
+        # cat type-promotes: the fp32 special tokens keep the residual stream fp32 when the
+        # conv patch stage of a bf16 backbone returns bf16 (as the released code under autocast).
+        tokens = torch.cat((specials, patch_tokens.reshape(b, s, gh * gw, c)), dim=2)
+        tokens = tokens.reshape(b * s, p, c)
         rope_frame = rope_global = None
         if self.rope_freq > 0:
             head_dim = self.embed_dim // self.num_heads
@@ -217,22 +239,19 @@ class Aggregator(nn.Module):
             # The second kind's blocks of a group start from the first kind's LAST output,
             # so the first kind always runs the whole group.
             first_out = []
-            with self._autocast(device):
-                for index in range(start, start + k):
-                    tokens = run(first, index, tokens)
-                    first_out.append(tokens)
+            for index in range(start, start + k):
+                tokens = run(first, index, tokens)
+                first_out.append(tokens)
             for offset, index in enumerate(range(start, min(start + k, deepest))):
                 layer = index + 1
-                with self._autocast(device):
-                    tokens = run(second, index, tokens)
-                    if layer in wanted:
-                        outs = {first: first_out[offset], second: tokens}
-                        frame_out = outs["frame"].reshape(b, s, p, c)
-                        global_out = outs["global"].reshape(b, s, p, c)
-                        if drop_special_tokens:
-                            frame_out, global_out = frame_out[:, :, n_special:], global_out[:, :, n_special:]
-                        out = torch.cat((frame_out, global_out), dim=-1)
+                tokens = run(second, index, tokens)
                 if layer in wanted:
+                    outs = {first: first_out[offset], second: tokens}
+                    frame_out = outs["frame"].reshape(b, s, p, c)
+                    global_out = outs["global"].reshape(b, s, p, c)
+                    if drop_special_tokens:
+                        frame_out, global_out = frame_out[:, :, n_special:], global_out[:, :, n_special:]
+                    out = torch.cat((frame_out, global_out), dim=-1)
                     yield layer, out
                     del out
 
@@ -255,7 +274,8 @@ class Aggregator(nn.Module):
 
         view_images [N, 3, H, W]; pairs [P, 2] long (i, j): view i takes the frame-0
         slot. Yields ``(pair_slice, layer, tokens [len(slice), 2, P_tok, 2C])`` chunk by
-        chunk, layers increasing inside a chunk. Equal to running each pair alone.
+        chunk, layers increasing inside a chunk. Equal to running each pair alone. The reuse
+        is :class:`PatchTokenCache` keyed by view number (predict uses the same cache).
         """
         if view_images.dim() != 4:
             raise ValueError(f"view_images must be [N, 3, H, W], got {tuple(view_images.shape)}")
@@ -267,10 +287,12 @@ class Aggregator(nn.Module):
             raise ValueError(f"pairs index views outside 0..{n - 1}")
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-        view_tokens = self.embed_patches(view_images.unsqueeze(0))[0]  # [N, h, w, C]
+        cache = PatchTokenCache(self)
+        cache.tokens(view_images[None], [list(range(n))])  # every view in one patch-stage call
         for begin in range(0, pairs.shape[0], chunk_size):
             chunk = slice(begin, min(begin + chunk_size, pairs.shape[0]))
-            patch_tokens = view_tokens[pairs[chunk]]  # [p, 2, h, w, C]
+            index = pairs[chunk]  # [p, 2] view numbers: the cache keys
+            patch_tokens = cache.tokens(view_images[index], index.tolist())  # [p, 2, h, w, C]
             for layer, tokens in self.iter_layers(None, layers, drop_special_tokens, patch_tokens):
                 yield chunk, layer, tokens
 

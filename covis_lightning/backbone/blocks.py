@@ -141,14 +141,21 @@ class Block(nn.Module):
 
     def _mlp_residual_(self, x: torch.Tensor) -> torch.Tensor:
         """x += ls2(mlp(norm2 x)) in place, GELU in place (no-autograd path only)."""
-        update = self.mlp(self.norm2(x), inplace=True)
+        update = self.mlp(self._normed(self.norm2, x), inplace=True)
         if isinstance(self.ls2, LayerScale):
             return x.addcmul_(update, self.ls2.gamma)
         return x.add_(update)
 
+    def _normed(self, norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+        """LayerNorm of the residual stream (fp32 statistics and weights), rounded ONCE to the
+        dtype of the GEMM weights (bf16 backbone; a no-op in fp32)."""
+        return norm(x).to(self.attn.qkv.weight.dtype)
+
     def forward(self, x: torch.Tensor, rope: Rope | None = None) -> torch.Tensor:
         grad = records_graph(self, x)
-        x = self._residual(x, self.attn(self.norm1(x), rope), self.ls1)
+        # The residual stream keeps its own dtype (fp32 in a bf16 backbone): the updates are
+        # accumulated by addcmul in fp32, so the rounding does not compound over 48 blocks.
+        x = self._residual(x, self.attn(self._normed(self.norm1, x), rope), self.ls1)
         if not grad:
             return self._mlp_residual_(x)
-        return self._residual(x, self.mlp(self.norm2(x)), self.ls2)
+        return self._residual(x, self.mlp(self._normed(self.norm2, x)), self.ls2)

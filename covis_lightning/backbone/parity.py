@@ -54,9 +54,10 @@ SHARED_ARGS = (
     "aa_block_size",
     "patch_embed",
 )
-# Runtime-only arguments of ours. They do not change the math on CPU, so they have no
-# released counterpart.
-RUNTIME_ARGS = ("cuda_autocast", "gradient_checkpointing")
+# Runtime-only arguments of ours. They do not change the math, so they have no released
+# counterpart. (The bf16 backbone is a method, Aggregator.set_precision, never called here:
+# parity always compares fp32 / fp64 builds.)
+RUNTIME_ARGS = ("gradient_checkpointing",)
 
 
 class ParityError(RuntimeError):

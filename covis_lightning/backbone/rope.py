@@ -24,7 +24,8 @@ class Rope:
 
     Computed once per forward and shared by all blocks (the released code recomputes the
     same values per block). The angle = position * inv_freq in fp32, exactly as there;
-    cos/sin in the dtype of the rotated tensor, exactly as there.
+    cos/sin in the dtype of the rotated tensor, exactly as there, except that bf16/fp16
+    tables are computed in fp32 and rounded (a bf16 backbone rotates bf16 q/k).
     """
 
     def __init__(self, positions: torch.Tensor, head_dim: int, freq: float) -> None:
@@ -37,8 +38,8 @@ class Rope:
             angles = positions[:, axis].float()[:, None] * inv_freq[None, :]
             parts.append(torch.cat((angles, angles), dim=-1))
         # fp32 angles [N, D]; cos/sin are taken in the dtype of the rotated tensor, as the
-        # released code does (``angles.to(dtype)`` BEFORE cos/sin): identical in fp32,
-        # and float64 / half-precision casts follow the released numerics too.
+        # released code does (``angles.to(dtype)`` BEFORE cos/sin): identical in fp32 and
+        # float64 (half precisions: see _table).
         self.angles = torch.cat(parts, dim=-1)
         self.quarter = head_dim // 4
         self._tables: dict = {}
@@ -47,13 +48,17 @@ class Rope:
         """(cos, signed sin) [N, D] in ``dtype``, computed once per dtype."""
         table = self._tables.get(dtype)
         if table is None:
-            angles = self.angles.to(dtype)
+            # cos/sin in at least fp32: bf16 angles (8 mantissa bits) would be off by up to
+            # 0.1 rad at position 37. fp32 and fp64 are computed exactly as the released code.
+            work = torch.promote_types(dtype, torch.float32)
+            angles = self.angles.to(work)
             sin = angles.sin()
             # rotate-half = cat(-x2, x1) = (swap of the two quarters) * (-1, +1): fold the
             # sign into sin (exact) so apply_() needs one copy (the swap) and two in-place passes.
-            sign = torch.ones(2, 2, 1, device=sin.device, dtype=dtype)
+            sign = torch.ones(2, 2, 1, device=sin.device, dtype=work)
             sign[:, 0] = -1.0
-            table = (angles.cos(), (sin.unflatten(-1, (2, 2, self.quarter)) * sign).flatten(-3))
+            signed_sin = (sin.unflatten(-1, (2, 2, self.quarter)) * sign).flatten(-3)
+            table = (angles.cos().to(dtype), signed_sin.to(dtype))
             self._tables[dtype] = table
         return table
 

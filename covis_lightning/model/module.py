@@ -22,7 +22,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from covis_lightning.backbone import PRESETS, build_aggregator, parse_layers
+from covis_lightning.backbone import PRESETS, PatchTokenCache, build_aggregator, parse_layers
+from covis_lightning.backbone.precision import check_precision, describe_choice, resolve_precision
 from covis_lightning.metrics.collection import build_eval_metrics
 from covis_lightning.model.embedder import ViewEmbedder
 from covis_lightning.model.heads import CoVisHead
@@ -92,6 +93,10 @@ class CoVisModel(L.LightningModule):
         zero_shot_pooling: "mean" | "mean_max" token pooling of the zero-shot scorer.
         finetune_blocks: 0 = frozen backbone; k = train the last k blocks; "all" = everything.
         gradient_checkpointing: recompute backbone blocks / embedder in backward (saves memory).
+        backbone_precision: "auto" | "fp32" | "bf16": the frozen backbone's arithmetic
+            (covis_lightning.backbone.precision; auto = bf16 on CUDA and on CPUs with AMX /
+            AVX-512 BF16, else fp32; applied when the trainer sets up, logged once). Heads,
+            their weights and the loss stay fp32 either way.
         lr, weight_decay: AdamW settings (paper: 1e-4 / 1e-4; fine-tuning: 1e-5 / 1e-5).
         scheduler: "none" | "plateau" (ReduceLROnPlateau on val/auc_per_graph).
         predict_policy, predict_budget: pair selection for pairs.txt (covis_lightning.sfm).
@@ -116,6 +121,7 @@ class CoVisModel(L.LightningModule):
         zero_shot_pooling: Literal["mean", "mean_max"] = "mean",
         finetune_blocks: int | Literal["all"] = 0,
         gradient_checkpointing: bool = True,
+        backbone_precision: Literal["auto", "fp32", "bf16"] = "auto",
         lr: float = 1e-4,
         weight_decay: float = 1e-4,
         scheduler: Literal["none", "plateau"] = "none",
@@ -151,6 +157,11 @@ class CoVisModel(L.LightningModule):
                 f"model.head='single' needs exactly one layer, model.layers={layers!r} selects {len(self.layers)}"
             )
         self.finetune_blocks = self._configure_finetuning(finetune_blocks, gradient_checkpointing)
+        check_precision(backbone_precision, "model.backbone_precision")
+        try:  # bf16 + fine-tuned blocks is refused now, not when the trainer starts
+            resolve_precision(backbone_precision, "cpu", trainable=not self.backbone_frozen)
+        except ValueError as err:
+            raise ValueError(f"model.{err}") from None
 
         self.zero_shot = head == "zero_shot"
         if self.zero_shot:
@@ -169,7 +180,7 @@ class CoVisModel(L.LightningModule):
         self._gate_stats: torch.Tensor | None = None
         self._eval_rows = PredictionCollector()
         self._predict_scores = GraphScoreCollector()
-        self._patch_cache: dict[tuple[str, int], torch.Tensor] = {}
+        self._patch_cache = PatchTokenCache(self.backbone)
 
     # ----------------------------------------------------------------- construction
     @staticmethod
@@ -214,6 +225,21 @@ class CoVisModel(L.LightningModule):
     @property
     def backbone_frozen(self) -> bool:
         return self.finetune_blocks == 0
+
+    def setup(self, stage: str) -> None:
+        self.apply_backbone_precision(self.trainer.strategy.root_device)
+
+    def apply_backbone_precision(self, device: torch.device | str) -> str:
+        """Resolve ``backbone_precision`` for ``device`` and cast the backbone if that changes
+        it; logs the choice once per model. Returns "fp32" or "bf16"."""
+        setting = self.hparams.get("backbone_precision", "auto")
+        resolved = resolve_precision(setting, device, trainable=not self.backbone_frozen)
+        if resolved != self.backbone.precision:
+            self.backbone.set_precision(resolved)
+        if not getattr(self, "_precision_logged", False):
+            log.info(describe_choice(setting, resolved, device, trainable=not self.backbone_frozen))
+            self._precision_logged = True
+        return resolved
 
     # ----------------------------------------------------------------- forward
     def forward(
@@ -457,7 +483,7 @@ class CoVisModel(L.LightningModule):
     # ----------------------------------------------------------------- predict
     def on_predict_epoch_start(self) -> None:
         self._predict_scores = GraphScoreCollector()
-        self._patch_cache = {}
+        self._patch_cache.clear()
 
     def predict_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> None:
         # Patch-stage reuse pays off across pairs (pairwise); a multiview batch already sees each view once.
@@ -467,48 +493,19 @@ class CoVisModel(L.LightningModule):
         return out.prob.detach().cpu()
 
     def _cached_patch_tokens(self, batch: dict) -> torch.Tensor | None:
-        """Reuse the per-view DINOv2 patch stage across the pairs of one scene.
-
-        The patch stage sees each view alone, so its output depends only on (graph, view):
-        compute it once per view and stack the cached tokens for later pairs.
-        """
-        embed = getattr(self.backbone, "embed_patches", None)
+        """Reuse the per-view patch stage across the pairs of one scene (PatchTokenCache,
+        keyed by (graph, view); padding views, index -1, get zeros)."""
         view_index = batch.get("view_index")
-        if embed is None or view_index is None:
+        if view_index is None:
             return None
-        images = batch["images"]
-        b, s = images.shape[:2]
         names = batch["graph_name"]
-        keys = [[(names[bi], int(view_index[bi, si])) for si in range(s)] for bi in range(b)]
-        todo = {
-            key: (bi, si)
-            for bi, row in enumerate(keys)
-            for si, key in enumerate(row)
-            if key[1] >= 0 and key not in self._patch_cache
-        }
-        if todo:  # one patch-stage call for every view not seen before
-            fresh = embed(torch.stack([images[bi, si] for bi, si in todo.values()]).unsqueeze(0))[0]
-            self._patch_cache.update(zip(todo, fresh))
-        template = next(iter(self._patch_cache.values()))
-        # Padding views (index -1) get zeros; no pair refers to them.
-        return torch.stack(
-            [
-                torch.stack(
-                    [
-                        self._patch_cache.get(key, torch.zeros_like(template))
-                        if key[1] >= 0
-                        else torch.zeros_like(template)
-                        for key in row
-                    ]
-                )
-                for row in keys
-            ]
-        )
+        keys = [[(names[bi], int(v)) if int(v) >= 0 else None for v in row] for bi, row in enumerate(view_index)]
+        return self._patch_cache.tokens(batch["images"], keys)
 
     def on_predict_epoch_end(self) -> None:
         if self.trainer.fast_dev_run and not self.hparams.predict_dir:
             log.info("fast_dev_run: predictions not written (set model.predict_dir to keep them)")
-            self._patch_cache = {}
+            self._patch_cache.clear()
             return
         root = Path(self.hparams.predict_dir) if self.hparams.predict_dir else Path(self._output_root()) / "predictions"
         written = self._predict_scores.write(
@@ -518,7 +515,7 @@ class CoVisModel(L.LightningModule):
             rank=self.global_rank if self.trainer.world_size > 1 else None,
         )
         log.info("predict: wrote %d graph(s) under %s", written, root)
-        self._patch_cache = {}
+        self._patch_cache.clear()
 
     def _output_root(self) -> str:
         """The run's log dir (versioned for CSV / TensorBoard), else the trainer's root dir."""

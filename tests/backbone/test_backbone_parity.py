@@ -72,7 +72,7 @@ def test_released_kwargs_come_from_our_config():
     kwargs = released_kwargs(config, ReleasedApi)
     assert kwargs["aa_order"] == ["global", "frame"]
     assert kwargs["patch_embed"] == "conv" and kwargs["embed_dim"] == 64 and kwargs["depth"] == 4
-    assert "cuda_autocast" not in kwargs and "patch_embed_dims" not in kwargs
+    assert "gradient_checkpointing" not in kwargs and "patch_embed_dims" not in kwargs
     with pytest.raises(ParityError, match="patch_embed_dims"):
         released_kwargs({**config, "patch_embed_dims": (64, 2, 4)}, ReleasedApi)
 
