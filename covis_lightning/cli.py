@@ -287,6 +287,7 @@ class CoVisCLI(LightningCLI):
         cfg = self.config[subcommand]
         if subcommand == "fit" and cfg.model.head == "zero_shot":
             raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
+        check_inputs_exist(subcommand, cfg.data, cfg.model)  # before the (minutes-long) weights load
 
     def instantiate_trainer(self, **kwargs: Any):
         cfg = self._get(self.config_init, "trainer", default={})
@@ -320,6 +321,27 @@ class CoVisCLI(LightningCLI):
             for checkpoint in trainer.checkpoint_callbacks:
                 checkpoint.save_last = False
         return trainer
+
+
+def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
+    """Dataset roots, split file, predict folder and predict_dir are checked before the model is
+    built: a typo in a path must not cost a 5 GB weights download first."""
+    from covis_lightning.data.reader import expand_roots
+
+    predict_folder = data.get("predict_folder")
+    if subcommand == "predict" and predict_folder:
+        if not Path(predict_folder).expanduser().is_dir():
+            raise ConfigError(f"data.predict_folder {predict_folder}: no such folder")
+    elif not data.get("synthetic_if_missing"):
+        for key in ("train_roots", "val_roots", "test_roots"):
+            if data.get(key):
+                expand_roots(list(data[key]))  # DataFormatError naming the missing root
+        split_file = data.get("split_file")
+        if split_file and not Path(split_file).is_file():
+            raise ConfigError(f"data.split_file {split_file}: no such file")
+    predict_dir = model.get("predict_dir") if subcommand == "predict" else None
+    if predict_dir and Path(predict_dir).exists() and not Path(predict_dir).is_dir():
+        raise ConfigError(f"model.predict_dir {predict_dir} is a file, not a folder")
 
 
 def _is_local_path(ckpt_path: str) -> bool:
@@ -361,8 +383,20 @@ def main(args: list[str] | None = None) -> CoVisCLI:
     except input_error_types() as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)
         if os.environ.get("COVIS_DEBUG"):
             raise
-        print(f"covis_lightning: error: {err}", file=sys.stderr)
+        print(f"covis_lightning: error: {one_message(err)}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def one_message(err: BaseException) -> str:
+    """The error's own message. An error raised in a DataLoader worker reaches the main process
+    re-created with the worker's whole traceback as its text; keep only the original message."""
+    text = str(err)
+    if "Original Traceback" not in text:
+        return text
+    last = [line for line in text.splitlines() if line.strip()][-1]
+    name = type(err).__name__
+    head, sep, rest = last.partition(": ")
+    return rest if sep and head.split(".")[-1] == name else last
 
 
 def input_error_types() -> tuple[type[BaseException], ...]:
@@ -370,8 +404,9 @@ def input_error_types() -> tuple[type[BaseException], ...]:
     from covis_lightning.backbone.preprocess import ImageLoadError
     from covis_lightning.backbone.weights import WeightLoadError
     from covis_lightning.data.errors import DataFormatError
+    from covis_lightning.io import OutputWriteError
 
-    return (ConfigError, DataFormatError, ImageLoadError, WeightLoadError, UnsafeCheckpointError)
+    return (ConfigError, DataFormatError, ImageLoadError, WeightLoadError, UnsafeCheckpointError, OutputWriteError)
 
 
 __all__ = ["main", "build_cli", "CoVisCLI", "ConfigError", "expand_args", "expand_config_file", "RunConfigSaver"]

@@ -11,6 +11,7 @@ shared machine stay readable to collaborators.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -19,6 +20,22 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+
+# Errors of the place written to, not of the program: reported as one line naming the file.
+_STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+
+
+class OutputWriteError(OSError):
+    """An output could not be written (disk full, quota, read-only, no permission); names the path."""
+
+
+def storage_error(path: str | os.PathLike, err: OSError) -> OutputWriteError | None:
+    """The one-line error for ``err`` raised while writing ``path``, or None for other errors."""
+    if err.errno not in _STORAGE_ERRNOS:
+        return None
+    mapped = OutputWriteError(f"cannot write {os.fspath(path)}: {os.strerror(err.errno)}")
+    mapped.errno = err.errno  # still an OSError with its errno, for callers that test it
+    return mapped
 
 
 def _current_umask() -> int:
@@ -38,8 +55,11 @@ def _current_umask() -> int:
 def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file beside ``path``; on a clean exit fsync and rename it onto ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as err:
+        raise (storage_error(path, err) or err) from None
     try:
         with os.fdopen(fd, mode, **kwargs) as handle:
             yield handle
@@ -47,9 +67,13 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iter
             os.fchmod(handle.fileno(), 0o666 & ~_current_umask())  # mkstemp made it 0600
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(err, OSError) and not isinstance(err, OutputWriteError):
+            mapped = storage_error(path, err)
+            if mapped is not None:
+                raise mapped from None
         raise
 
 

@@ -77,6 +77,8 @@ def load_image(path: str | os.PathLike) -> Image.Image:
         with Image.open(path) as img:
             img.load()  # force decoding now so truncation errors surface here, with the name
             return to_rgb(ImageOps.exif_transpose(img))
+    except Image.DecompressionBombError as exc:  # a tiny file claiming gigapixels: refused before decoding
+        raise ImageLoadError(f"refused image file {path}: {exc}") from None
     except UnidentifiedImageError:
         raise ImageLoadError(f"not a readable image file: {path}") from None
     except (OSError, SyntaxError, ValueError) as exc:  # truncated / corrupt data

@@ -64,13 +64,13 @@ def _resolve(source: str | os.PathLike) -> Path:
     text = os.fspath(source)
     looks_like_hub_id = text.count("/") == 1 and not text.startswith((".", "/", "~")) and not path.suffix
     if not looks_like_hub_id:
-        raise FileNotFoundError(f"weights file not found: {text}")
+        raise WeightLoadError(f"weights file not found: {text}")
     try:
         from huggingface_hub import hf_hub_download
-    except ImportError:
-        raise ImportError(
+    except ImportError:  # a default dependency: only a broken or partial install lacks it
+        raise WeightLoadError(
             f"loading {text!r} from the Hugging Face hub needs huggingface_hub: "
-            "pip install huggingface_hub (or pip install covis_lightning[hub]), "
+            "pip install huggingface_hub, "
             "or pass a local .safetensors / .pt path"
         ) from None
     try:  # its home moved between huggingface_hub releases
@@ -82,29 +82,57 @@ def _resolve(source: str | os.PathLike) -> Path:
             return Path(hf_hub_download(repo_id=text, filename=filename))
         except EntryNotFoundError:
             continue
-    raise FileNotFoundError(f"hub repo {text!r} has none of {HUB_FILES}")
+        except Exception as err:  # offline, no such repo, gated, ...: one line, not a requests traceback
+            reason = (str(err).splitlines() or [type(err).__name__])[0]
+            raise WeightLoadError(f"cannot fetch {filename} of hub repo {text!r}: {reason}") from None
+    raise WeightLoadError(f"hub repo {text!r} has none of {HUB_FILES}")
+
+
+DDP_PREFIX = "module."  # torch DistributedDataParallel / DataParallel wrap every key in it
+
+
+def _strip_ddp(keys: list[str]) -> int:
+    """Length of the prefix to drop from every key: a state dict saved from a DDP-wrapped model
+    has "module." on ALL keys; stripping it is the only reading that can fit the aggregator."""
+    return len(DDP_PREFIX) if keys and all(k.startswith(DDP_PREFIX) for k in keys) else 0
+
+
+def is_safetensors_file(path: Path) -> bool:
+    """By content, not by name: 8 bytes of header length (little endian), then a JSON header."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(9)
+    except OSError:
+        return False
+    return len(head) == 9 and head[8:9] == b"{" and int.from_bytes(head[:8], "little") < os.path.getsize(path)
 
 
 def _read_safetensors(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
     """Read only the tensors ``wanted(key)`` accepts (the heads are never materialised)."""
-    from safetensors import safe_open
+    from safetensors import SafetensorError, safe_open
 
     tensors, skipped = {}, Counter()
-    with safe_open(os.fspath(path), framework="pt", device="cpu") as handle:
-        keys = list(handle.keys())
-        use_prefix = any(key.startswith(PREFIX) for key in keys)
-        for key in keys:
-            name = wanted(key, use_prefix)
-            if name is None:
-                skipped[key.split(".", 1)[0]] += 1
-            else:
-                tensors[name] = handle.get_tensor(key)
+    try:
+        with safe_open(os.fspath(path), framework="pt", device="cpu") as handle:
+            keys = list(handle.keys())
+            cut = _strip_ddp(keys)
+            use_prefix = any(key[cut:].startswith(PREFIX) for key in keys)
+            for key in keys:
+                name = wanted(key[cut:], use_prefix)
+                if name is None:
+                    skipped[key[cut:].split(".", 1)[0]] += 1
+                else:
+                    tensors[name] = handle.get_tensor(key)
+    except SafetensorError as err:  # truncated / damaged header or data
+        raise WeightLoadError(f"weights file {path}: not a readable .safetensors file ({err})") from None
     return tensors, skipped
 
 
 def _read_torch(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
     from covis_lightning.reliability import UnsafeCheckpointError, safe_torch_load
 
+    if os.path.getsize(path) == 0:
+        raise WeightLoadError(f"weights file {path} is empty (0 bytes): an interrupted download or copy?")
     try:
         try:
             obj = safe_torch_load(path, what="weights file", mmap=True)
@@ -112,12 +140,21 @@ def _read_torch(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
             obj = safe_torch_load(path, what="weights file")
     except UnsafeCheckpointError as err:  # a pickle that would run code: one clear error
         raise WeightLoadError(str(err)) from None
+    except Exception as err:  # truncated zip, not a torch file at all, ...
+        reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]  # torch adds a paragraph
+        raise WeightLoadError(
+            f"weights file {path}: not a readable torch file ({reason}); truncated, or not .pt/.safetensors?"
+        ) from None
     for wrapper in ("model", "state_dict"):
         if isinstance(obj, dict) and isinstance(obj.get(wrapper), dict):
             obj = obj[wrapper]
             break
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
         raise WeightLoadError(f"{path}: expected a state dict of tensors (flat or under 'model'/'state_dict')")
+    cut = _strip_ddp(list(obj))
+    if cut:
+        logger.info("%s: every key starts with %r (saved from a DDP-wrapped model); stripped it", path, DDP_PREFIX)
+    obj = {key[cut:]: value for key, value in obj.items()}
     use_prefix = any(key.startswith(PREFIX) for key in obj)
     tensors, skipped = {}, Counter()
     for key, value in obj.items():
@@ -151,7 +188,9 @@ def load_aggregator_weights(module: nn.Module, source: str | os.PathLike) -> dic
     device is materialised by the load (assign=True).
     """
     path = _resolve(source)
-    if path.suffix == ".safetensors":
+    if path.is_dir():
+        raise WeightLoadError(f"weights {path} is a folder, not a .safetensors / .pt file")
+    if path.suffix == ".safetensors" or is_safetensors_file(path):  # by content too: .bin is often safetensors
         tensors, skipped = _read_safetensors(path, _wanted)
     else:
         tensors, skipped = _read_torch(path, _wanted)

@@ -65,6 +65,37 @@ def _static_prefix(root: str) -> Path:
     return Path(*out)
 
 
+def _check_options(**options: Any) -> None:
+    """Out-of-range options fail at construction, naming the option (not deep in a loader)."""
+    minimum = {
+        "batch_size": 1,
+        "eval_batch_size": 1,
+        "num_workers": 0,
+        "image_size": 1,
+        "patch_size": 1,
+        "overlap_stride": 1,
+        "max_pairs_per_graph": 1,
+        "synthetic_size": 1,
+    }
+    for name, low in minimum.items():
+        value = options[name]
+        if value is None and name in ("eval_batch_size", "max_pairs_per_graph"):
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"data.{name} must be an integer >= {low}, got {value!r}")
+    if options["image_size"] % options["patch_size"]:
+        size, patch = options["image_size"], options["patch_size"]
+        lower = max(size // patch, 1) * patch
+        raise ValueError(
+            f"data.image_size={size} is not a multiple of the patch size {patch} (try {lower} or {lower + patch})"
+        )
+    ratio = options["train_ratio"]
+    if ratio is not None and not 0.0 < ratio < 1.0:
+        raise ValueError(f"data.train_ratio must be in (0, 1), got {ratio!r}")
+    if options["color_jitter"] < 0:
+        raise ValueError(f"data.color_jitter must be >= 0, got {options['color_jitter']!r}")
+
+
 class CoVisionDataModule(L.LightningDataModule):
     """Co-VisiON data in the batch contract of docs/architecture.md (see module docstring)."""
 
@@ -78,6 +109,7 @@ class CoVisionDataModule(L.LightningDataModule):
         protocol: Literal["research", "benchmark"] = "research",
         train_ratio: float | None = None,
         split_missing: Literal["error", "warn"] = "error",
+        allow_scene_overlap: bool = False,
         image_size: int = 518,
         preprocess_mode: Literal["square", "crop", "pad"] = "square",
         patch_size: int = 14,
@@ -109,6 +141,18 @@ class CoVisionDataModule(L.LightningDataModule):
             raise ValueError(f"protocol must be 'research' or 'benchmark', got {protocol!r}")
         if not train_roots and not predict_folder:
             raise ValueError("CoVisionDataModule needs train_roots (or predict_folder for predict only)")
+        _check_options(
+            batch_size=batch_size,
+            eval_batch_size=eval_batch_size,
+            num_workers=num_workers,
+            image_size=image_size,
+            patch_size=patch_size,
+            overlap_stride=overlap_stride,
+            max_pairs_per_graph=max_pairs_per_graph,
+            synthetic_size=synthetic_size,
+            train_ratio=train_ratio,
+            color_jitter=color_jitter,
+        )
         self.save_hyperparameters(logger=False)
         self.mode = mode
         self.train_roots, self.val_roots, self.test_roots = train_roots or [], val_roots, test_roots
@@ -126,6 +170,7 @@ class CoVisionDataModule(L.LightningDataModule):
             synthetic_if_missing,
             synthetic_size,
         )
+        self.allow_scene_overlap = allow_scene_overlap
         self.synthetic_options = dict(synthetic_options or {})
         if self.synthetic_options:
             self._synthetic_config()  # a misspelt option fails now, not after indexing
@@ -201,7 +246,7 @@ class CoVisionDataModule(L.LightningDataModule):
         train_index = self._index(self.train_roots)
         val_index = self._index(self.val_roots) if self.val_roots else None
         test_index = self._index(self.test_roots) if self.test_roots else None
-        split = sp.load_split(self.split_file) if self.split_file else None
+        split = sp.load_split(self.split_file, self.allow_scene_overlap) if self.split_file else None
         source = f"split file {self.split_file}"
         out: dict[str, list[str]] = {}
 
@@ -251,7 +296,18 @@ class CoVisionDataModule(L.LightningDataModule):
             indexes["test"] = test_index
             if self.protocol == "research":
                 out["test"] = list(test_index)
-        return {k: [indexes[k][n] for n in names] for k, names in out.items()}
+        graphs = {k: [indexes[k][n] for n in names] for k, names in out.items()}
+        self._check_disjoint(graphs)
+        return graphs
+
+    def _check_disjoint(self, graphs: dict[str, list[GraphRecord]]) -> None:
+        """train shares no base scene with val or test, wherever they came from (split file,
+        generated split, val_roots / test_roots); val and test may be one and the same set."""
+        base = {g.name: g.base_scene for gs in graphs.values() for g in gs}
+        for other in ("val", "test"):
+            sets = {name: [g.name for g in graphs.get(name, [])] for name in ("train", other)}
+            source = f"data (split_file {self.split_file}, train_roots {self.train_roots})"
+            sp.check_disjoint(sets, base.__getitem__, source, self.allow_scene_overlap)
 
     # ------------------------------------------------------------------ datasets
     def _dataset(self, graphs: list[GraphRecord], train: bool):
@@ -266,7 +322,9 @@ class CoVisionDataModule(L.LightningDataModule):
             self._make_missing_synthetic_roots()  # no-op when prepare_data already ran
         if stage == "predict" and self.predict_folder:
             files = [Path(self.predict_folder) / name for name in list_images(self.predict_folder)]
-            self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=Path(self.predict_folder).name)
+            # resolve(): "." or "photos/" have no name of their own; the graph is named after the real folder
+            name = Path(self.predict_folder).expanduser().resolve().name or "root"
+            self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=name)
             return
         if not self.graphs:
             self.graphs = self.resolve_splits()

@@ -16,8 +16,11 @@ Bad-input policy (each message names the file):
   conflicting duplicate rows, views not numbered 0..N-1, views of different sizes,
   an unreadable image header: `DataFormatError` (stop), or, with ``skip_bad_graphs``,
   a warning and the graph skipped.
-- malformed optional files (rel_mat.npy, saved_dep.npy, saved_pose.npy): warning, the
-  file is ignored (strength falls back to the label, overlap is unknown).
+- malformed optional files (rel_mat.npy, saved_dep.npy, saved_pose.npy), NaN or inf in
+  them included: warning, the file is ignored (strength falls back to the label, overlap is
+  unknown, never 0.0).
+- the index cache keeps the warnings of the indexing run; a run that loads the cache logs
+  one line with their count and the first of them, so a bad file is never hidden by the cache.
 - a root that does not exist or holds no graph: `DataFormatError`.
 
 The index of a root is cached as JSON (``index-<hash of root path>.json`` in the cache
@@ -50,7 +53,7 @@ from .splits import base_scene_of
 
 logger = logging.getLogger(__name__)
 
-INDEX_VERSION = 1
+INDEX_VERSION = 2  # 2: NaN/inf depth or pose -> unknown overlap (was 0.0); cached warnings
 CSV_NAME = "GroundTruth.csv"
 OPTIONAL_FILES = ("rel_mat.npy", "saved_dep.npy", "saved_pose.npy")
 VIEW_PATTERN = re.compile(r"^best_color_(\d+)\.png$")
@@ -131,15 +134,16 @@ def expand_roots(roots: Sequence[str | os.PathLike] | str) -> list[Path]:
     out: list[Path] = []
     for root in roots:
         text = os.path.expanduser(os.fspath(root))
+        where = "" if os.path.isabs(text) else f" (relative to {os.getcwd()})"
         if glob.has_magic(text):
             matches = sorted(Path(p) for p in glob.glob(text) if os.path.isdir(p))
             if not matches:
-                raise DataFormatError(f"dataset root pattern {text!r} matches no folder")
+                raise DataFormatError(f"dataset root pattern {text!r} matches no folder{where}")
             out.extend(matches)
         elif os.path.isdir(text):
             out.append(Path(text))
         else:
-            raise DataFormatError(f"dataset root not found: {text}")
+            raise DataFormatError(f"dataset root not found: {text}{where}")
     seen, unique = set(), []
     for p in out:
         key = os.path.realpath(p)
@@ -217,8 +221,14 @@ def read_ground_truth(csv_path: Path, views: list[str]) -> tuple[list[tuple[int,
     n = len(views)
     labels: dict[tuple[int, int], int] = {}
     skipped = []
-    with open(csv_path, newline="", encoding="utf-8") as handle:
-        rows = list(csv.reader(handle))
+    try:
+        # utf-8-sig: a spreadsheet export starts with a byte-order mark, which is not part of the header
+        with open(csv_path, newline="", encoding="utf-8-sig") as handle:
+            rows = list(csv.reader(handle))
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(
+            f"{csv_path}: not UTF-8 text ({exc.reason} at byte {exc.start}); save it as UTF-8 CSV"
+        ) from None
     if not rows or [c.strip() for c in rows[0]] != EXPECTED_HEADER:
         raise DataFormatError(
             f"{csv_path}: header must be {','.join(EXPECTED_HEADER)}, got {rows[0] if rows else 'an empty file'}"
@@ -351,6 +361,15 @@ def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings)
                     n,
                     need,
                 )
+            elif not (np.isfinite(depth).all() and np.isfinite(pose).all()):
+                # NaN / inf reprojects to nowhere: every fraction would read 0.0, a confident
+                # "no overlap". Unknown is the honest value (labels still come from the CSV).
+                bad = [f for f, a in (("saved_dep.npy", depth), ("saved_pose.npy", pose)) if not np.isfinite(a).all()]
+                logger.warning(
+                    "ignoring depth/pose of %s: %s hold(s) NaN or inf; overlap of its pairs is unknown",
+                    obs,
+                    " and ".join(bad),
+                )
             else:
                 fr = ov.pair_fractions(depth, pose, pairs, settings.convention, settings.stride)
                 fractions = [(float(a), float(b)) for a, b in fr]
@@ -371,7 +390,36 @@ def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings)
     )
 
 
+class _WarningLog(logging.Handler):
+    """Collects the WARNING messages logged while a root is indexed (kept in the index cache)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
 def build_root_index(root: Path, settings: OverlapSettings, skip_bad_graphs: bool = False) -> list[GraphRecord]:
+    graphs, _warnings = build_root_index_with_warnings(root, settings, skip_bad_graphs)
+    return graphs
+
+
+def build_root_index_with_warnings(
+    root: Path, settings: OverlapSettings, skip_bad_graphs: bool = False
+) -> tuple[list[GraphRecord], list[str]]:
+    """Index a root; also returns the warnings logged meanwhile (so a cached index can repeat them)."""
+    collector = _WarningLog()
+    package_logger = logging.getLogger(__package__)  # reader and overlap warnings alike
+    package_logger.addHandler(collector)
+    try:
+        return _build_root_index(root, settings, skip_bad_graphs), collector.messages
+    finally:
+        package_logger.removeHandler(collector)
+
+
+def _build_root_index(root: Path, settings: OverlapSettings, skip_bad_graphs: bool) -> list[GraphRecord]:
     graphs = []
     for scene_dir, floor, obs in graph_dirs(root):
         try:
@@ -408,11 +456,13 @@ def load_root(
             cached = json.loads(path.read_text(encoding="utf-8"))
             if cached.get("fingerprint") == key and cached.get("skip_bad_graphs") == skip_bad_graphs:
                 logger.debug("index of %s loaded from %s", root, path)
-                return [GraphRecord.from_json(g, str(root)) for g in cached["graphs"]]
+                graphs = [GraphRecord.from_json(g, str(root)) for g in cached["graphs"]]
+                _replay_warnings(root, path, list(cached.get("warnings") or []))
+                return graphs
             logger.info("dataset %s changed since it was indexed; re-indexing", root)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             logger.warning("ignoring unreadable index cache %s: %s", path, exc)
-    graphs = build_root_index(root, settings, skip_bad_graphs)
+    graphs, warnings = build_root_index_with_warnings(root, settings, skip_bad_graphs)
     if not graphs:
         raise DataFormatError(
             f"dataset root {root} holds no graph: expected [part*/]temp/More_vis/<scene>/<floor>/saved_obs/{CSV_NAME}"
@@ -426,9 +476,22 @@ def load_root(
                 "fingerprint": key,
                 "skip_bad_graphs": skip_bad_graphs,
                 "graphs": [g.to_json(str(root)) for g in graphs],
+                "warnings": warnings,
             },
         )
     return graphs
+
+
+def _replay_warnings(root: Path, cache: Path, warnings: list[str]) -> None:
+    """A cached index still says that its data had problems: one line per run, with the first one."""
+    if warnings:
+        logger.warning(
+            "dataset %s (index cached in %s) had %d warning(s) when indexed, e.g.: %s",
+            root,
+            cache,
+            len(warnings),
+            warnings[0],
+        )
 
 
 def load_index(

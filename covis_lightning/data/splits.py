@@ -7,16 +7,18 @@ Schema::
      "val":   [...]}            # optionally "test" too
 
 An entry names one graph, ``"{scene_version}/{split_id}"`` (split_id = floor). Splits are
-scene-disjoint by BASE scene: every version of a Gibson scene lands on one side.
+disjoint by BASE scene: every version (Synth000-1, Synth000-2) and every floor of a scene lands
+in one set; `load_split` and the DataModule check it (``allow_scene_overlap`` to opt out).
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import logging
 import os
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -76,37 +78,112 @@ class SplitFile:
     sets: dict[str, list[str]] = field(default_factory=dict)
 
 
-def load_split(path: str | os.PathLike) -> SplitFile:
-    """Read and validate a split JSON; errors name the file and the offending entry."""
+SPLIT_KEYS = ("info", *SPLIT_NAMES)
+
+
+def _did_you_mean(key: str, known: Sequence[str]) -> str:
+    """' (did you mean 'test'?)' for a near miss such as 'Test' or 'tset', else ''."""
+    lowered = {k.lower(): k for k in known}
+    close = [lowered[key.lower()]] if key.lower() in lowered else difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def scene_overlap(sets: Mapping[str, Sequence[str]], base_of: Callable[[str], str]) -> list[str]:
+    """Why the sets are not disjoint by base scene: one text per pair of sets sharing scenes.
+
+    ``sets`` maps a set name to graph names 'Scene-1/0'; ``base_of`` maps a graph name to its
+    base scene (Synth000-1/0 and Synth000-2/1 are both 'Synth000').
+    """
+    bases = {name: {base_of(g): g for g in graphs} for name, graphs in sets.items()}
+    problems = []
+    names = list(sets)
+    for a_pos, a in enumerate(names):
+        for b in names[a_pos + 1 :]:
+            shared = sorted(set(bases[a]) & set(bases[b]))
+            if shared:
+                examples = ", ".join(f"{s} ({bases[a][s]} in {a}, {bases[b][s]} in {b})" for s in shared[:3])
+                problems.append(f"{len(shared)} base scene(s) in both {a} and {b}: {examples}")
+    return problems
+
+
+def load_split(path: str | os.PathLike, allow_scene_overlap: bool = False) -> SplitFile:
+    """Read and validate a split JSON; errors name the file and the offending entry.
+
+    Strict: keys other than info/train/val/test, a graph listed twice, a graph in two sets, and
+    a base scene in two sets (any version or floor of it: Synth000-1/0 in train and Synth000-2/1
+    in val) are errors. ``allow_scene_overlap`` turns the base-scene check into a warning (for
+    deliberate floor- or version-level splits); a graph in two sets stays an error.
+    """
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8") as handle:
             raw = json.load(handle)
     except FileNotFoundError:
         raise DataFormatError(f"split file not found: {path}") from None
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(f"split file {path} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise DataFormatError(f"split file {path} is not valid JSON: {exc}") from None
     if not isinstance(raw, dict) or "train" not in raw:
         raise DataFormatError(f"split file {path} has no 'train' list (expected keys info/train/val)")
-    split = SplitFile(path=path, info=dict(raw.get("info") or {}))
+    unknown = [k for k in raw if k not in SPLIT_KEYS]
+    if unknown:
+        raise DataFormatError(
+            f"split file {path}: unknown key {unknown[0]!r}{_did_you_mean(str(unknown[0]), SPLIT_KEYS)}; "
+            f"a split file has only {', '.join(SPLIT_KEYS)}"
+        )
+    info = raw.get("info") or {}
+    if not isinstance(info, dict):
+        raise DataFormatError(f"split file {path}: 'info' must be an object, got {type(info).__name__}")
+    split = SplitFile(path=path, info=dict(info))
     for name in SPLIT_NAMES:
         if name not in raw:
             continue
         entries = raw[name]
         if not isinstance(entries, list):
             raise DataFormatError(f"split file {path}: '{name}' must be a list, got {type(entries).__name__}")
-        names = []
+        names: list[str] = []
+        seen: dict[str, int] = {}
         for k, entry in enumerate(entries):
             if not isinstance(entry, Mapping) or "scene_version" not in entry or "split_id" not in entry:
                 raise DataFormatError(f"split file {path}: {name}[{k}] = {entry!r} lacks scene_version/split_id")
-            names.append(graph_name(str(entry["scene_version"]), str(entry["split_id"])))
+            graph = graph_name(str(entry["scene_version"]), str(entry["split_id"]))
+            if graph in seen:
+                raise DataFormatError(
+                    f"split file {path}: {name} lists graph {graph} twice ({name}[{seen[graph]}] and {name}[{k}])"
+                )
+            seen[graph] = k
+            names.append(graph)
         split.sets[name] = names
-    overlap = set(split.sets.get("train", [])) & (set(split.sets.get("val", [])) | set(split.sets.get("test", [])))
-    if overlap:
-        raise DataFormatError(
-            f"split file {path}: {len(overlap)} graph(s) are in train and in val/test, e.g. {sorted(overlap)[:3]}"
-        )
+    for a_pos, a in enumerate(SPLIT_NAMES):
+        for b in SPLIT_NAMES[a_pos + 1 :]:
+            both = sorted(set(split.sets.get(a, [])) & set(split.sets.get(b, [])))
+            if both:
+                raise DataFormatError(f"split file {path}: {len(both)} graph(s) are in {a} and in {b}, e.g. {both[:3]}")
+    dataset_type = str(split.info.get("dataset_type", "gibson"))
+    check_disjoint(
+        split.sets,
+        lambda g: base_scene_of(g.split("/")[0], dataset_type),
+        f"split file {path}",
+        allow_scene_overlap,
+    )
     return split
+
+
+def check_disjoint(
+    sets: Mapping[str, Sequence[str]], base_of: Callable[[str], str], source: str, allow_scene_overlap: bool
+) -> None:
+    """Stop (or, with ``allow_scene_overlap``, warn) when sets share a base scene."""
+    problems = scene_overlap(sets, base_of)
+    if not problems:
+        return
+    text = f"{source} is not disjoint by base scene: " + "; ".join(problems)
+    if allow_scene_overlap:
+        logger.warning("%s (allowed by allow_scene_overlap=True)", text)
+        return
+    raise DataFormatError(
+        text + "; put every version and floor of a scene on one side, or pass allow_scene_overlap=True"
+    )
 
 
 def make_split(

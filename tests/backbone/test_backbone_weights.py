@@ -94,7 +94,7 @@ def test_renamed_and_reshaped_keys_fail_with_one_message_naming_them(tmp_path):
 
 def test_missing_file_and_missing_hub_client_get_clear_errors(tmp_path, monkeypatch):
     _, dst = _pair("tiny")
-    with pytest.raises(FileNotFoundError, match="nope.safetensors"):
+    with pytest.raises(WeightLoadError, match="weights file not found: .*nope.safetensors"):
         load_aggregator_weights(dst, tmp_path / "nope.safetensors")
     real_import = builtins.__import__
 
@@ -104,5 +104,5 @@ def test_missing_file_and_missing_hub_client_get_clear_errors(tmp_path, monkeypa
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_hub)
-    with pytest.raises(ImportError, match="pip install huggingface_hub"):
+    with pytest.raises(WeightLoadError, match="pip install huggingface_hub"):
         load_aggregator_weights(dst, "facebook/VGGT-1B")

@@ -91,6 +91,8 @@ def tiny_config(
             "swap_pairs": True,
             "hflip": True,
             "color_jitter": 0.2,
+            # the hand-made split is version-level on purpose (Synth003-2 trains, Synth003-1 validates)
+            "allow_scene_overlap": True,
             **(data or {}),
         },
     }

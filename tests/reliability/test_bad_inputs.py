@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from reliability_helpers import tiny_config, write_split, write_yaml
+from reliability_helpers import REPO, tiny_config, write_split, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions, save_predictions
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights, parse_layers
@@ -175,7 +175,7 @@ def case_nan_in_rel_mat(ctx):
     rel = np.load(path).astype(np.float32)
     rel.flat[1] = np.nan
     np.save(path, rel)
-    split = write_split(ctx.tmp / "split.json", train=[("Synth003-2", "0")], val=[("Synth003-1", "0")])
+    split = write_split(ctx.tmp / "split.json", train=[("Synth003-2", "0")], val=[("Synth004-2", "0")])
     dm = CoVisionDataModule(train_roots=[str(root)], split_file=str(split), image_size=28, cache_dir=str(ctx.tmp / "c"))
     with ctx.caplog.at_level("WARNING"):
         dm.setup("fit")
@@ -220,6 +220,132 @@ def case_predict_folder_with_one_image(ctx):
     )
 
 
+def _edit_split(ctx, **changes) -> Path:
+    import json
+
+    cfg = mini_config(ctx.root, ctx.tmp)
+    path = ctx.tmp / "split.json"
+    raw = json.loads(path.read_text())
+    raw.update(changes)
+    path.write_text(json.dumps(raw))
+    return cfg
+
+
+def case_split_unknown_key(ctx):
+    cfg = _edit_split(ctx, Test=[{"scene_version": "Synth004-2", "split_id": "0"}])
+    return fit_error(ctx.capsys, cfg)
+
+
+def case_split_graph_listed_twice(ctx):
+    graph = {"scene_version": "Synth004-2", "split_id": "0"}
+    cfg = _edit_split(ctx, train=[graph, {"scene_version": "Synth003-2", "split_id": "0"}, graph])
+    return fit_error(ctx.capsys, cfg)
+
+
+def case_split_base_scene_in_train_and_val(ctx):
+    # the corpus split trains Synth003-2 and validates Synth003-1: a leak unless explicitly allowed
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.allow_scene_overlap=false")
+
+
+def case_split_info_not_a_dict(ctx):
+    return fit_error(ctx.capsys, _edit_split(ctx, info="gibson"))
+
+
+def case_nan_in_saved_pose(ctx):
+    """Documented policy: NaN / inf depth or pose -> overlap unknown (nan), ONE warning naming the folder."""
+    root = mini_root(ctx.root, ctx.tmp)
+    pose = np.load(obs(root) / "saved_pose.npy")
+    pose[0, 0] = np.nan
+    np.save(obs(root) / "saved_pose.npy", pose)
+    split = write_split(ctx.tmp / "split.json", train=[("Synth003-2", "0")], val=[("Synth004-2", "0")])
+    dm = CoVisionDataModule(train_roots=[str(root)], split_file=str(split), image_size=28, cache_dir=str(ctx.tmp / "c"))
+    with ctx.caplog.at_level("WARNING"):
+        dm.setup("fit")
+    item = dm.datasets["train"][0]
+    assert dm.graphs["train"][0].fractions is None and np.isnan(float(item["overlap"]))
+    warnings = [r.getMessage() for r in ctx.caplog.records if "saved_pose.npy" in r.getMessage()]
+    assert len(warnings) == 1
+    return "warning: " + warnings[0]
+
+
+def case_csv_not_utf8(ctx):
+    cfg = mini_config(ctx.root, ctx.tmp)
+    csv = obs(ctx.tmp / "gvgg") / "GroundTruth.csv"
+    csv.write_bytes(csv.read_bytes() + b"caf\xe9,x,1\n")
+    return fit_error(ctx.capsys, cfg)
+
+
+def case_image_size_not_multiple_of_patch(ctx):
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.image_size=30")
+
+
+def case_batch_size_zero(ctx):
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.batch_size=0")
+
+
+def case_overlap_stride_zero(ctx):
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.overlap_stride=0")
+
+
+def case_headline_command_without_dataset(ctx):
+    """A fresh install, no data: the missing root is named before any weights are fetched."""
+    import huggingface_hub
+
+    def no_download(*args, **kwargs):
+        raise AssertionError("weights were fetched before the dataset root was checked")
+
+    ctx.monkeypatch.setattr(huggingface_hub, "hf_hub_download", no_download)
+    ctx.monkeypatch.delenv("COVIS_GIBSON_ROOT", raising=False)
+    ctx.monkeypatch.chdir(ctx.tmp)
+    return fit_error(ctx.capsys, REPO / "experiments" / "pairwise_gibson.yaml")
+
+
+# --------------------------------------------------------------------------- weights
+def _tiny_weights(ctx, name: str) -> Path:
+    source = build_aggregator("tiny")
+    path = ctx.tmp / name
+    torch.save(source.state_dict(), path)
+    return path
+
+
+def case_missing_weights_file(ctx):
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), f"--model.weights={ctx.tmp / 'none.pt'}")
+
+
+def case_zero_byte_weights_file(ctx):
+    (ctx.tmp / "empty.pt").write_bytes(b"")
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), f"--model.weights={ctx.tmp / 'empty.pt'}")
+
+
+def case_truncated_weights_file(ctx):
+    path = _tiny_weights(ctx, "cut.pt")
+    path.write_bytes(path.read_bytes()[:1000])
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), f"--model.weights={path}")
+
+
+# --------------------------------------------------------------------------- outputs / folders
+def case_predict_dir_is_a_file(ctx):
+    run = ctx.trained
+    (ctx.tmp / "out.txt").write_text("a file")
+    return cli_error(
+        ctx.capsys,
+        ["predict", "-c", str(run.cfg), "--ckpt_path", str(run.ckpt), f"--model.predict_dir={ctx.tmp / 'out.txt'}"],
+    )
+
+
+def case_disk_full(ctx):
+    """ENOSPC while the run writes (here its first file, the dataset index cache): one line naming the path."""
+    import errno
+
+    import covis_lightning.io as cio
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    ctx.monkeypatch.setattr(cio.os, "fsync", full)
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp))
+
+
 # --------------------------------------------------------------------------- images
 def case_corrupt_image(ctx):
     path = ctx.tmp / "broken.png"
@@ -231,6 +357,23 @@ def case_corrupt_image_in_dataset(ctx):
     cfg = mini_config(ctx.root, ctx.tmp)
     (obs(ctx.tmp / "gvgg") / "best_color_1.png").write_bytes(b"not a png")
     return fit_error(ctx.capsys, cfg)
+
+
+def case_decompression_bomb_png(ctx):
+    from PIL import Image
+
+    path = ctx.tmp / "bomb.png"
+    Image.new("L", (64, 64)).save(path)
+    ctx.monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)  # 4096 px > 2 x 1000: a "bomb" at this limit
+    return api_error(load_image, path)
+
+
+def case_truncated_image_under_workers(ctx):
+    """The header reads fine (indexing passes); decoding fails inside a DataLoader worker process."""
+    cfg = mini_config(ctx.root, ctx.tmp)
+    image = obs(ctx.tmp / "gvgg") / "best_color_1.png"
+    image.write_bytes(image.read_bytes()[:120])
+    return fit_error(ctx.capsys, cfg, "--data.num_workers=2")
 
 
 # --------------------------------------------------------------------------- outputs read back
@@ -281,18 +424,47 @@ CASES = {
     "corrupt image file": (case_corrupt_image, ["broken.png"]),
     "corrupt image inside a graph": (case_corrupt_image_in_dataset, ["best_color_1.png"]),
     "truncated predictions.npz": (case_truncated_predictions_file, ["predictions.npz", "not a readable"]),
+    'split key "Test" (unknown)': (case_split_unknown_key, ["split.json", "unknown key 'Test'", "did you mean 'test'"]),
+    "split listing a graph twice": (case_split_graph_listed_twice, ["split.json", "Synth004-2/0", "twice"]),
+    "same base scene in train and val": (
+        case_split_base_scene_in_train_and_val,
+        ["Synth003", "Synth003-1/0", "allow_scene_overlap"],
+    ),
+    'split "info" that is not an object': (case_split_info_not_a_dict, ["split.json", "'info' must be an object"]),
+    "NaN in saved_pose.npy (warn + unknown overlap)": (case_nan_in_saved_pose, ["saved_pose.npy", "unknown"]),
+    "GroundTruth.csv that is not UTF-8": (case_csv_not_utf8, ["GroundTruth.csv", "not UTF-8"]),
+    "image_size not a multiple of the patch size": (
+        case_image_size_not_multiple_of_patch,
+        ["data.image_size=30", "patch size 14", "28 or 42"],
+    ),
+    "batch_size 0": (case_batch_size_zero, ["data.batch_size", ">= 1", "0"]),
+    "overlap_stride 0": (case_overlap_stride_zero, ["data.overlap_stride", ">= 1"]),
+    "headline command, no dataset": (
+        case_headline_command_without_dataset,
+        ["dataset root", "data/covision/gvgg", "matches no folder", "relative to"],
+    ),
+    "weights file that does not exist": (case_missing_weights_file, ["none.pt", "not found"]),
+    "zero-byte weights file": (case_zero_byte_weights_file, ["empty.pt", "0 bytes"]),
+    "truncated weights file": (case_truncated_weights_file, ["cut.pt", "not a readable torch file"]),
+    "predict_dir that is a file": (case_predict_dir_is_a_file, ["out.txt", "is a file"]),
+    "disk full while writing": (case_disk_full, ["cannot write", "/cache/index-", "No space left on device"]),
+    "decompression-bomb PNG": (case_decompression_bomb_png, ["bomb.png", "refused"]),
+    "truncated image under num_workers=2": (case_truncated_image_under_workers, ["best_color_1.png", "truncated"]),
 }
 
 
 class _Ctx:
-    def __init__(self, root, tmp, capsys, trained, caplog):
+    def __init__(self, root, tmp, capsys, trained, caplog, monkeypatch):
         self.root, self.tmp, self.capsys, self.trained, self.caplog = root, tmp, capsys, trained, caplog
+        self.monkeypatch = monkeypatch
 
 
 @pytest.mark.parametrize("case_id", list(CASES))
-def test_bad_input_gives_one_clear_message(case_id, synthetic_root, trained_run, tmp_path, capsys, caplog, work):
+def test_bad_input_gives_one_clear_message(
+    case_id, synthetic_root, trained_run, tmp_path, capsys, caplog, monkeypatch, work
+):
     case, words = CASES[case_id]
-    message = case(_Ctx(synthetic_root, tmp_path, capsys, trained_run, caplog))
+    message = case(_Ctx(synthetic_root, tmp_path, capsys, trained_run, caplog, monkeypatch))
     assert "Traceback" not in message and 'File "' not in message, message
     for word in words:
         assert word in message, f"{case_id}: {word!r} not in: {message}"
@@ -305,9 +477,42 @@ def test_consistent_duplicate_rows_are_counted_once(synthetic_root, tmp_path):
     csv = obs(root) / "GroundTruth.csv"
     rows = csv.read_text().splitlines()
     csv.write_text("\n".join(rows + rows[1:4]) + "\n")
-    split = write_split(tmp_path / "split.json", train=[("Synth003-2", "0")], val=[("Synth003-1", "0")])
+    split = write_split(tmp_path / "split.json", train=[("Synth003-2", "0")], val=[("Synth004-2", "0")])
     dm = CoVisionDataModule(
         train_roots=[str(root)], split_file=str(split), image_size=28, cache_dir=str(tmp_path / "c")
     )
     dm.setup("fit")
     assert len(dm.datasets["train"]) == 6  # 4 views -> 6 pairs, duplicates merged
+
+
+# --------------------------------------------------------------------------- inputs that must simply work
+def test_safetensors_named_bin_loads_by_content(tmp_path):
+    from safetensors.torch import save_file
+
+    source = build_aggregator("tiny")
+    path = tmp_path / "pytorch_model.bin"
+    save_file(source.state_dict(), str(path))
+    target = build_aggregator("tiny")
+    load_aggregator_weights(target, path)
+    assert all(torch.equal(a, b) for a, b in zip(source.state_dict().values(), target.state_dict().values()))
+
+
+def test_weights_saved_from_ddp_module_prefix_is_stripped(tmp_path):
+    source = build_aggregator("tiny")
+    path = tmp_path / "ddp.pt"
+    torch.save({f"module.{k}": v for k, v in source.state_dict().items()}, path)
+    target = build_aggregator("tiny")
+    load_aggregator_weights(target, path)
+    assert all(torch.equal(a, b) for a, b in zip(source.state_dict().values(), target.state_dict().values()))
+
+
+def test_ground_truth_csv_with_byte_order_mark_is_read(synthetic_root, tmp_path):
+    root = mini_root(synthetic_root, tmp_path)
+    csv = obs(root) / "GroundTruth.csv"
+    csv.write_bytes(b"\xef\xbb\xbf" + csv.read_bytes())
+    split = write_split(tmp_path / "split.json", train=[("Synth003-2", "0")], val=[("Synth004-2", "0")])
+    dm = CoVisionDataModule(
+        train_roots=[str(root)], split_file=str(split), image_size=28, cache_dir=str(tmp_path / "c")
+    )
+    dm.setup("fit")
+    assert len(dm.datasets["train"]) == 6
