@@ -10,7 +10,11 @@ Which graphs go where:
   split of them).
 - cross-domain: ``val_roots`` given -> val = every graph of those roots and train = the
   split file's train set (or every graph of the train roots); ``test_roots`` given -> test
-  = every graph of those roots (benchmark: their official test scenes).
+  = every graph of those roots (benchmark: their official test scenes), or with
+  ``test_subset="val"`` only the val side of the test roots' own split: ``test_split_file``
+  when given, else the seeded scene-disjoint split at the dataset's default ratio (HM3D 0.9,
+  Gibson 0.8) -- the same graphs an in-domain run on those roots validates on. The paper's
+  cross-domain rows train and select on the source split and `test` on the target's val.
 - predict: ``predict_folder`` (plain images, unlabelled: all pairs, or one graph of all
   views in multiview mode); otherwise the test set.
 
@@ -106,6 +110,8 @@ class CoVisionDataModule(L.LightningDataModule):
         val_roots: list[str] | None = None,
         test_roots: list[str] | None = None,
         split_file: str | None = None,
+        test_split_file: str | None = None,
+        test_subset: Literal["all", "val"] = "all",
         protocol: Literal["research", "benchmark"] = "research",
         train_ratio: float | None = None,
         split_missing: Literal["error", "warn"] = "error",
@@ -139,6 +145,16 @@ class CoVisionDataModule(L.LightningDataModule):
             raise ValueError(f"mode must be 'pairwise' or 'multiview', got {mode!r}")
         if protocol not in ("research", "benchmark"):
             raise ValueError(f"protocol must be 'research' or 'benchmark', got {protocol!r}")
+        if test_subset not in ("all", "val"):
+            raise ValueError(f"test_subset must be 'all' or 'val', got {test_subset!r}")
+        if test_subset == "val" and not test_roots:
+            raise ValueError("data.test_subset='val' selects the val split of data.test_roots: set test_roots")
+        if test_subset == "val" and protocol == "benchmark":
+            raise ValueError(
+                "data.test_subset='val' is a research-protocol option; benchmark tests its official scenes"
+            )
+        if test_split_file and test_subset != "val":
+            raise ValueError("data.test_split_file is read only with data.test_subset='val'")
         if not train_roots and not predict_folder:
             raise ValueError("CoVisionDataModule needs train_roots (or predict_folder for predict only)")
         _check_options(
@@ -162,6 +178,7 @@ class CoVisionDataModule(L.LightningDataModule):
             train_ratio,
             split_missing,
         )
+        self.test_split_file, self.test_subset = test_split_file, test_subset
         self.batch_size, self.eval_batch_size = batch_size, eval_batch_size or batch_size
         self.num_workers, self.persistent_workers, self.pin_memory = num_workers, persistent_workers, pin_memory
         self.max_pairs_per_graph, self.seed, self.cache_dir = max_pairs_per_graph, seed, cache_dir
@@ -229,10 +246,12 @@ class CoVisionDataModule(L.LightningDataModule):
         return load_index(roots, self.cache_dir, self.overlap_settings, self.skip_bad_graphs)
 
     # ------------------------------------------------------------------ splits
-    def _generated_split(self, pool: dict[str, GraphRecord]) -> tuple[list[str], list[str]]:
+    def _generated_split(
+        self, pool: dict[str, GraphRecord], train_ratio: float | None = None
+    ) -> tuple[list[str], list[str]]:
         types = [g.dataset for g in pool.values()]
         dataset_type = max(set(types), key=types.count)
-        ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[dataset_type]
+        ratio = train_ratio or sp.DEFAULT_TRAIN_RATIO[dataset_type]
         entries = [
             {"scene_version": g.scene_version, "split_id": g.floor, "base_scene": g.base_scene} for g in pool.values()
         ]
@@ -265,7 +284,7 @@ class CoVisionDataModule(L.LightningDataModule):
                     )
                 train, val = [n for n in train if n in pool], [n for n in val if n in pool]
             else:
-                train, val = self._generated_split(pool) if pool else ([], [])
+                train, val = self._generated_split(pool, self.train_ratio) if pool else ([], [])
             out = {"train": train, "val": val, "test": test_names}
         else:
             if split is not None:
@@ -283,7 +302,7 @@ class CoVisionDataModule(L.LightningDataModule):
             elif val_index is not None:
                 train, val, test = list(train_index), [], []
             else:
-                train, val = self._generated_split(train_index)
+                train, val = self._generated_split(train_index, self.train_ratio)
                 test = val
             out = {"train": train, "val": val, "test": test}
 
@@ -295,7 +314,7 @@ class CoVisionDataModule(L.LightningDataModule):
         if test_index is not None:
             indexes["test"] = test_index
             if self.protocol == "research":
-                out["test"] = list(test_index)
+                out["test"] = self._target_val(test_index) if self.test_subset == "val" else list(test_index)
         graphs = {k: [indexes[k][n] for n in names] for k, names in out.items()}
         self._check_disjoint(graphs)
         return graphs
@@ -308,6 +327,15 @@ class CoVisionDataModule(L.LightningDataModule):
             sets = {name: [g.name for g in graphs.get(name, [])] for name in ("train", other)}
             source = f"data (split_file {self.split_file}, train_roots {self.train_roots})"
             sp.check_disjoint(sets, base.__getitem__, source, self.allow_scene_overlap)
+
+    def _target_val(self, index: dict[str, GraphRecord]) -> list[str]:
+        """The val side of the test roots' own split (test_subset='val'): the target's val split."""
+        if self.test_split_file:
+            split = sp.load_split(self.test_split_file)
+            source = f"test split file {self.test_split_file}"
+            return sp.resolve(split.sets.get("val", []), index, source, self.split_missing)
+        # the dataset's own default ratio (not data.train_ratio, which belongs to the train roots)
+        return self._generated_split(index)[1]
 
     # ------------------------------------------------------------------ datasets
     def _dataset(self, graphs: list[GraphRecord], train: bool):

@@ -1,5 +1,4 @@
-# Cross-domain transfer, pairwise: train on gibson, validate/test on hm3d. Paper IoU* / AUC 0.81 / 0.75.
-extends: [../pairwise_gibson.yaml]
-data:
-  val_roots: ["${oc.env:COVIS_HM3D_ROOT,data/covision/hvgg/part*}"]
-  test_roots: ["${oc.env:COVIS_HM3D_ROOT,data/covision/hvgg/part*}"]
+# Cross-domain transfer, pairwise: train and select on Gibson's own split, test on HM3D's val split (seeded 90/10): paper IoU* / AUC 0.81 / 0.75.
+# fit, then score the target: python -m covis_lightning test -c THIS_FILE --ckpt_path RUN/checkpoints/best-epochNNN.ckpt
+# Generated from experiments/axes.yaml (axis cross_domain): edit there, then run experiments/generate.py.
+extends: [../pairwise_gibson.yaml, ../base/target_hm3d.yaml]

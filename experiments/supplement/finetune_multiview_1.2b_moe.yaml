@@ -1,8 +1,8 @@
-# Supplement fine-tuning, multiview Gibson: Co-VGGT (MoE head) + whole VGGT backbone trainable (1.2B); paper IoU* / AUC 0.76 / 0.72.
-# Needs several GPUs: compose with experiments/scale/fsdp.yaml.
-extends: [../multiview_gibson.yaml]
+# Supplement fine-tuning, multiview Gibson: Co-VGGT (MoE head) + whole VGGT backbone trainable (1.2B): paper IoU* / AUC 0.76 / 0.72.
+# All 1.2B parameters train: run with -c experiments/scale/fsdp.yaml after this file (several GPUs).
+# Generated from experiments/axes.yaml (axis finetune): edit there, then run experiments/generate.py.
+extends: [../multiview_gibson.yaml, ../base/finetune.yaml]
 model:
-  finetune_blocks: all
-  gradient_checkpointing: true
-  lr: 1.0e-5
-  weight_decay: 1.0e-5
+  head: "moe"
+  layers: "1-24"
+  finetune_blocks: "all"

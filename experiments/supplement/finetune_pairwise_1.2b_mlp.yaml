@@ -1,10 +1,8 @@
-# Supplement fine-tuning, pairwise Gibson: VGGT fine-tuned (1.2B: all blocks), MLP head on layer 24; paper IoU* / AUC 0.84 / 0.81.
-# No MoE; lr / wd 1e-5 (supplement).
-extends: [../pairwise_gibson.yaml]
+# Supplement fine-tuning, pairwise Gibson: VGGT fine-tuned (1.2B: all blocks), MLP head on layer 24: paper IoU* / AUC 0.84 / 0.81.
+# All 1.2B parameters train: run with -c experiments/scale/fsdp.yaml after this file (several GPUs).
+# Generated from experiments/axes.yaml (axis finetune): edit there, then run experiments/generate.py.
+extends: [../pairwise_gibson.yaml, ../base/finetune.yaml]
 model:
-  head: single
+  head: "single"
   layers: "24"
-  finetune_blocks: all
-  gradient_checkpointing: true
-  lr: 1.0e-5
-  weight_decay: 1.0e-5
+  finetune_blocks: "all"

@@ -1,10 +1,7 @@
-# Supplement fine-tuning, pairwise Gibson: VGGT fine-tuned (80M: last 3 blocks), MLP head on layer 24; paper IoU* / AUC 0.80 / 0.72.
-# No MoE; lr / wd 1e-5 (supplement).
-extends: [../pairwise_gibson.yaml]
+# Supplement fine-tuning, pairwise Gibson: VGGT fine-tuned (80M: last 3 blocks), MLP head on layer 24: paper IoU* / AUC 0.80 / 0.72.
+# Generated from experiments/axes.yaml (axis finetune): edit there, then run experiments/generate.py.
+extends: [../pairwise_gibson.yaml, ../base/finetune.yaml]
 model:
-  head: single
+  head: "single"
   layers: "24"
   finetune_blocks: 3
-  gradient_checkpointing: true
-  lr: 1.0e-5
-  weight_decay: 1.0e-5

@@ -1,4 +1,6 @@
-# Zero-shot layer ablation, layers [1,24], hm3d multiview: paper IoU* / AUC 0.36 / 0.30. Run with `validate`.
+# Zero-shot layer ablation, layers [1,24], hm3d multiview: paper IoU* / AUC 0.36 / 0.30.
+# Run with `validate` (nothing to train).
+# Generated from experiments/axes.yaml (axis zero_shot_layers): edit there, then run experiments/generate.py.
 extends: [../multiview_hm3d_zero_shot.yaml]
 model:
   layers: "1-24"

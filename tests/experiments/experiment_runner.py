@@ -8,13 +8,27 @@ image size, the fixture's split file and a one-batch smoke run.
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
+
+import yaml
 
 from covis_lightning.cli import expand_config_file
 
 REPO = Path(__file__).resolve().parents[2]
 EXPERIMENTS = REPO / "experiments"
 SWEEPS = REPO / "sweeps"
+
+
+def load_generator():
+    """experiments/generate.py (a repository script, not a package module) as a module."""
+    spec = importlib.util.spec_from_file_location("covis_experiments_generate", EXPERIMENTS / "generate.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(spec.name, module)  # dataclasses look their module up there
+    spec.loader.exec_module(sys.modules[spec.name])
+    return sys.modules[spec.name]
+
 
 # Configs that are not LightningCLI runs of a paper row: shared parts, scale-out add-ons
 # (composed after a row; tested in tests/reliability), and the SfM experiment's own format.
@@ -25,7 +39,9 @@ def experiment_configs() -> list[Path]:
     return sorted(
         p
         for p in EXPERIMENTS.rglob("*.yaml")
-        if not set(p.relative_to(EXPERIMENTS).parts[:-1]) & set(NOT_ROWS) and not p.name.startswith("sfm")
+        if not set(p.relative_to(EXPERIMENTS).parts[:-1]) & set(NOT_ROWS)
+        and not p.name.startswith("sfm")
+        and p.name != "axes.yaml"
     )
 
 
@@ -55,7 +71,17 @@ def smoke_overrides(config: Path, synthetic_root, workdir: Path, cache: Path) ->
     ]
     if trains_on_gibson(config):  # the real Gibson split file names real scenes: use the fixture's
         args.append(f"--data.split_file={synthetic_root.gibson_split}")
+    if composed_data(config).get("test_split_file"):  # a Gibson cross-domain target: the fixture's split
+        args.append(f"--data.test_split_file={synthetic_root.gibson_split}")
     return args
+
+
+def composed_data(config: Path) -> dict:
+    """The ``data`` section after composing the config's ``extends`` chain (later files win)."""
+    data: dict = {}
+    for path in expand_config_file(config):
+        data.update((yaml.safe_load(Path(path).read_text()) or {}).get("data") or {})
+    return data
 
 
 def trains_on_gibson(config: Path) -> bool:

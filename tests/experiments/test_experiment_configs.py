@@ -6,7 +6,7 @@ import pytest
 import yaml
 from experiment_runner import EXPERIMENTS, experiment_configs, set_fixture_env, smoke_overrides, subcommand_for
 
-from covis_lightning.cli import main
+from covis_lightning.cli import build_cli, main
 
 CONFIGS = experiment_configs()
 
@@ -84,3 +84,21 @@ def test_config_runs_one_batch(config, synthetic_root, tmp_path, monkeypatch, in
     metrics = cli.trainer.callback_metrics
     assert "val/auc_per_graph" in metrics, sorted(metrics)
     assert 0.0 <= float(metrics["val/auc_per_graph"]) <= 1.0
+
+
+@pytest.mark.parametrize("mode", ["pairwise", "multiview"])
+def test_cross_domain_row_selects_on_the_source_and_tests_the_target_val(
+    mode, synthetic_root, tmp_path, monkeypatch, index_cache
+):
+    monkeypatch.chdir(tmp_path)
+    set_fixture_env(monkeypatch, synthetic_root)
+    graphs = {}
+    for name in (f"cross_domain/{mode}_gibson_to_hm3d.yaml", f"{mode}_hm3d.yaml"):
+        config = EXPERIMENTS / name
+        cli = build_cli(["-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)], run=False)
+        cli.datamodule.setup("fit")
+        graphs[name] = cli.datamodule.graphs
+    cross = graphs[f"cross_domain/{mode}_gibson_to_hm3d.yaml"]
+    assert {g.dataset for g in cross["train"] + cross["val"]} == {"gibson"}  # no target data in selection
+    # `test` scores exactly the graphs an in-domain HM3D run validates on (HM3D's own 10 %)
+    assert [g.name for g in cross["test"]] == [g.name for g in graphs[f"{mode}_hm3d.yaml"]["val"]]

@@ -1,119 +1,127 @@
-"""Every W&B sweep file is valid, every grid point is accepted by the CLI, and one expanded
-command per sweep really runs (fast_dev_run, WANDB_MODE=disabled) on the tiny fixture."""
+"""Every W&B sweep is valid and runs as `wandb agent` runs it.
+
+The command line is built by wandb's own agent code (``wandb_agent.Agent._command_run``, with
+the process launch replaced by a recorder), so ``${env}``, ``${interpreter}``, ``${program}``
+and ``${args}`` expand exactly as they will for a user; then that command runs in-process
+(fast_dev_run, WANDB_MODE=disabled) on the tiny fixture.
+"""
 
 from __future__ import annotations
 
 import itertools
-import random
 from pathlib import Path
 
 import pytest
 import yaml
-from experiment_runner import REPO, SWEEPS, set_fixture_env, smoke_overrides
+from experiment_runner import EXPERIMENTS, REPO, SWEEPS, load_generator, set_fixture_env, smoke_overrides
+from wandb import wandb_agent
 
-from covis_lightning.cli import build_cli, main
+from covis_lightning.cli import main
 
 SWEEP_FILES = sorted(SWEEPS.glob("*.yaml"))
-AXES = {  # every ablation axis of the paper has a sweep
-    "layers_pairwise",
-    "layers_multiview",
-    "zero_shot_layers_pairwise",
-    "zero_shot_layers_multiview",
-    "aggregators",
-    "cross_domain",
-    "finetune_sizes",
-    "regression_weight",
-}
+GENERATE = load_generator()
 
 
 def load(path: Path) -> dict:
     return yaml.safe_load(path.read_text())
 
 
-def grid_points(sweep: dict, sample: int = 5, seed: int = 0) -> list[dict]:
+def grid_points(sweep: dict) -> list[dict]:
     params = sweep["parameters"]
-    keys = sorted(params)
-    if sweep["method"] == "grid":
-        return [dict(zip(keys, values)) for values in itertools.product(*(params[k]["values"] for k in keys))]
-    rng = random.Random(seed)  # random / bayes: a sample of the space
-    return [{k: rng.choice(params[k]["values"]) for k in keys} for _ in range(sample)]
+    keys = list(params)
+    return [dict(zip(keys, values)) for values in itertools.product(*(params[k]["values"] for k in keys))]
 
 
-def expand_command(sweep: dict, point: dict) -> list[str]:
-    """W&B's expansion: ${env} / ${interpreter} drop out here, ${args} -> --key=value."""
-    out = []
-    for token in sweep["command"]:
-        if token == "${args}":
-            out += [f"--{k}={v}" for k, v in point.items()]
-        elif token not in ("${env}",):
-            out.append(token)
-    return out
+def agent_command(sweep: dict, point: dict, monkeypatch, tmp_path) -> list[str]:
+    """The argv wandb's agent would launch for this sweep and grid point (nothing is started)."""
+    launched: list[list[str]] = []
 
+    class Recorder:
+        def __init__(self, command=None, **_):
+            launched.append(list(command))
 
-def cli_args(command: list[str]) -> list[str]:
-    """The arguments after ``python -m covis_lightning``, with repo-relative config paths."""
-    assert command[:3] == ["python", "-m", "covis_lightning"], command
-    args = command[3:]
-    return [
-        str(REPO / a)
-        if a.startswith("experiments/")
-        else (f"--config={REPO / a.split('=', 1)[1]}" if a.startswith("--config=experiments/") else a)
-        for a in args
-    ]
-
-
-def effective_config(sweep: dict, point: dict) -> Path:
-    """The experiment whose data the run trains on: a swept ``config`` is composed last."""
-    if "config" in point:
-        return REPO / point["config"]
-    return REPO / sweep["command"][sweep["command"].index("-c") + 1]
-
-
-def test_every_axis_has_a_sweep():
-    assert AXES <= {p.stem for p in SWEEP_FILES}
+    monkeypatch.setattr(wandb_agent, "AgentProcess", Recorder)
+    for name in ("WANDB_DIR", "WANDB_RUN_ID", "WANDB_SWEEP_ID", "WANDB_SWEEP_PARAM_PATH"):
+        monkeypatch.setenv(name, str(tmp_path) if name == "WANDB_DIR" else "offline-test")
+    agent = wandb_agent.Agent(api=None, queue=None, sweep_id="offline-test")
+    agent._sweep_command = list(sweep["command"])
+    # what the sweep server sends for a run: the sweep's program and one value per parameter
+    agent._command_run(
+        {"run_id": "run0", "program": sweep["program"], "args": {k: {"value": v} for k, v in point.items()}}
+    )
+    assert len(launched) == 1
+    return launched[0]
 
 
 @pytest.mark.parametrize("path", SWEEP_FILES, ids=[p.stem for p in SWEEP_FILES])
 def test_sweep_file_is_valid(path):
     sweep = load(path)
-    assert sweep["method"] in ("grid", "random", "bayes")
+    assert sweep["method"] == "grid"
+    assert sweep["project"] == "co-vggt" and sweep["program"] == "covis_lightning"
     assert sweep["metric"] == {"name": "val/auc_per_graph", "goal": "maximize"}
+    assert sweep["command"][:4] == ["${env}", "${interpreter}", "-m", "${program}"]
     assert sweep["command"][-1] == "${args}"
-    command = sweep["command"]
-    sub = command.index("covis_lightning") + 1
-    assert command[sub] in ("fit", "validate") and command[sub + 1] == "-c"
-    assert (REPO / command[sub + 2]).is_file(), command[sub + 2]
-    for key, spec in sweep["parameters"].items():
-        assert key == "config" or key.split(".")[0] in ("model", "data", "trainer"), key
-        assert spec["values"], key
-        if key.endswith("layers"):  # scalar strings ("14-24"), never lists
-            assert all(isinstance(v, str) for v in spec["values"]), spec["values"]
+    assert sweep["command"][4] in ("fit", "validate")
+    for config in sweep["parameters"]["config"]["values"]:
+        assert (REPO / config).is_file(), config
+
+
+def test_agent_builds_the_documented_command(tmp_path, monkeypatch):
+    sweep = load(SWEEPS / "regression_weight.yaml")
+    point = {"config": "experiments/supplement/regression_pairwise.yaml", "model.regression_weight": 0.5}
+    assert agent_command(sweep, point, monkeypatch, tmp_path) == [
+        "/usr/bin/env",
+        "python",
+        "-m",
+        "covis_lightning",
+        "fit",
+        "-c",
+        "experiments/base/wandb.yaml",
+        "--config=experiments/supplement/regression_pairwise.yaml",
+        "--model.regression_weight=0.5",
+    ]
 
 
 @pytest.mark.parametrize("path", SWEEP_FILES, ids=[p.stem for p in SWEEP_FILES])
-def test_every_point_is_accepted_by_the_cli(path, synthetic_root, tmp_path, monkeypatch, index_cache):
-    """Parse + instantiate (no training) each grid point with the smoke overrides."""
-    monkeypatch.chdir(tmp_path)
-    set_fixture_env(monkeypatch, synthetic_root)
-    sweep = load(path)
-    for point in grid_points(sweep):
-        base = effective_config(sweep, point)
-        args = cli_args(expand_command(sweep, point))[1:]  # run=False parses without a subcommand
-        cli = build_cli(args + smoke_overrides(base, synthetic_root, tmp_path, index_cache), run=False)
-        for key, value in point.items():
-            if key == "config":
-                continue
-            group, field = key.split(".", 1)
-            hparams = {"model": cli.model, "data": cli.datamodule}[group].hparams
-            assert str(hparams[field]) == str(value), (key, value)
-
-
-@pytest.mark.parametrize("path", SWEEP_FILES, ids=[p.stem for p in SWEEP_FILES])
-def test_one_expanded_command_runs(path, synthetic_root, tmp_path, monkeypatch, index_cache):
-    monkeypatch.chdir(tmp_path)
-    set_fixture_env(monkeypatch, synthetic_root)
+def test_agent_command_runs(path, synthetic_root, tmp_path, monkeypatch, index_cache):
+    """The last grid point of each sweep, launched as the agent builds it, from a checkout root."""
     sweep = load(path)
     point = grid_points(sweep)[-1]
-    base = effective_config(sweep, point)
-    cli = main(cli_args(expand_command(sweep, point)) + smoke_overrides(base, synthetic_root, tmp_path, index_cache))
+    command = agent_command(sweep, point, monkeypatch, tmp_path / "wandb")
+    assert command[:4] == ["/usr/bin/env", "python", "-m", "covis_lightning"], command
+    work = tmp_path / "checkout"
+    work.mkdir()
+    (work / "experiments").symlink_to(EXPERIMENTS)  # the agent runs in the repository root
+    monkeypatch.chdir(work)
+    set_fixture_env(monkeypatch, synthetic_root)
+    row = REPO / point["config"]
+    cli = main(command[4:] + smoke_overrides(row, synthetic_root, tmp_path, index_cache))
     assert "val/auc_per_graph" in cli.trainer.callback_metrics
+    for key, value in point.items():
+        if key != "config":
+            group, field = key.split(".", 1)
+            assert str({"model": cli.model, "data": cli.datamodule}[group].hparams[field]) == str(value)
+
+
+def test_sweeps_are_exactly_the_generated_ones():
+    """No hand-written sweep beside the axes: each file is one axis's grid over its row files."""
+    axes = GENERATE.load_axes()
+    generated = {REPO / GENERATE.sweep_of(name, axis)[0] for name, axis in axes.items() if axis.get("sweep")}
+    assert set(SWEEP_FILES) == generated
+
+
+def test_aggregator_sweep_matches_the_aggregator_rows():
+    """5 pair aggregators x 2 datasets, as paper Table 5 and the row files: not features x heads."""
+    rows = sorted(p.relative_to(REPO).as_posix() for p in (EXPERIMENTS / "ablation" / "aggregator").glob("*.yaml"))
+    swept = sorted(load(SWEEPS / "aggregators.yaml")["parameters"]["config"]["values"])
+    assert swept == rows and len(rows) == 10
+
+
+@pytest.mark.parametrize("name", ["layers", "zero_shot_layers", "aggregators", "cross_domain"])
+def test_sweeps_cover_both_datasets_or_modes_where_the_paper_does(name):
+    values = load(SWEEPS / f"{name}.yaml")["parameters"]["config"]["values"]
+    text = " ".join(values)
+    if name == "layers":  # Table 6 left: Gibson, both modes
+        assert "pairwise_" in text and "multiview_" in text
+    else:
+        assert "gibson" in text and "hm3d" in text

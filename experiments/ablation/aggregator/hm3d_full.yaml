@@ -1,4 +1,6 @@
-# Aggregator ablation (multiview, hm3d), full: Co-VGGT: MoE, [e_i, e_j, |e_i-e_j|, e_i*e_j]; paper IoU* / AUC 0.76 / 0.74.
+# Aggregator ablation (multiview, hm3d), full: Co-VGGT: MoE, [e_i, e_j, |e_i-e_j|, e_i*e_j]: paper IoU* / AUC 0.76 / 0.74.
+# Generated from experiments/axes.yaml (axis aggregator): edit there, then run experiments/generate.py.
 extends: [../../multiview_hm3d.yaml]
 model:
-  pair_features: full
+  head: "moe"
+  pair_features: "full"

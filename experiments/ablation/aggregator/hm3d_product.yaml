@@ -1,4 +1,6 @@
-# Aggregator ablation (multiview, hm3d), product: MoE, [e_i, e_j, e_i*e_j]; paper IoU* / AUC 0.72 / 0.71.
+# Aggregator ablation (multiview, hm3d), product: MoE, [e_i, e_j, e_i*e_j]: paper IoU* / AUC 0.72 / 0.71.
+# Generated from experiments/axes.yaml (axis aggregator): edit there, then run experiments/generate.py.
 extends: [../../multiview_hm3d.yaml]
 model:
-  pair_features: product
+  head: "moe"
+  pair_features: "product"
