@@ -1,7 +1,9 @@
 """Atomic file output: write to a temporary name in the same folder, then rename.
 
 A crash or a kill mid-write leaves the previous file (or nothing) in place, never a
-truncated file that a later run would trust.
+truncated file that a later run would trust. A SET of files that belong together (the
+outputs of one validate / test / predict) is built with `staged_dir`: a staging folder,
+a manifest written last (`write_manifest`, read back by `check_manifest`), then a swap.
 
 Permissions: the finished file gets the mode a plain ``open(path, "w")`` would give it
 (0666 minus the umask: 0644 under umask 022), not mkstemp's private 0600, so outputs on a
@@ -11,9 +13,13 @@ shared machine stay readable to collaborators.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
+import hashlib
 import json
 import os
+import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -94,3 +100,145 @@ def atomic_save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     with atomic_open(path, "wb") as handle:
         np.savez(handle, **arrays)
+
+
+# ----------------------------------------------------------------------------- complete-or-nothing folders
+MANIFEST_NAME = "MANIFEST.json"
+MANIFEST_VERSION = 1
+_STAGING_MARK, _OLD_MARK = ".staging-", ".old-"
+
+
+class IncompleteOutputError(ValueError):
+    """An output folder is not one complete set (no manifest, a file missing, changed or extra)."""
+
+
+def _file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+        os.fsync(handle.fileno())  # files written plainly (e.g. by matplotlib) reach the disk before the swap
+    return digest.hexdigest()
+
+
+def _fsync_dir(folder: Path) -> None:
+    with contextlib.suppress(OSError):  # not every filesystem lets a directory be opened for fsync
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _listing(folder: Path) -> list[str]:
+    return sorted(
+        p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file() and p.name != MANIFEST_NAME
+    )
+
+
+def write_manifest(folder: str | os.PathLike, metadata: dict | None = None) -> dict:
+    """Write ``folder/MANIFEST.json`` naming every file below it with size and sha256, plus
+    ``metadata`` (e.g. the model that made the files). Written last: it marks the set complete."""
+    folder = Path(folder)
+    files = {
+        name: {"bytes": (folder / name).stat().st_size, "sha256": _file_digest(folder / name)}
+        for name in _listing(folder)
+    }
+    manifest = {"version": MANIFEST_VERSION, "files": files, **(metadata or {})}
+    atomic_write_json(folder / MANIFEST_NAME, manifest)
+    return manifest
+
+
+def check_manifest(folder: str | os.PathLike, hashes: bool = True) -> dict:
+    """The manifest of a complete output folder; `IncompleteOutputError` naming the folder and the
+    first problem otherwise (no manifest, a listed file missing or changed, a file not listed)."""
+    folder = Path(folder)
+    path = folder / MANIFEST_NAME
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+        files = manifest["files"]
+    except FileNotFoundError:
+        raise IncompleteOutputError(
+            f"{folder}: no {MANIFEST_NAME}, so not a complete output set (interrupted?)"
+        ) from None
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise IncompleteOutputError(f"{path}: unreadable manifest ({err})") from None
+    for name, entry in sorted(files.items()):
+        file = folder / name
+        if not file.is_file():
+            raise IncompleteOutputError(f"{folder}: {name} is listed in {MANIFEST_NAME} but missing")
+        if file.stat().st_size != entry["bytes"] or (hashes and _file_digest(file) != entry["sha256"]):
+            raise IncompleteOutputError(f"{folder}: {name} differs from the one {MANIFEST_NAME} lists (changed since?)")
+    extra = sorted(set(_listing(folder)) - set(files))
+    if extra:
+        raise IncompleteOutputError(f"{folder}: {extra[0]} is not part of the set {MANIFEST_NAME} lists (stale?)")
+    return manifest
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two existing paths (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    if sys.platform != "linux":
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    done = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+    return done  # EINVAL / ENOSYS (filesystem or kernel without it): fall back
+
+
+def remove_stale_staging(final: str | os.PathLike) -> list[Path]:
+    """Delete the staging / old copies an interrupted `staged_dir` left beside ``final``."""
+    final = Path(final)
+    removed = []
+    if final.parent.is_dir():
+        for p in final.parent.iterdir():
+            if p.name.startswith((f".{final.name}{_STAGING_MARK}", f".{final.name}{_OLD_MARK}")) and p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(p)
+    return removed
+
+
+@contextlib.contextmanager
+def staged_dir(final: str | os.PathLike, metadata: dict | None = None) -> Iterator[Path]:
+    """Build a folder of outputs complete-or-nothing.
+
+    Yields an empty staging folder beside ``final`` (same filesystem); write every file of the
+    set into it. On a clean exit the manifest (`write_manifest`, with ``metadata``) is written
+    last and the staging folder replaces ``final`` (an atomic exchange on Linux, else two
+    renames): readers see the old complete set or the new one, never a mix, and no stale file
+    of the old set survives. On an exception (or a kill) ``final`` is untouched; leftovers of a
+    killed writer are removed by the next `staged_dir` on the same ``final``.
+    """
+    final = Path(final)
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_staging(final)
+        staging = Path(tempfile.mkdtemp(prefix=f".{final.name}{_STAGING_MARK}", dir=final.parent))
+        os.chmod(staging, 0o777 & ~_current_umask())  # mkdtemp made it 0700
+    except OSError as err:
+        raise (storage_error(final, err) or err) from None
+    try:
+        yield staging
+        write_manifest(staging, metadata)
+        _fsync_dir(staging)
+        if final.is_dir() and _exchange(staging, final):
+            shutil.rmtree(staging)  # now holds the previous set
+        else:
+            old = None
+            if final.exists():
+                old = final.parent / f".{final.name}{_OLD_MARK}{staging.name.rsplit('-', 1)[-1]}"
+                os.rename(final, old)
+            os.rename(staging, final)
+            if old is not None:
+                shutil.rmtree(old) if old.is_dir() else old.unlink()
+        _fsync_dir(final.parent)
+    except BaseException as err:
+        shutil.rmtree(staging, ignore_errors=True)
+        if isinstance(err, OSError) and not isinstance(err, OutputWriteError):
+            mapped = storage_error(final, err)
+            if mapped is not None:
+                raise mapped from None
+        raise
