@@ -70,6 +70,98 @@ def plot_gate_mass(stats: Mapping, layers: Sequence[int], title: str = "MoE gate
     return fig
 
 
+# ---------------------------------------------------------------- ROC, PR, accuracy / F1 vs threshold
+def classification_curves(probs: np.ndarray, labels: np.ndarray, thresholds: int = 101) -> dict:
+    """ROC and PR curves (exact, every distinct score a threshold) and accuracy / F1 / precision /
+    recall on a threshold grid (supplement A.6). A pair is predicted positive when ``p >= tau``, the
+    paper's rule; nan labels are dropped.
+
+    Returns {"fpr", "tpr", "roc_auc", "recall", "precision", "average_precision", "thresholds",
+    "accuracy", "f1", "grid_precision", "grid_recall", "n_pos", "n_neg"}. ROC (PR) is nan when a
+    class (the positives) is missing.
+    """
+    probs = np.asarray(probs, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.float64)
+    keep = np.isfinite(labels)
+    probs, positive = probs[keep], labels[keep] > 0.5
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    order = np.argsort(-probs, kind="stable")
+    ranked, hits = probs[order], positive[order]
+    # one curve point per distinct score: everything at or above it is predicted positive
+    last = np.r_[np.nonzero(np.diff(ranked))[0], ranked.size - 1] if ranked.size else np.zeros(0, int)
+    tps = np.cumsum(hits)[last].astype(np.float64)
+    fps = (last + 1) - tps
+    nan = float("nan")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tpr = np.r_[0.0, tps / n_pos] if n_pos else np.full(tps.size + 1, nan)
+        fpr = np.r_[0.0, fps / n_neg] if n_neg else np.full(fps.size + 1, nan)
+        precision = tps / (tps + fps)
+        recall = tps / n_pos if n_pos else np.full(tps.size, nan)
+    roc_auc = float(np.trapezoid(tpr, fpr)) if n_pos and n_neg else nan
+    average_precision = float(np.sum(np.diff(np.r_[0.0, recall]) * precision)) if n_pos else nan
+
+    grid = np.linspace(0.0, 1.0, thresholds)
+    sorted_pos, sorted_neg = np.sort(probs[positive]), np.sort(probs[~positive])
+    tp = n_pos - np.searchsorted(sorted_pos, grid, side="left")  # #positives with p >= tau
+    fp = n_neg - np.searchsorted(sorted_neg, grid, side="left")
+    total = n_pos + n_neg
+    with np.errstate(invalid="ignore", divide="ignore"):
+        grid_precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), nan)
+        grid_recall = tp / n_pos if n_pos else np.full(grid.size, nan)
+        f1 = np.where(2 * tp + fp + (n_pos - tp) > 0, 2 * tp / np.maximum(2 * tp + fp + (n_pos - tp), 1), nan)
+    accuracy = (tp + (n_neg - fp)) / total if total else np.full(grid.size, nan)
+    return {
+        "fpr": fpr,
+        "tpr": tpr,
+        "roc_auc": roc_auc,
+        "recall": np.r_[0.0, recall] if n_pos else recall,
+        "precision": np.r_[1.0, precision] if n_pos else precision,
+        "average_precision": average_precision,
+        "thresholds": grid,
+        "accuracy": accuracy,
+        "f1": f1,
+        "grid_precision": grid_precision,
+        "grid_recall": grid_recall,
+        "n_pos": n_pos,
+        "n_neg": n_neg,
+    }
+
+
+def plot_classification_curves(curves: Mapping, title: str = "Classification") -> Figure:
+    """Three panels: ROC curve, precision-recall curve, accuracy and F1 against the threshold."""
+    fig, (roc, pr, sweep) = plt.subplots(1, 3, figsize=(13, 4))
+    roc.plot(curves["fpr"], curves["tpr"], color="tab:blue", label=f"ROC-AUC {curves['roc_auc']:.3f}")
+    roc.plot([0, 1], [0, 1], color="0.7", linestyle="--", linewidth=1)
+    roc.set_xlabel("false positive rate")
+    roc.set_ylabel("true positive rate")
+    roc.set_title("ROC")
+    roc.legend(loc="lower right")
+    pr.step(curves["recall"], curves["precision"], where="post", color="tab:purple")
+    pr.plot([], [], " ", label=f"AP {curves['average_precision']:.3f}")
+    base = curves["n_pos"] / max(curves["n_pos"] + curves["n_neg"], 1)
+    pr.axhline(base, color="0.7", linestyle="--", linewidth=1, label=f"positive rate {base:.2f}")
+    pr.set_xlabel("recall")
+    pr.set_ylabel("precision")
+    pr.set_title("precision-recall")
+    pr.legend(loc="lower left")
+    grid = curves["thresholds"]
+    for name, color in (("accuracy", "tab:green"), ("f1", "tab:orange")):
+        values = np.asarray(curves[name], dtype=np.float64)
+        best = int(np.nanargmax(values)) if np.isfinite(values).any() else 0
+        sweep.plot(grid, values, color=color, label=f"{name}: max {values[best]:.3f} @ {grid[best]:.2f}")
+    sweep.set_xlabel("threshold tau")
+    sweep.set_ylabel("score")
+    sweep.set_title("accuracy / F1 vs threshold")
+    sweep.set_ylim(0, 1.05)
+    sweep.legend(loc="lower center")
+    for ax in (roc, pr):
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.05)
+    fig.suptitle(f"{title} (positives {curves['n_pos']}, negatives {curves['n_neg']})")
+    fig.tight_layout()
+    return fig
+
+
 # ---------------------------------------------------------------- calibration
 def calibration_summary(probs: np.ndarray, labels: np.ndarray, n_bins: int = DEFAULT_CALIBRATION_BINS) -> dict:
     """ECE, MCE, Brier and reliability data via covis_lightning.metrics (nan labels dropped)."""

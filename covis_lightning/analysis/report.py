@@ -146,6 +146,15 @@ def analyze_run(
                 predictions.probs, predictions.labels, metrics["calibration"], title=f"Calibration: {label}"
             )
             lines += [f"![calibration]({save(fig, f'{label}_calibration')})", ""]
+            classification = plots.classification_curves(predictions.probs, predictions.labels)
+            fig = plots.plot_classification_curves(classification, title=f"ROC / PR / threshold: {label}")
+            lines += [
+                f"ROC-AUC {classification['roc_auc']:.4f}, average precision {classification['average_precision']:.4f} "
+                "(p >= tau is positive).",
+                "",
+                f"![roc pr threshold]({save(fig, f'{label}_classification')})",
+                "",
+            ]
         if predictions.has_gate:
             stats = plots.gate_statistics(predictions.gate, predictions.labels)
             fig = plots.plot_gate_mass(stats, predictions.layers, title=f"MoE gate mass: {label}")

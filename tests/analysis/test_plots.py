@@ -110,3 +110,55 @@ def test_attention_maps_from_the_real_tiny_backbone():
     assert maps.shape == (2, grid, grid) and np.isfinite(maps).all()
     # rows of the attention sum to 1, so the patch maps hold at most that mass
     assert 0 < maps.sum() <= 1.0 + 1e-5
+
+
+def test_classification_curves_hand_computed():
+    # scores 0.9 (+), 0.8 (-), 0.4 (+), 0.3 (-), one unlabelled
+    probs = np.array([0.9, 0.8, 0.4, 0.3, 0.5])
+    labels = np.array([1.0, 0.0, 1.0, 0.0, np.nan])
+    curves = plots.classification_curves(probs, labels, thresholds=11)
+    assert curves["fpr"].tolist() == pytest.approx([0, 0, 0.5, 0.5, 1])
+    assert curves["tpr"].tolist() == pytest.approx([0, 0.5, 0.5, 1, 1])
+    assert curves["roc_auc"] == pytest.approx(0.75)  # 3 of the 4 (positive, negative) pairs ranked right
+    assert curves["precision"][1:].tolist() == pytest.approx([1, 1 / 2, 2 / 3, 2 / 4])
+    assert curves["average_precision"] == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
+    grid = curves["thresholds"]
+    at = {round(float(t), 1): k for k, t in enumerate(grid)}
+    assert curves["accuracy"][at[0.5]] == pytest.approx(0.5)  # predicted {0.9, 0.8}: 0.9 and 0.3 right
+    assert curves["f1"][at[0.5]] == pytest.approx(0.5)
+    assert curves["accuracy"][at[0.4]] == pytest.approx(0.75)  # p >= 0.4 counts 0.4 as positive
+    assert curves["f1"][at[0.4]] == pytest.approx(0.8)
+    assert curves["accuracy"][at[1.0]] == pytest.approx(0.5) and curves["f1"][at[1.0]] == 0.0
+    assert (curves["n_pos"], curves["n_neg"]) == (2, 2)
+
+
+def test_classification_curves_agree_with_torchmetrics_and_tie_scores():
+    from torchmetrics.functional.classification import binary_auroc, binary_average_precision
+
+    rng = np.random.default_rng(1)
+    labels = (rng.random(200) < 0.4).astype(np.float32)
+    probs = np.round(np.clip(0.3 * labels + 0.7 * rng.random(200), 0, 1), 1)  # many ties
+    curves = plots.classification_curves(probs, labels)
+    target = torch.from_numpy(labels).long()
+    assert curves["roc_auc"] == pytest.approx(float(binary_auroc(torch.from_numpy(probs), target)), abs=1e-6)
+    ap = float(binary_average_precision(torch.from_numpy(probs), target))
+    assert curves["average_precision"] == pytest.approx(ap, abs=1e-6)
+
+
+def test_classification_figure_has_the_three_panels():
+    curves = plots.classification_curves(np.array([0.9, 0.2, 0.6, 0.1]), np.array([1.0, 0.0, 1.0, 1.0]))
+    fig = plots.plot_classification_curves(curves, title="val")
+    roc, pr, sweep = fig.axes
+    assert (roc.get_xlabel(), roc.get_ylabel()) == ("false positive rate", "true positive rate")
+    assert (pr.get_xlabel(), pr.get_ylabel()) == ("recall", "precision")
+    assert sweep.get_xlabel() == "threshold tau"
+    legend = [t.get_text() for t in sweep.get_legend().get_texts()]
+    assert legend[0].startswith("accuracy: max") and legend[1].startswith("f1: max")
+    assert f"ROC-AUC {curves['roc_auc']:.3f}" in roc.get_legend().get_texts()[0].get_text()
+
+
+def test_classification_curves_with_one_class_are_nan_not_an_error():
+    curves = plots.classification_curves(np.array([0.2, 0.7]), np.array([0.0, 0.0]))
+    assert np.isnan(curves["roc_auc"]) and np.isnan(curves["average_precision"])
+    assert curves["accuracy"][0] == 0.0 and curves["accuracy"][-1] == 1.0
+    plots.plot_classification_curves(curves)

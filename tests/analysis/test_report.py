@@ -25,7 +25,12 @@ def test_analyze_run_writes_figures_and_page(tiny_run):
     assert "## gibson_pairwise_val" in page and "## test" in page and "## IoU vs threshold" in page
     names = set(report.figures)
     for stage in ("gibson_pairwise_val", "test"):
-        assert {f"{stage}_calibration", f"{stage}_gate_mass", f"{stage}_attention_L17"} <= names
+        assert {
+            f"{stage}_calibration",
+            f"{stage}_classification",
+            f"{stage}_gate_mass",
+            f"{stage}_attention_L17",
+        } <= names
         assert sum(name.startswith(f"{stage}_adjacency_") for name in names) == 2
     assert "iou_curves" in names and all(path.is_file() and path.stat().st_size > 0 for path in report.figures.values())
     assert calls == [("Scene0-1/0", 0, 2)] * 2
