@@ -13,6 +13,17 @@ Statistics (one :class:`SfMStats` per scene and method):
   empty row for a pair that failed, and a pair without a row counts as failed too.
 - ``time_s`` = extraction + matching + mapping wall time. Extraction is the same for all
   methods of a scene, so it is run once and its time is added to every method.
+
+Camera mode (``ColmapOptions.camera_mode``): ``auto`` (the default) looks at the images
+before extraction: ONE stored image size and at most one EXIF camera (make, model, focal
+length) -> ``single`` (one shared camera, right for Co-VisiON renders and for a burst from
+one phone); otherwise -> ``per_image`` (a camera per image, right for a folder of photos of
+mixed sizes and orientations). The choice and its reason are logged. ``single``,
+``per_folder`` and ``per_image`` force COLMAP's mode. COLMAP reads the STORED pixels: it
+does not apply EXIF orientation, so a portrait phone photo tagged "rotate 90" is a
+landscape image to COLMAP (SIFT does not care; the camera's width and height are the
+stored ones). An image COLMAP fails to import is an error naming it, raised right after
+extraction.
 """
 
 from __future__ import annotations
@@ -60,7 +71,9 @@ def import_pycolmap() -> Any:
 class ColmapOptions:
     """The knobs of one COLMAP run. Defaults are COLMAP's except where a comment says why."""
 
-    camera_mode: str = "single"  # "single" | "auto" | "per_folder" | "per_image"
+    camera_mode: str = (
+        "auto"  # "auto" (single or per_image, see the module doc) | "single" | "per_folder" | "per_image"
+    )
     camera_model: str = "SIMPLE_RADIAL"
     # Known horizontal field of view (degrees) -> focal-length prior (Co-VisiON: 90). None:
     # COLMAP's default guess (1.2 x the larger image side, refined by bundle adjustment).
@@ -113,64 +126,139 @@ def _camera_params(model: str, hfov_deg: float, width: int, height: int) -> str:
     return ",".join(f"{v:.6g}" for v in by_model[model])
 
 
-def _image_size(path: Path) -> tuple[int, int]:
+CAMERA_MODES = ("auto", "single", "per_folder", "per_image")
+_EXIF_MAKE, _EXIF_MODEL, _EXIF_FOCAL, _EXIF_IFD = 0x010F, 0x0110, 0x920A, 0x8769
+
+
+def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
+    """Per image: name, stored size (what COLMAP sees; EXIF orientation NOT applied), file
+    size and mtime (so a changed file is a changed input) and the EXIF camera, if any.
+
+    Raises FileNotFoundError / ValueError naming an image that is missing or unreadable.
+    """
     from PIL import Image
 
-    with Image.open(path) as image:
-        return image.size
+    facts = []
+    for name in image_names:
+        check_image_name(name, image_root / name)
+        path = image_root / name
+        if not path.is_file():
+            raise FileNotFoundError(f"image {path} does not exist")
+        try:
+            with Image.open(path) as image:
+                width, height = image.size
+                exif = image.getexif()
+                focal = exif.get_ifd(_EXIF_IFD).get(_EXIF_FOCAL)
+                camera = "/".join(str(v).strip() for v in (exif.get(_EXIF_MAKE), exif.get(_EXIF_MODEL), focal) if v)
+        except Exception as exc:  # PIL raises several types for a bad header
+            raise ValueError(f"cannot read image {path}: {exc}") from None
+        stat = path.stat()
+        facts.append(
+            {
+                "name": name,
+                "width": width,
+                "height": height,
+                "bytes": stat.st_size,
+                "mtime_ns": stat.st_mtime_ns,
+                "exif_camera": camera,
+            }
+        )
+    return facts
+
+
+def resolve_camera_mode(requested: str, facts: Sequence[dict]) -> tuple[str, str]:
+    """(COLMAP camera mode, why): ``auto`` -> single or per_image from sizes and EXIF cameras."""
+    if requested not in CAMERA_MODES:
+        raise ValueError(f"camera_mode must be one of {'/'.join(CAMERA_MODES)}, got {requested!r}")
+    sizes = sorted({(f["width"], f["height"]) for f in facts})
+    cameras = sorted({f["exif_camera"] for f in facts if f["exif_camera"]})
+    if requested != "auto":
+        return requested, "as requested"
+    if len(sizes) == 1 and len(cameras) <= 1:
+        w, h = sizes[0]
+        return "single", f"auto: every image is {w}x{h}" + (f" from one camera ({cameras[0]})" if cameras else "")
+    sizes_text = ", ".join(f"{w}x{h}" for w, h in sizes[:4]) + (", ..." if len(sizes) > 4 else "")
+    return "per_image", f"auto: {len(sizes)} image size(s) ({sizes_text}) and {len(cameras)} EXIF camera(s)"
+
+
+def feature_inputs(facts: Sequence[dict], options: ColmapOptions) -> dict:
+    """Everything the feature database depends on (the key of its reuse under --resume)."""
+    return {
+        "images": [dict(f) for f in facts],
+        "camera_mode": options.camera_mode,
+        "camera_model": options.camera_model,
+        "hfov_deg": options.hfov_deg,
+        "max_image_size": options.max_image_size,
+        "max_num_features": options.max_num_features,
+        "pycolmap": str(import_pycolmap().__version__),
+    }
 
 
 def extract_features(
-    image_root: str | os.PathLike, image_names: Sequence[str], database_path: str | os.PathLike, options: ColmapOptions
+    image_root: str | os.PathLike,
+    image_names: Sequence[str],
+    database_path: str | os.PathLike,
+    options: ColmapOptions,
+    facts: Sequence[dict] | None = None,
 ) -> float:
     """SIFT features of ``image_names`` (relative to ``image_root``) into a new database.
 
-    Returns the wall time in seconds. Raises FileNotFoundError naming a missing image.
+    Returns the wall time in seconds. Raises FileNotFoundError naming a missing image and
+    ValueError naming every image COLMAP did not import (the database is then removed).
+    ``facts``: :func:`image_facts` of the images when the caller has them already.
     """
     pycolmap = import_pycolmap()
     image_root, database_path = Path(image_root), Path(database_path)
-    for name in image_names:
-        check_image_name(name, image_root / name)
-        if not (image_root / name).is_file():
-            raise FileNotFoundError(f"image {image_root / name} does not exist")
+    facts = list(facts) if facts is not None else image_facts(image_root, image_names)
+    mode, why = resolve_camera_mode(options.camera_mode, facts)
+    log.info("camera mode %s (%s)", mode, why)
     if database_path.exists():
         database_path.unlink()  # a stale database would mix in an earlier run's features
     database_path.parent.mkdir(parents=True, exist_ok=True)
 
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = options.camera_model
-    mode = options.camera_mode.upper()
+    sizes = sorted({(f["width"], f["height"]) for f in facts})
     if options.hfov_deg is not None:
-        sizes = {_image_size(image_root / name) for name in image_names}
-        if mode != "SINGLE" or len(sizes) != 1:
+        if mode != "single" or len(sizes) != 1:
             raise ValueError(
-                f"hfov_deg needs camera_mode='single' and one image size in "
-                f"{image_root}, got mode {options.camera_mode!r} and sizes {sorted(sizes)}"
+                f"hfov_deg needs camera_mode 'single' and one image size in "
+                f"{image_root}, got mode {mode!r} and sizes {sizes}"
             )
-        width, height = sizes.pop()
+        width, height = sizes[0]
         reader.camera_params = _camera_params(options.camera_model, options.hfov_deg, width, height)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.use_gpu = False
     extraction.num_threads = options.num_threads
     extraction.max_image_size = options.max_image_size
     extraction.sift.max_num_features = options.max_num_features
-    try:
-        camera_mode = pycolmap.CameraMode.__members__[mode]
-    except KeyError:
-        raise ValueError(
-            f"camera_mode must be one of single/auto/per_folder/per_image, got {options.camera_mode!r}"
-        ) from None
     start = time.perf_counter()
     pycolmap.extract_features(
         database_path,
         image_root,
         image_names=list(image_names),
-        camera_mode=camera_mode,
+        camera_mode=pycolmap.CameraMode.__members__[mode.upper()],
         reader_options=reader,
         extraction_options=extraction,
         device=pycolmap.Device.cpu,
     )
-    return time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    imported = database_image_names(database_path)
+    missing = [f for f in facts if f["name"] not in imported]
+    if missing:
+        database_path.unlink()
+        listed = ", ".join(f"{f['name']} ({f['width']}x{f['height']})" for f in missing[:10])
+        more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
+        hint = (
+            "camera mode 'single' needs one image size: use camera mode auto or per_image"
+            if mode == "single" and len(sizes) > 1
+            else "run with -v to see COLMAP's reason"
+        )
+        raise ValueError(
+            f"COLMAP imported {len(facts) - len(missing)} of {len(facts)} images of {image_root}; "
+            f"not imported: {listed}{more} ({hint})"
+        )
+    return seconds
 
 
 def database_image_names(database_path: str | os.PathLike) -> dict[str, int]:

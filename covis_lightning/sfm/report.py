@@ -19,6 +19,7 @@ from covis_lightning.io import atomic_write_text
 CSV_COLUMNS = (
     "scene",
     "method",
+    "policy",
     "budget",
     "selection",
     "n_images",
@@ -30,25 +31,29 @@ CSV_COLUMNS = (
     "mean_reproj_error",
     "n_models",
     "pairs_connected",
+    "choose_s",
     "time_extract_s",
     "time_match_s",
     "time_map_s",
+    "match_map_s",
     "time_s",
     "model_dir",
 )
 METHOD_LABELS = {
     "exhaustive": "Exhaustive",
-    "random": "Random top-k",
-    "retrieval": "Retrieval top-k",
-    "covggt": "Co-VGGT top-k",
+    "random": "Random",
+    "retrieval": "Retrieval",
+    "covggt": "Co-VGGT",
 }
+POLICY_LABELS = {"all": "all pairs", "topk_percent": "top-k", "mst_budget": "spanning tree + top-k"}
 # (column title, row key, format)
 SUMMARY_COLUMNS = (
     ("Reg. imgs", "registered_images", ".1f"),
     ("Points", "points3d", ".0f"),
     ("Verif. ratio", "verification_ratio", ".3f"),
     ("Reproj.", "mean_reproj_error", ".3f"),
-    ("Time (s)", "time_s", ".1f"),
+    ("Choose pairs (s)", "choose_s", ".2f"),
+    ("Match + map (s)", "match_map_s", ".1f"),
 )
 
 
@@ -70,25 +75,41 @@ def to_csv(rows: list[dict]) -> str:
     return buffer.getvalue()
 
 
-def _methods_in_order(rows: list[dict]) -> list[str]:
-    seen = [r["method"] for r in rows]
-    known = [m for m in METHOD_LABELS if m in seen]
-    return known + sorted(set(seen) - set(known))
+def _row_kind(row: dict) -> tuple[str, str]:
+    # rows of an older results.csv have no policy: they were top-k (exhaustive: all pairs)
+    return row["method"], row.get("policy") or ("all" if row["method"] == "exhaustive" else "topk_percent")
+
+
+def row_label(method: str, policy: str) -> str:
+    """ "Co-VGGT (spanning tree + top-k)": the method and the policy that chose its pairs."""
+    return f"{METHOD_LABELS.get(method, method)} ({POLICY_LABELS.get(policy, policy)})"
+
+
+def _kinds_in_order(rows: list[dict]) -> list[tuple[str, str]]:
+    seen = list(dict.fromkeys(_row_kind(r) for r in rows))
+    order = {m: k for k, m in enumerate(METHOD_LABELS)}
+    return sorted(
+        seen,
+        key=lambda kind: (
+            order.get(kind[0], len(order)),
+            kind[0],
+            list(POLICY_LABELS).index(kind[1]) if kind[1] in POLICY_LABELS else 9,
+        ),
+    )
 
 
 def summary_table(rows: list[dict]) -> str:
     """Markdown mean +- std table, one line per method, plus coverage vs exhaustive."""
-    methods = _methods_in_order(rows)
     exhaustive = [r for r in rows if r["method"] == "exhaustive"]
     ex_reg = mean_std([r["registered_images"] for r in exhaustive])[0] if exhaustive else float("nan")
     ex_pts = mean_std([r["points3d"] for r in exhaustive])[0] if exhaustive else float("nan")
     head = ["Selection", "Budget", "Scenes"] + [c[0] for c in SUMMARY_COLUMNS] + ["Reg. / exh.", "Points / exh."]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for method in methods:
-        mine = [r for r in rows if r["method"] == method]
-        cells = [METHOD_LABELS.get(method, method), f"{100 * float(mine[0]['budget']):.0f}%", str(len(mine))]
+    for kind in _kinds_in_order(rows):
+        mine = [r for r in rows if _row_kind(r) == kind]
+        cells = [row_label(*kind), f"{100 * float(mine[0]['budget']):.0f}%", str(len(mine))]
         for _, key, fmt in SUMMARY_COLUMNS:
-            mean, std, count = mean_std([r[key] for r in mine])
+            mean, std, count = mean_std([r.get(key, float("nan")) for r in mine])
             cell = f"{mean:{fmt}} ± {std:{fmt}}"
             if count < len(mine):
                 cell += f" (n={count})"
@@ -104,7 +125,7 @@ def summary_table(rows: list[dict]) -> str:
 def per_scene_table(rows: list[dict]) -> str:
     head = [
         "Scene",
-        "Method",
+        "Selection",
         "Images",
         "Pairs",
         "Verified",
@@ -113,7 +134,8 @@ def per_scene_table(rows: list[dict]) -> str:
         "Points",
         "Reproj.",
         "Models",
-        "Time (s)",
+        "Choose (s)",
+        "Match + map (s)",
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -122,7 +144,7 @@ def per_scene_table(rows: list[dict]) -> str:
             + " | ".join(
                 [
                     r["scene"],
-                    r["method"],
+                    row_label(*_row_kind(r)),
                     str(r["n_images"]),
                     str(r["n_pairs"]),
                     str(r["verified_pairs"]),
@@ -131,7 +153,8 @@ def per_scene_table(rows: list[dict]) -> str:
                     str(r["points3d"]),
                     f"{r['mean_reproj_error']:.3f}",
                     str(r["n_models"]),
-                    f"{r['time_s']:.2f}",
+                    f"{float(r.get('choose_s', float('nan'))):.2f}",
+                    f"{float(r.get('match_map_s', r.get('time_s', float('nan')))):.2f}",
                 ]
             )
             + " |"
@@ -140,14 +163,16 @@ def per_scene_table(rows: list[dict]) -> str:
 
 
 def to_markdown(rows: list[dict], settings: dict) -> str:
-    selections = {r["method"]: r["selection"] for r in rows}
+    selections = {row_label(*_row_kind(r)): r["selection"] for r in rows}
     parts = ["# SfM pair selection (COLMAP incremental mapping)", ""]
     parts += [f"- {key}: `{value}`" for key, value in settings.items()]
-    parts += [f"- selection of `{m}`: {sel}" for m, sel in selections.items()]
+    parts += [f"- {label}: {sel}" for label, sel in selections.items()]
     parts += [
         "- verification ratio: pairs with a valid two-view geometry and >= "
         f"{settings.get('colmap', {}).get('min_num_inliers', 15)} inliers / pairs tried",
-        "- reg. imgs / points / reproj.: largest model; time: extraction + matching + mapping",
+        "- reg. imgs / points / reproj.: largest model",
+        "- choose pairs: predict's share of its wall time (Co-VGGT), descriptors + selection (retrieval), "
+        "selection (random); match + map: COLMAP feature extraction + matching + mapping",
         "",
         "## Mean ± std over scenes",
         "",

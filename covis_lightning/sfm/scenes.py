@@ -109,19 +109,30 @@ def _edge_names(edges_csv: Path) -> dict[int, str]:
     return names
 
 
+def scene_scores_folder(scores_dir: str | Path | None, scene: Scene) -> Path | None:
+    """predict's folder for ``scene`` (``{scores_dir}/{name}``, or its single ``rank{r}/``), or None."""
+    if not scores_dir:
+        return None
+    folder = Path(scores_dir) / scene.name
+    if (folder / "scores.npy").is_file():
+        return folder
+    ranks = sorted(folder.glob("rank*/scores.npy"))
+    return ranks[0].parent if len(ranks) == 1 else None
+
+
 def load_scene_scores(scores_dir: str | Path, scene: Scene) -> np.ndarray | None:
     """The predict score matrix [N, N] of ``scene``, or None (with a warning) when absent
     or incomplete. Raises ValueError when the file exists but does not fit the scene.
     """
-    folder = Path(scores_dir) / scene.name
-    if not (folder / "scores.npy").is_file():
-        ranks = sorted(folder.glob("rank*/scores.npy"))
-        if len(ranks) == 1:
-            folder = ranks[0].parent
-    path = folder / "scores.npy"
-    if not path.is_file():
-        log.warning("no score matrix %s for scene %s; Co-VGGT rows skipped", path, scene.name)
+    folder = scene_scores_folder(scores_dir, scene)
+    if folder is None:
+        log.warning(
+            "no score matrix %s for scene %s; Co-VGGT rows skipped",
+            Path(scores_dir) / scene.name / "scores.npy",
+            scene.name,
+        )
         return None
+    path = folder / "scores.npy"
     scores = np.load(path, allow_pickle=False)
     if scores.shape != (scene.n_images, scene.n_images):
         raise ValueError(f"{path}: shape {scores.shape}, but scene {scene.name} has {scene.n_images} images")

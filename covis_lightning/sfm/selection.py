@@ -203,16 +203,25 @@ def select_pairs(scores: np.ndarray, policy: str = "topk_percent", value: float 
     raise ValueError(f"unknown pair-selection policy {policy!r}; choose one of {POLICIES}")
 
 
-def random_pairs(n_images: int, fraction: float, seed: int) -> list[Pair]:
-    """The random baseline: ``budget_count(n_images, fraction)`` pairs drawn without replacement.
+def random_scores(n_images: int, seed: int) -> np.ndarray:
+    """A seeded symmetric matrix of uniform random scores: the random baseline under any policy.
 
-    Reproducible for a given seed; returned sorted by (i, j).
+    ``select_pairs(random_scores(n, seed), policy, budget)`` gives a uniformly random pair
+    set for ``topk_percent`` and a random spanning tree plus random extra pairs for
+    ``mst_budget``, so the random baseline can use the same policy as every other method.
     """
-    pairs = all_pairs(n_images)
-    k = budget_count(n_images, fraction)
     rng = np.random.default_rng(seed)
-    picked = np.sort(rng.choice(len(pairs), size=k, replace=False))
-    return [pairs[p] for p in picked]
+    upper = np.triu(rng.random((n_images, n_images)), k=1)
+    scores = upper + upper.T
+    np.fill_diagonal(scores, 1.0)
+    return scores
+
+
+def random_pairs(n_images: int, fraction: float, seed: int) -> list[Pair]:
+    """The random baseline under ``topk_percent``: ``budget_count(n_images, fraction)`` pairs
+    drawn without replacement (the top of :func:`random_scores`); returned sorted by (i, j).
+    """
+    return sorted(select_topk_percent(random_scores(n_images, seed), fraction))
 
 
 def is_connected(n_images: int, pairs: list[Pair]) -> bool:

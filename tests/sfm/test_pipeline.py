@@ -105,11 +105,14 @@ def test_cli_on_two_synthetic_scenes(tmp_path):
     )
 
     rows = list(csv.DictReader((out / "results.csv").open()))
-    assert [(r["scene"], r["method"]) for r in rows] == [
-        (s, m) for s in ("Alpha-1/0", "Bravo-1/0") for m in ("exhaustive", "random", "covggt", "retrieval")
+    assert [(r["scene"], r["method"], r["policy"]) for r in rows] == [
+        (s, m, "all" if m == "exhaustive" else "topk_percent")
+        for s in ("Alpha-1/0", "Bravo-1/0")
+        for m in ("exhaustive", "random", "covggt", "retrieval")
     ]
     for r in rows:
-        work = out / "work" / r["scene"].replace("/", "_") / r["method"]
+        label = r["method"] if r["method"] == "exhaustive" else f"{r['method']}-{r['policy']}"
+        work = out / "work" / r["scene"].replace("/", "_") / label
         n_match_rows, n_verified = database_counts(work / "database.db")
         assert int(r["n_pairs"]) == n_match_rows == (15 if r["method"] == "exhaustive" else 5)  # ceil(.3*15)
         assert int(r["verified_pairs"]) == n_verified
@@ -122,7 +125,14 @@ def test_cli_on_two_synthetic_scenes(tmp_path):
                 (f"best_color_{k}.png", f"best_color_{k + 1}.png") for k in range(5)
             }
     markdown = (out / "results.md").read_text()
-    assert "colour_hist8^3" in markdown and "| Co-VGGT top-k | 30% | 2 |" in markdown
+    assert "colour_hist8^3" in markdown and "| Co-VGGT (top-k) | 30% | 2 |" in markdown
+    assert "Choose pairs (s)" in markdown and "Match + map (s)" in markdown
+    for r in rows:  # the two time columns add up; exhaustive chooses nothing
+        if r["method"] == "covggt":  # no predict.json beside these oracle scores: predict's time is unknown
+            assert np.isnan(float(r["choose_s"])) and np.isnan(float(r["time_s"]))
+            continue
+        assert float(r["time_s"]) == pytest.approx(float(r["choose_s"]) + float(r["match_map_s"]))
+        assert (float(r["choose_s"]) == 0.0) == (r["method"] == "exhaustive")
 
 
 def test_missing_pycolmap_gives_install_hint(monkeypatch):

@@ -99,7 +99,8 @@ def test_summary_mean_std_and_nan_reprojection():
         dict(base, method="random", budget=0.3, registered_images=4, points3d=50, mean_reproj_error=0.2),
     ]
     table = summary_table(rows)
-    assert "| Exhaustive | 100% | 2 | 8.0 ± 0.0 | 100 ± 0 | 0.900 ± 0.000 | 0.400 ± 0.141 |" in table
+    assert "| Exhaustive (all pairs) | 100% | 2 | 8.0 ± 0.0 | 100 ± 0 | 0.900 ± 0.000 | 0.400 ± 0.141 |" in table
+    assert "| Random (top-k) | 30% | 2 |" in table  # rows of an older csv (no policy) were top-k
     assert "0.200 ± 0.000 (n=1)" in table and "| 50% | 50% |" in table
 
 

@@ -1,0 +1,158 @@
+"""``python -m covis_lightning.sfm reconstruct``: a folder of photos + a pair list -> one model.
+
+    python -m covis_lightning.sfm reconstruct --images PHOTOS --pairs PRED/PHOTOS/pairs.txt --out OUT
+
+Steps (pycolmap, CPU): SIFT features of every image of the folder (the folder listing of
+:func:`covis_lightning.data.reader.list_images`, the same images and names predict scored),
+matching + geometric verification of EXACTLY the pairs in ``--pairs`` (all pairs when none
+is given), incremental mapping, and the largest model exported to ``OUT/model/`` (COLMAP's
+binary ``cameras.bin``, ``images.bin``, ``points3D.bin``). ``OUT/summary.json`` holds the
+figures of the printed summary. Every stage is reused by ``--resume`` only when its inputs
+are unchanged (:mod:`covis_lightning.sfm.stages`).
+
+Output layout: ``OUT/features.db`` (+ ``features.json``), ``OUT/work/`` (the pairs file
+COLMAP got, the matched database, every model under ``sparse/``, ``stats.json``),
+``OUT/model/``, ``OUT/summary.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from pathlib import Path
+
+from covis_lightning.data.reader import list_images
+from covis_lightning.io import atomic_write_json
+from covis_lightning.sfm.colmap import (
+    ColmapOptions,
+    extract_features,
+    feature_inputs,
+    image_facts,
+    match_and_map,
+    resolve_camera_mode,
+)
+from covis_lightning.sfm.pairs_io import read_pairs
+from covis_lightning.sfm.selection import all_pairs
+from covis_lightning.sfm.stages import digest, reusable, save_record
+
+log = logging.getLogger(__name__)
+
+
+def _pairs_for(images: Path, names: list[str], pairs_path: Path | None) -> list[tuple[str, str]]:
+    """The name pairs to match; every name must be an image of the folder listing."""
+    if pairs_path is None:
+        log.info("no --pairs: matching all %d pairs of %d images", len(all_pairs(len(names))), len(names))
+        return [(names[i], names[j]) for i, j in all_pairs(len(names))]
+    pairs = read_pairs(pairs_path)
+    if not pairs:
+        raise ValueError(f"pairs file {pairs_path} lists no pairs")
+    known = set(names)
+    unknown = sorted({n for pair in pairs for n in pair if n not in known})
+    if unknown:
+        raise ValueError(
+            f"pairs file {pairs_path} names {len(unknown)} image(s) that are not in {images} "
+            f"(top-level {', '.join(names[:3])}, ...): {', '.join(unknown[:10])}"
+        )
+    unpaired = sorted(known - {n for pair in pairs for n in pair})
+    if unpaired:
+        log.warning(
+            "%d image(s) of %s are in no pair of %s and cannot be registered: %s",
+            len(unpaired),
+            images,
+            pairs_path,
+            ", ".join(unpaired[:10]),
+        )
+    return pairs
+
+
+def reconstruct(
+    images: str | Path,
+    out: str | Path,
+    pairs: str | Path | None = None,
+    options: ColmapOptions | None = None,
+    resume: bool = False,
+) -> dict:
+    """Features, matching of the listed pairs, mapping; returns the summary (also OUT/summary.json)."""
+    start = time.perf_counter()
+    images, out = Path(images), Path(out)
+    options = options or ColmapOptions()
+    names = list_images(images)
+    name_pairs = _pairs_for(images, names, Path(pairs) if pairs is not None else None)
+    facts = image_facts(images, names)
+    mode, why = resolve_camera_mode(options.camera_mode, facts)
+
+    database, features_record = out / "features.db", out / "features.json"
+    inputs = feature_inputs(facts, options)
+    record = reusable(features_record, inputs, "features") if resume and database.is_file() else None
+    if record is not None:
+        time_extract = float(record["time_extract_s"])
+    else:
+        log.info("extracting SIFT features of %d images in %s", len(names), images)
+        time_extract = extract_features(images, names, database, options, facts=facts)
+        save_record(features_record, inputs, {"time_extract_s": time_extract, "n_images": len(names)})
+
+    work = out / "work"
+    stage_inputs = {
+        "features": digest(inputs),
+        "pairs": digest(name_pairs),
+        "n_pairs": len(name_pairs),
+        "matching": {
+            "min_num_inliers": options.min_num_inliers,
+            "min_model_size": options.min_model_size,
+            "seed": options.seed,
+        },
+    }
+    record = reusable(work / "stats.json", stage_inputs, "matching + mapping") if resume else None
+    if record is not None:
+        stats = record["stats"]
+    else:
+        log.info("matching %d pairs and mapping", len(name_pairs))
+        stats = match_and_map(database, images, names, name_pairs, work, options, time_extract).to_dict()
+        save_record(work / "stats.json", stage_inputs, {"stats": stats})
+
+    model = out / "model"
+    if model.exists():
+        shutil.rmtree(model)  # never leave an earlier run's model beside this run's summary
+    if stats["model_dir"]:
+        shutil.copytree(stats["model_dir"], model)
+    summary = {
+        "images": str(images),
+        "pairs_file": str(pairs) if pairs is not None else None,
+        "n_images": len(names),
+        "camera_mode": mode,
+        "camera_mode_reason": why,
+        "n_pairs": stats["n_pairs"],
+        "verified_pairs": stats["verified_pairs"],
+        "registered_images": stats["registered_images"],
+        "n_models": stats["n_models"],
+        "points3d": stats["points3d"],
+        "mean_reproj_error": stats["mean_reproj_error"],
+        "time_extract_s": stats["time_extract_s"],
+        "time_match_s": stats["time_match_s"],
+        "time_map_s": stats["time_map_s"],
+        "time_s": time.perf_counter() - start,
+        "model": str(model) if stats["model_dir"] else None,
+    }
+    atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+def format_summary(summary: dict) -> str:
+    """The one-screen summary printed by the command."""
+    model = summary["model"] or "none (no model of at least min_model_size images)"
+    ratio = summary["verified_pairs"] / summary["n_pairs"] if summary["n_pairs"] else float("nan")
+    return "\n".join(
+        [
+            f"reconstruction of {summary['images']}",
+            f"  registered images  {summary['registered_images']} of {summary['n_images']}"
+            f" (largest of {summary['n_models']} model(s))",
+            f"  3D points          {summary['points3d']}",
+            f"  reprojection error {summary['mean_reproj_error']:.3f} px (mean)",
+            f"  pairs              {summary['n_pairs']} matched, {summary['verified_pairs']} verified ({ratio:.0%})",
+            f"  camera mode        {summary['camera_mode']} ({summary['camera_mode_reason']})",
+            f"  time               {summary['time_s']:.1f} s (features {summary['time_extract_s']:.1f} s, "
+            f"matching {summary['time_match_s']:.1f} s, mapping {summary['time_map_s']:.1f} s)",
+            f"  model              {model}",
+        ]
+    )

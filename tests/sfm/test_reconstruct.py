@@ -1,0 +1,119 @@
+"""`python -m covis_lightning.sfm reconstruct`: a photo folder (mixed-case names, mixed sizes
+and EXIF orientations) goes predict -> pairs.txt -> one COLMAP model with the default camera
+mode; wrong camera modes, bad pair files and --resume are checked against what ran."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _photos import LISTED, make_photo_folder  # noqa: E402
+
+from covis_lightning.sfm.__main__ import main  # noqa: E402
+from covis_lightning.sfm.colmap import ColmapOptions, import_pycolmap  # noqa: E402
+from covis_lightning.sfm.pairs_io import read_pairs, write_pairs  # noqa: E402
+from covis_lightning.sfm.reconstruct import reconstruct  # noqa: E402
+
+pycolmap = import_pycolmap()
+pycolmap.logging.minloglevel = 2
+OPTIONS = ColmapOptions(num_threads=2)
+
+
+@pytest.fixture(scope="module")
+def photos(tmp_path_factory) -> Path:
+    return make_photo_folder(tmp_path_factory.mktemp("photos") / "holiday")
+
+
+def _predict(photos: Path, tmp: Path, budget: float = 1.0) -> Path:
+    """Zero-shot predict (tiny random backbone) on the folder -> the folder's pairs.txt."""
+    from covis_lightning.cli import main as cli_main
+
+    config = {
+        "trainer": {"accelerator": "cpu", "devices": 1, "enable_progress_bar": False, "logger": False},
+        "model": {"backbone": "tiny", "head": "zero_shot", "layers": "all", "predict_policy": "topk_percent"},
+        "data": {"mode": "pairwise", "predict_folder": str(photos), "image_size": 28, "batch_size": 32},
+    }
+    (tmp / "predict.yaml").write_text(yaml.safe_dump(config))
+    out = tmp / "pred"
+    cli_main(
+        ["predict", "-c", str(tmp / "predict.yaml"), f"--model.predict_dir={out}", f"--model.predict_budget={budget}"]
+    )
+    return out / photos.name / "pairs.txt"
+
+
+def test_photo_folder_predict_then_reconstruct_with_the_default_camera_mode(photos, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    pairs = _predict(photos, tmp_path)
+    named = read_pairs(pairs)
+    assert sorted({n for pair in named for n in pair}) == sorted(LISTED) and len(named) == 28
+    out = tmp_path / "recon"
+    assert (
+        main(["reconstruct", "--images", str(photos), "--pairs", str(pairs), "--out", str(out), "--num-threads", "2"])
+        == 0
+    )
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["camera_mode"] == "per_image" and "4 image size(s)" in summary["camera_mode_reason"]
+    assert summary["n_images"] == 8 and summary["registered_images"] >= 7 and summary["points3d"] > 100
+    model = pycolmap.Reconstruction(out / "model")
+    assert model.num_reg_images() == summary["registered_images"] and model.num_points3D() == summary["points3d"]
+    assert {model.image(i).name for i in model.reg_image_ids()} <= set(LISTED)
+    # COLMAP sees the stored pixels: the EXIF-rotated portrait shot is 168x224 to it
+    sizes = {
+        model.image(i).name: (model.image(i).camera.width, model.image(i).camera.height) for i in model.reg_image_ids()
+    }
+    if "IMG_9.jpeg" in sizes:
+        assert sizes["IMG_9.jpeg"] == (168, 224)
+    for line in (
+        f"registered images  {summary['registered_images']} of 8",
+        "camera mode        per_image",
+        "3D points",
+    ):
+        assert line in printed
+
+
+def test_single_camera_on_mixed_sizes_is_an_error_naming_the_images(photos, tmp_path):
+    with pytest.raises(ValueError) as err:
+        reconstruct(photos, tmp_path / "r", None, ColmapOptions(camera_mode="single", num_threads=2))
+    message = str(err.value)
+    assert "not imported" in message and "camera mode 'single' needs one image size" in message
+    assert "IMG_10.JPG (256x192)" in message and "a.jpg" not in message.split("not imported:")[1]
+    assert not (tmp_path / "r" / "features.db").exists()  # a partial database is never reused
+
+
+def test_pairs_file_naming_other_images_fails_before_extraction(photos, tmp_path, capsys):
+    write_pairs(tmp_path / "pairs.txt", [("a.jpg", "b.jpg")])  # b.jpg: the listing has B.jpg
+    code = main(
+        ["reconstruct", "--images", str(photos), "--pairs", str(tmp_path / "pairs.txt"), "--out", str(tmp_path / "r")]
+    )
+    assert code == 2 and "b.jpg" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
+    out = tmp_path / "r"
+    pairs = tmp_path / "pairs.txt"
+    adjacent = [(LISTED[k], LISTED[k + 1]) for k in range(7)]
+    write_pairs(pairs, adjacent)
+    first = reconstruct(photos, out, pairs, OPTIONS)
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
+        again = reconstruct(photos, out, pairs, OPTIONS, resume=True)
+    assert "features: reused" in caplog.text and "matching + mapping: reused" in caplog.text
+    assert again["registered_images"] == first["registered_images"] and again["n_pairs"] == 7
+    caplog.clear()
+    write_pairs(pairs, adjacent + [(LISTED[0], LISTED[2]), (LISTED[1], LISTED[3])])
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
+        changed = reconstruct(photos, out, pairs, OPTIONS, resume=True)
+    assert "features: reused" in caplog.text and "matching + mapping: recomputing" in caplog.text
+    assert "n_pairs, pairs" in caplog.text and changed["n_pairs"] == 9
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
+        reconstruct(photos, out, pairs, ColmapOptions(num_threads=2, max_num_features=2048), resume=True)
+    assert "features: recomputing" in caplog.text and "max_num_features" in caplog.text
+    assert "matching + mapping: recomputing" in caplog.text and "features" in caplog.text
