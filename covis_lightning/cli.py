@@ -33,27 +33,17 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveCon
 from lightning.pytorch.loggers import CSVLogger
 
 from covis_lightning.analysis.callback import AnalysisReport
+from covis_lightning.checkpoints import resolve_last_checkpoint, safe_torch_load
+from covis_lightning.errors import USER_ERRORS, ConfigError, InputError, UnsafeCheckpointError
 from covis_lightning.io import atomic_write_text
 from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
-from covis_lightning.reliability import (
-    ExactResume,
-    SaveOnSignal,
-    UnsafeCheckpointError,
-    WandbResume,
-    continue_wandb_run,
-    resolve_last_checkpoint,
-    safe_torch_load,
-)
+from covis_lightning.training import ExactResume, SaveOnSignal, WandbResume, continue_wandb_run
 
 log = logging.getLogger(__name__)
 
 MONITOR = "val/auc_per_graph"
 LINKED_FROM_DATA = ("mode", "image_size")  # model fields the data decides, even with --ckpt_path
 DEFAULT_SEED = 2026
-
-
-class ConfigError(ValueError):
-    """A configuration problem reported as one line by ``main``."""
 
 
 # --------------------------------------------------------------------------- extends
@@ -276,7 +266,7 @@ class CoVisCLI(LightningCLI):
         try:
             super().instantiate_classes()
         except ValueError as err:
-            if isinstance(err, input_error_types()):
+            if isinstance(err, InputError):
                 raise
             raise ConfigError(str(err)) from err
 
@@ -311,7 +301,7 @@ class CoVisCLI(LightningCLI):
             and not any(isinstance(c, AnalysisReport) for c in callbacks)
         ):
             callbacks.append(AnalysisReport(num_graphs=analysis.get("num_graphs", 2)))
-        # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.reliability)
+        # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.training)
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
         kwargs["callbacks"] = callbacks
         trainer = super().instantiate_trainer(**kwargs)
@@ -380,7 +370,7 @@ def main(args: list[str] | None = None) -> CoVisCLI:
     """Run the CLI; a configuration problem exits with status 2 and one ``error:`` line."""
     try:
         return build_cli(args)
-    except input_error_types() as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)
+    except USER_ERRORS as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)
         if os.environ.get("COVIS_DEBUG"):
             raise
         print(f"covis_lightning: error: {one_message(err)}", file=sys.stderr)
@@ -397,16 +387,6 @@ def one_message(err: BaseException) -> str:
     name = type(err).__name__
     head, sep, rest = last.partition(": ")
     return rest if sep and head.split(".")[-1] == name else last
-
-
-def input_error_types() -> tuple[type[BaseException], ...]:
-    """Errors that describe bad user input (config, data, images, weights), never a bug."""
-    from covis_lightning.backbone.preprocess import ImageLoadError
-    from covis_lightning.backbone.weights import WeightLoadError
-    from covis_lightning.data.errors import DataFormatError
-    from covis_lightning.io import OutputWriteError
-
-    return (ConfigError, DataFormatError, ImageLoadError, WeightLoadError, UnsafeCheckpointError, OutputWriteError)
 
 
 __all__ = ["main", "build_cli", "CoVisCLI", "ConfigError", "expand_args", "expand_config_file", "RunConfigSaver"]

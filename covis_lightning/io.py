@@ -27,12 +27,10 @@ from typing import IO, Any
 
 import numpy as np
 
+from covis_lightning.errors import OutputWriteError
+
 # Errors of the place written to, not of the program: reported as one line naming the file.
 _STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
-
-
-class OutputWriteError(OSError):
-    """An output could not be written (disk full, quota, read-only, no permission); names the path."""
 
 
 def storage_error(path: str | os.PathLike, err: OSError) -> OutputWriteError | None:

@@ -31,16 +31,13 @@ from typing import Any
 
 import numpy as np
 
+from covis_lightning.errors import PredictionsFormatError
 from covis_lightning.io import atomic_save_npz
 
 PREDICTIONS_VERSION = 1
 PREDICTIONS_FILENAME = "predictions.npz"
 REQUIRED_KEYS = ("version", "probs", "labels", "graph", "view_i", "view_j", "gate", "layers", "overlap", "graph_names")
 OPTIONAL_KEYS = ("layer_probs", "view_paths", "meta")
-
-
-class PredictionsFormatError(ValueError):
-    """A predictions file (or the arrays given to the writer) does not follow the format."""
 
 
 def predictions_path(run_dir: str | os.PathLike, stage: str) -> Path:

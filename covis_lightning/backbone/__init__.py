@@ -2,6 +2,7 @@
 
 from .aggregator import PRESETS, Aggregator, build_aggregator
 from .layers import parse_layers
+from .pooling import pool_tokens
 from .precision import PRECISIONS, resolve_precision
 from .preprocess import ImageLoadError, load_image, preprocess_image, preprocess_images
 from .reuse import PatchTokenCache
@@ -18,6 +19,7 @@ __all__ = [
     "load_aggregator_weights",
     "load_image",
     "parse_layers",
+    "pool_tokens",
     "preprocess_image",
     "preprocess_images",
     "resolve_precision",

@@ -24,14 +24,12 @@ import torch
 import torch.nn.functional as F
 from PIL import Image, ImageOps, UnidentifiedImageError
 
+from covis_lightning.errors import ImageLoadError
+
 logger = logging.getLogger(__name__)
 
 MODES = ("square", "crop", "pad")
 ImageLike = Image.Image | np.ndarray
-
-
-class ImageLoadError(ValueError):
-    """An image file is missing, unreadable, truncated or of an unsupported kind."""
 
 
 def _composite_on_white(img: Image.Image) -> Image.Image:

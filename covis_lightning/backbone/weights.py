@@ -11,15 +11,14 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from covis_lightning.checkpoints import safe_torch_load
+from covis_lightning.errors import UnsafeCheckpointError, WeightLoadError
+
 logger = logging.getLogger(__name__)
 
 PREFIX = "aggregator."
 HUB_FILES = ("model.safetensors", "model.pt")
 _MAX_LISTED = 20
-
-
-class WeightLoadError(ValueError):
-    """The checkpoint does not fit the module (missing / unexpected / mis-shaped keys)."""
 
 
 def _listing(title: str, names: list[str]) -> str:
@@ -129,8 +128,6 @@ def _read_safetensors(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Coun
 
 
 def _read_torch(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
-    from covis_lightning.reliability import UnsafeCheckpointError, safe_torch_load
-
     if os.path.getsize(path) == 0:
         raise WeightLoadError(f"weights file {path} is empty (0 bytes): an interrupted download or copy?")
     try:

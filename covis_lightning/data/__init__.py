@@ -1,6 +1,6 @@
 """Co-VisiON data: reader + index cache, splits, datasets, DataModule, synthetic scenes."""
 
-from .errors import DataFormatError
+from ..errors import DataFormatError
 from .overlap import PoseConvention, benchmark_label, pair_fractions, reduce_fractions
 from .reader import GraphRecord, OverlapSettings, load_index
 from .splits import BENCHMARK_GIBSON_TEST_SCENES, load_split, make_split, write_split
@@ -20,6 +20,8 @@ __all__ = [
     "SyntheticConfig",
     "benchmark_label",
     "collate_graphs",
+    "eval_sampler",
+    "eval_sampler",
     "generate_dataset",
     "load_index",
     "load_split",
@@ -39,7 +41,8 @@ _LAZY = {
     "FolderDataset": "datasets",
     "MultiviewDataset": "datasets",
     "PairwiseDataset": "datasets",
-    "SeededSampler": "datasets",
+    "SeededSampler": "samplers",
+    "eval_sampler": "samplers",
     "collate_graphs": "datasets",
     "SyntheticConfig": "synthetic",
     "generate_dataset": "synthetic",

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DataFormatError
+from ..errors import DataFormatError
 from .overlap import LABEL_PRODUCT_THRESHOLD, PoseConvention, benchmark_label
 from .reader import GraphRecord, OverlapSettings, load_index
 

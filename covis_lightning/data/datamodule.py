@@ -32,7 +32,7 @@ from typing import Any, Literal
 import lightning as L
 from torch.utils.data import DataLoader
 
-from ..reliability import eval_sampler
+from ..errors import DataFormatError
 from . import splits as sp
 from .datasets import (
     Augment,
@@ -40,12 +40,11 @@ from .datasets import (
     ImageLoader,
     MultiviewDataset,
     PairwiseDataset,
-    SeededSampler,
     collate_graphs,
 )
-from .errors import DataFormatError
 from .overlap import OverlapReduce, PoseConvention
 from .reader import GraphRecord, OverlapSettings, list_images, load_index
+from .samplers import SeededSampler, eval_sampler
 
 logger = logging.getLogger(__name__)
 
@@ -376,7 +375,7 @@ class CoVisionDataModule(L.LightningDataModule):
         return DataLoader(
             dataset,
             batch_size=batch_size,
-            # eval under DDP: each sample on exactly one rank (no padding duplicates; covis_lightning.reliability)
+            # eval under DDP: each sample on exactly one rank (no padding duplicates; data/samplers.py)
             sampler=SeededSampler(len(dataset), self.seed, shuffle=True)
             if shuffle
             else eval_sampler(dataset, self.trainer),

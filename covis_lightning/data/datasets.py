@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, Sampler
+from torch.utils.data import Dataset
 
 from ..backbone.preprocess import load_image, preprocess_image
 from .overlap import OverlapReduce, reduce_fractions
@@ -287,28 +287,3 @@ def collate_graphs(samples: Sequence[dict]) -> dict:
         # optional in a sample (hand-made batches): an empty list then
         "view_paths": [list(s.get("view_paths", ())) for s in samples],
     }
-
-
-class SeededSampler(Sampler):
-    """Yields (index, sample_seed): a permutation (or identity) and per-sample seeds.
-
-    Both depend only on (seed, epoch); Lightning calls `set_epoch` each epoch (and restores
-    the epoch on resume), so order and augmentation are reproducible with any worker count.
-    """
-
-    def __init__(self, length: int, seed: int = 2026, shuffle: bool = True):
-        self.length, self.seed, self.shuffle = length, seed, shuffle
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def __len__(self) -> int:
-        return self.length
-
-    def __iter__(self):
-        gen = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        order = torch.randperm(self.length, generator=gen) if self.shuffle else torch.arange(self.length)
-        seeds = torch.randint(0, 2**62, (self.length,), generator=gen)
-        for k in order.tolist():
-            yield (k, int(seeds[k]))

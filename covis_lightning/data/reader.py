@@ -46,9 +46,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ..errors import DataFormatError
 from ..io import atomic_write_json
 from . import overlap as ov
-from .errors import DataFormatError
 from .splits import base_scene_of
 
 logger = logging.getLogger(__name__)

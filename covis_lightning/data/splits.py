@@ -24,8 +24,8 @@ from typing import Literal
 
 import numpy as np
 
+from ..errors import DataFormatError
 from ..io import atomic_write_json
-from .errors import DataFormatError
 
 logger = logging.getLogger(__name__)
 

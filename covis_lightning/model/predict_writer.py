@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from covis_lightning.io import atomic_save_npy, atomic_write_text
+from covis_lightning.pairs import select_pairs, write_index_pairs
 
 log = logging.getLogger(__name__)
 
@@ -163,9 +164,6 @@ class GraphScoreCollector:
             graph["edges"][(min(i, j), max(i, j))] = (float(rows["prob"][k]), top)
 
     def write(self, root: Path, policy: str, budget: float, rank: int | None = None) -> int:
-        from covis_lightning.sfm.pairs_io import write_index_pairs
-        from covis_lightning.sfm.selection import select_pairs
-
         for name, graph in sorted(self.graphs.items()):
             folder = graph_folder(Path(root), name)
             if rank is not None:  # DDP predict: each rank scores its own graphs; keep files apart

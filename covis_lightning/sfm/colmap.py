@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from covis_lightning.sfm.pairs_io import NamePair, check_image_name, write_pairs
+from covis_lightning.pairs.pairs_file import NamePair, check_image_name, write_pairs
 
 log = logging.getLogger(__name__)
 
@@ -277,7 +277,7 @@ def match_pairs(database_path: str | os.PathLike, pairs_path: str | os.PathLike,
     Every name in the file must be in the database (COLMAP would only log and skip it,
     which silently shrinks the pair budget), otherwise ValueError names file and image.
     """
-    from covis_lightning.sfm.pairs_io import read_pairs
+    from covis_lightning.pairs.pairs_file import read_pairs
 
     pycolmap = import_pycolmap()
     known = database_image_names(database_path)
@@ -366,7 +366,7 @@ def match_and_map(
     shutil.copyfile(features_database, database)
     pairs_path = work_dir / "pairs.txt"
     n_pairs = write_pairs(pairs_path, pairs)
-    from covis_lightning.sfm.pairs_io import read_pairs
+    from covis_lightning.pairs.pairs_file import read_pairs
 
     tried = read_pairs(pairs_path)  # deduplicated, exactly what COLMAP is given
     time_match = match_pairs(database, pairs_path, options) if n_pairs else 0.0

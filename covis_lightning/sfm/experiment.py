@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from covis_lightning.pairs.pairs_file import read_pairs
+from covis_lightning.pairs.selection import all_pairs, is_connected, random_scores, select_pairs
 from covis_lightning.sfm.colmap import (
     ColmapOptions,
     SfMStats,
@@ -45,10 +47,8 @@ from covis_lightning.sfm.colmap import (
     image_facts,
     match_and_map,
 )
-from covis_lightning.sfm.pairs_io import read_pairs
 from covis_lightning.sfm.retrieval import RetrievalConfig, describe, retrieval_scores
 from covis_lightning.sfm.scenes import Scene, discover_scenes, load_scene_scores, scene_scores_folder
-from covis_lightning.sfm.selection import all_pairs, is_connected, random_scores, select_pairs
 from covis_lightning.sfm.stages import digest, reusable, save_record
 
 log = logging.getLogger(__name__)

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from covis_lightning.io import atomic_save_npy
+from covis_lightning.pairs.selection import all_pairs
 from covis_lightning.sfm.scenes import Scene, discover_scenes
-from covis_lightning.sfm.selection import all_pairs
 
 log = logging.getLogger(__name__)
 

@@ -24,6 +24,8 @@ from pathlib import Path
 
 from covis_lightning.data.reader import list_images
 from covis_lightning.io import atomic_write_json
+from covis_lightning.pairs.pairs_file import read_pairs
+from covis_lightning.pairs.selection import all_pairs
 from covis_lightning.sfm.colmap import (
     ColmapOptions,
     extract_features,
@@ -32,8 +34,6 @@ from covis_lightning.sfm.colmap import (
     match_and_map,
     resolve_camera_mode,
 )
-from covis_lightning.sfm.pairs_io import read_pairs
-from covis_lightning.sfm.selection import all_pairs
 from covis_lightning.sfm.stages import digest, reusable, save_record
 
 log = logging.getLogger(__name__)

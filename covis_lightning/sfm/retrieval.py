@@ -60,7 +60,7 @@ def backbone_descriptors(paths: Sequence[Path], config: RetrievalConfig) -> np.n
     import torch
 
     from covis_lightning.backbone import build_aggregator, load_image, preprocess_image
-    from covis_lightning.model.zero_shot import pool_tokens
+    from covis_lightning.backbone.pooling import pool_tokens
 
     model = build_aggregator(config.backbone_preset, weights=config.backbone_weights or None)
     if not config.backbone_weights:

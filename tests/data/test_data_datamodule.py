@@ -8,8 +8,8 @@ from PIL import Image
 
 from covis_lightning.backbone.preprocess import ImageLoadError
 from covis_lightning.data import CoVisionDataModule, collate_graphs
-from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.splits import load_split
+from covis_lightning.errors import DataFormatError
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "covision"
 

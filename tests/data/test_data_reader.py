@@ -9,8 +9,8 @@ from covis_data_helpers import csv_row, write_graph
 from PIL import Image
 
 from covis_lightning.data import reader
-from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.reader import OverlapSettings, load_index
+from covis_lightning.errors import DataFormatError
 
 NO_OVERLAP = OverlapSettings(compute=False)
 

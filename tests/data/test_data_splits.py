@@ -6,8 +6,8 @@ import pytest
 from PIL import Image
 
 from covis_lightning.data import splits as sp
-from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.reader import OverlapSettings, load_index
+from covis_lightning.errors import DataFormatError
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "covision"
 MULTIVIEW = FIXTURES / "multiview_2026_0.8.json"

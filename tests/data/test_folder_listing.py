@@ -10,8 +10,8 @@ import pytest
 from PIL import Image
 
 from covis_lightning.data import CoVisionDataModule
-from covis_lightning.data.errors import DataFormatError
 from covis_lightning.data.reader import image_sort_key, list_images
+from covis_lightning.errors import DataFormatError
 from covis_lightning.sfm.scenes import discover_scenes
 
 

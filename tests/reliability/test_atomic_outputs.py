@@ -15,7 +15,7 @@ from covis_lightning import io as cio
 from covis_lightning.analysis.predictions import PREDICTIONS_VERSION, load_predictions, save_predictions
 from covis_lightning.data import CoVisionDataModule
 from covis_lightning.model.predict_writer import GraphScoreCollector
-from covis_lightning.sfm.pairs_io import read_pairs, write_pairs
+from covis_lightning.pairs.pairs_file import read_pairs, write_pairs
 
 
 class Interrupted(Exception):
@@ -157,7 +157,7 @@ def test_damaged_index_cache_is_rebuilt_not_trusted(synthetic_root, tmp_path, ca
 IN_PLACE_OK = {
     "covis_lightning/io.py": "the atomic helpers themselves",
     "covis_lightning/data/synthetic.py": "writes inside a temporary root that is renamed into place at the end",
-    "covis_lightning/reliability.py": "mentions torch.save in a message only",
+    "covis_lightning/checkpoints.py": "mentions torch.save in a message only",
 }
 WRITE_CALL = re.compile(
     r"\bnp\.save[z]?\(|\btorch\.save\(|\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\("

@@ -22,8 +22,8 @@ from reliability_helpers import (
     write_yaml,
 )
 
+from covis_lightning.checkpoints import resolve_last_checkpoint
 from covis_lightning.cli import main
-from covis_lightning.reliability import resolve_last_checkpoint
 
 # 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
 # kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and
@@ -112,7 +112,7 @@ def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
             trainer={
                 "max_epochs": 3,
                 "callbacks": [
-                    {"class_path": "covis_lightning.reliability.SaveOnSignal", "init_args": {"signals": ["SIGUSR1"]}},
+                    {"class_path": "covis_lightning.training.SaveOnSignal", "init_args": {"signals": ["SIGUSR1"]}},
                     {
                         "class_path": "reliability_helpers.SignalAtStep",
                         "init_args": {"step": 3, "signal_name": "SIGUSR1"},

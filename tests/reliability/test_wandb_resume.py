@@ -6,7 +6,7 @@ from __future__ import annotations
 from reliability_helpers import tiny_config, write_yaml
 
 from covis_lightning.cli import main
-from covis_lightning.reliability import WANDB_ID_FILE, continue_wandb_run
+from covis_lightning.training.resume import WANDB_ID_FILE, continue_wandb_run
 
 
 def test_resumed_fit_continues_the_wandb_run(synthetic_root, tmp_path, monkeypatch):

@@ -16,9 +16,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from _sfm_rooms import make_room  # noqa: E402
 
+from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
+from covis_lightning.pairs.selection import is_connected  # noqa: E402
 from covis_lightning.sfm.__main__ import main  # noqa: E402
-from covis_lightning.sfm.pairs_io import read_pairs, write_pairs  # noqa: E402
-from covis_lightning.sfm.selection import is_connected  # noqa: E402
 
 ROOM = dict(n_views=6, width=160, height=120, step_m=0.5, yaw_step_deg=20)
 

@@ -15,9 +15,9 @@ import yaml
 sys.path.insert(0, str(Path(__file__).parent))
 from _photos import LISTED, make_photo_folder  # noqa: E402
 
+from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.sfm.__main__ import main  # noqa: E402
 from covis_lightning.sfm.colmap import ColmapOptions, import_pycolmap  # noqa: E402
-from covis_lightning.sfm.pairs_io import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.sfm.reconstruct import reconstruct  # noqa: E402
 
 pycolmap = import_pycolmap()

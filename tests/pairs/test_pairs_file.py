@@ -1,6 +1,6 @@
 import pytest
 
-from covis_lightning.sfm.pairs_io import colmap_image_name, read_pairs, write_index_pairs, write_pairs
+from covis_lightning.pairs.pairs_file import colmap_image_name, read_pairs, write_index_pairs, write_pairs
 
 
 def test_round_trip_dedupes_and_keeps_order(tmp_path):

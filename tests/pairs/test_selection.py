@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
-from covis_lightning.sfm.selection import (
+from covis_lightning.pairs.selection import (
     all_pairs,
     budget_count,
     is_connected,

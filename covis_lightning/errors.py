@@ -1,0 +1,66 @@
+"""The input errors of covis_lightning, in one place.
+
+Each is bad user input, never a bug: the message names the file (or config field) and the
+problem, and ``python -m covis_lightning`` prints it as one ``error:`` line (exit status 2; set
+``COVIS_DEBUG=1`` for the traceback). All derive from :class:`InputError`, a ``ValueError``, so
+a caller catches every kind at once with ``except InputError`` and existing ``except
+ValueError`` code keeps working. ``OutputWriteError`` (a full disk, no permission) is the environment's
+fault, not the input's, but is reported the same way (``USER_ERRORS``). The modules that raise them re-export the ones their callers
+use (``covis_lightning.data.DataFormatError``, ``covis_lightning.backbone.ImageLoadError``, ...).
+
+Not here: ``backbone.parity.ParityError`` (a developer tool cannot compare against the released
+code) and plain ``ValueError`` from functions called with wrong arguments (a programming error).
+"""
+
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    """Bad user input: a config, data, image, weights, checkpoint or predictions file problem."""
+
+
+class ConfigError(InputError):
+    """A configuration problem (unknown/invalid value, conflicting fields, missing config file)."""
+
+
+class DataFormatError(InputError):
+    """A dataset file or folder is malformed; the message names the file and the problem."""
+
+
+class ImageLoadError(InputError):
+    """An image file is missing, unreadable, truncated or of an unsupported kind."""
+
+
+class WeightLoadError(InputError):
+    """A weights file does not fit the module (missing / unexpected / mis-shaped keys)."""
+
+
+class UnsafeCheckpointError(InputError):
+    """A checkpoint / weights file holds pickled objects that could execute code; it was not loaded."""
+
+
+class PredictionsFormatError(InputError):
+    """A predictions file (or the arrays given to its writer) does not follow the format."""
+
+
+class OutputWriteError(OSError):
+    """An output could not be written (disk full, quota, read-only, no permission); names the path.
+
+    Not bad input but the environment; still one line for the user, like the input errors."""
+
+
+# What ``python -m covis_lightning`` reports as one ``error:`` line instead of a traceback.
+USER_ERRORS: tuple[type[Exception], ...] = (InputError, OutputWriteError)
+
+
+__all__ = [
+    "InputError",
+    "ConfigError",
+    "DataFormatError",
+    "ImageLoadError",
+    "WeightLoadError",
+    "UnsafeCheckpointError",
+    "PredictionsFormatError",
+    "OutputWriteError",
+    "USER_ERRORS",
+]

@@ -1,0 +1,30 @@
+"""Image pairs: which pairs of a scene to match (selection policies) and the pairs.txt file.
+
+Plain numpy + covis_lightning.io: the predict writer (model) and the SfM experiment (sfm) both
+read from here, so neither imports the other.
+"""
+
+from covis_lightning.pairs.pairs_file import colmap_image_name, read_pairs, write_index_pairs, write_pairs
+from covis_lightning.pairs.selection import (
+    POLICIES,
+    all_pairs,
+    budget_count,
+    is_connected,
+    maximum_spanning_tree,
+    random_pairs,
+    select_pairs,
+)
+
+__all__ = [
+    "POLICIES",
+    "all_pairs",
+    "budget_count",
+    "colmap_image_name",
+    "is_connected",
+    "maximum_spanning_tree",
+    "random_pairs",
+    "read_pairs",
+    "select_pairs",
+    "write_index_pairs",
+    "write_pairs",
+]

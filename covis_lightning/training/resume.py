@@ -1,0 +1,192 @@
+"""Resuming a fit: exactly where the saved run stood (``ExactResume``), in the same W&B run (``WandbResume``).
+
+- ``ExactResume``: a resumed mid-epoch fit skips the batches already trained and restores the
+  RNG states, so it ends with exactly the metrics of an uninterrupted run.
+- ``WandbResume``: stores the W&B run id in ``<checkpoint dir>/wandb_run_id``; when a fit is
+  resumed from a checkpoint in that folder, ``continue_wandb_run`` makes the WandbLogger
+  continue that run (``resume="allow"``).
+
+See docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from lightning.pytorch import Callback, LightningModule, Trainer
+
+from covis_lightning.checkpoints import config_value
+from covis_lightning.io import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------- exact mid-epoch resume
+class _SkipFirst:
+    """A sampler that drops its first ``skip`` items once, then behaves like ``inner``.
+
+    ``len`` stays the inner length so the loop's batch count (and progress bookkeeping) is unchanged;
+    the shortened iteration simply ends the resumed epoch where the original one ended.
+    """
+
+    def __init__(self, inner, skip: int) -> None:
+        self.inner, self.skip = inner, int(skip)
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def __iter__(self):
+        skip, self.skip = self.skip, 0
+        iterator = iter(self.inner)
+        for _ in range(skip):
+            next(iterator, None)
+        yield from iterator
+
+    def __getattr__(self, name: str):  # set_epoch etc. reach the wrapped sampler
+        if name == "inner":  # not set yet (e.g. while unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
+class ExactResume(Callback):
+    """Make a fit resumed from a mid-epoch checkpoint continue exactly where the saved one stood.
+
+    Lightning restores weights, optimizer, loop counters and the epoch (so ``SeededSampler`` gives
+    the same order), but a plain DataLoader restarts the epoch at its first batch, and the global
+    RNG (dropout) is not restored. This callback (1) stores the torch / numpy / python RNG states in
+    the checkpoint and restores them right before the next training step runs, and (2) makes the
+    train loader skip the batches the saved run had already trained on in that epoch (indices only:
+    skipped images are never loaded). Both hold with any ``num_workers``.
+    """
+
+    def __init__(self) -> None:
+        self._pending_rng: dict | None = None
+        self._restore_at_batch = False
+
+    def state_dict(self) -> dict:
+        import random
+
+        import numpy as np
+
+        # Plain tensors / ints only, so the checkpoint still loads with weights_only=True.
+        name, keys, pos, has_gauss, cached = np.random.get_state()
+        return {
+            "torch": torch.get_rng_state(),
+            "python": random.getstate(),
+            "numpy": {
+                "name": str(name),
+                "keys": torch.from_numpy(keys.astype(np.int64)),
+                "pos": int(pos),
+                "has_gauss": int(has_gauss),
+                "cached": float(cached),
+            },
+        }
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self._pending_rng = dict(state_dict)
+
+    def _restore_rng(self) -> None:
+        import random
+
+        import numpy as np
+
+        state, self._pending_rng = self._pending_rng, None
+        if not state:
+            return
+        torch.set_rng_state(state["torch"])
+        n = state["numpy"]
+        np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+        random.setstate(state["python"])
+
+    def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        # Runs after the checkpoint was restored and the loaders were built, before the first
+        # train iterator exists (Lightning skips on_train_epoch_start when restarting mid-epoch).
+        if self._pending_rng is None:
+            return
+        if not trainer.fit_loop.restarted_mid_epoch:
+            # Saved at an epoch boundary: restore now, before the epoch's iterators draw their
+            # seeds from the global RNG, as in the uninterrupted run.
+            self._restore_rng()
+            return
+        # "processed": the batches whose step finished (the save happens before "completed" is bumped)
+        done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
+        loader = trainer.train_dataloader
+        batch_sampler = getattr(loader, "batch_sampler", None)
+        if (
+            batch_sampler is None
+            or not hasattr(batch_sampler, "sampler")
+            or not getattr(batch_sampler, "batch_size", None)
+        ):
+            log.warning("mid-epoch resume: the train loader has no batch sampler; its epoch restarts at batch 0")
+        elif done > 0:
+            batch_sampler.sampler = _SkipFirst(batch_sampler.sampler, done * batch_sampler.batch_size)
+            log.info(
+                "mid-epoch resume: skipping the %d batch(es) already trained in epoch %d", done, trainer.current_epoch
+            )
+        self._restore_at_batch = True  # the new iterator draws a seed first; the saved run had not
+
+    def on_train_batch_start(self, trainer: Trainer, pl_module: LightningModule, batch, batch_idx: int) -> None:
+        if self._restore_at_batch:
+            self._restore_at_batch = False
+            self._restore_rng()
+
+
+WANDB_ID_FILE = "wandb_run_id"
+
+
+def wandb_id_file(checkpoint_dir: str | os.PathLike) -> Path:
+    return Path(checkpoint_dir) / WANDB_ID_FILE
+
+
+def read_wandb_id(ckpt_path: str | os.PathLike | None) -> str | None:
+    """The W&B run id stored beside ``ckpt_path`` (a file), or None."""
+    if not ckpt_path:
+        return None
+    path = wandb_id_file(Path(ckpt_path).parent)
+    if not path.is_file():
+        return None
+    text = path.read_text(encoding="utf-8").strip()
+    return text or None
+
+
+class WandbResume(Callback):
+    """Write the W&B run id into the checkpoint folder so a resumed fit continues the same run."""
+
+    def on_fit_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if not trainer.is_global_zero:
+            return
+        for logger in trainer.loggers:
+            if type(logger).__name__ != "WandbLogger":
+                continue
+            run_id = getattr(logger, "version", None)
+            callback = trainer.checkpoint_callback
+            folder = getattr(callback, "dirpath", None)
+            if run_id and folder:
+                atomic_write_text(wandb_id_file(folder), f"{run_id}\n")
+
+
+def continue_wandb_run(config: Any, ckpt_path: str | os.PathLike) -> str | None:
+    """Point a WandbLogger of ``config`` at the run stored beside ``ckpt_path`` (id, resume="allow")."""
+    run_id = read_wandb_id(ckpt_path)
+    logger = config_value(config_value(config, "trainer"), "logger")
+    loggers = logger if isinstance(logger, list) else [logger]
+    for item in loggers:
+        args = config_value(item, "init_args")
+        if (
+            run_id
+            and args is not None
+            and "wandb" in str(config_value(item, "class_path", "")).lower()
+            and not config_value(args, "id")
+        ):
+            args["id"] = run_id
+            args["resume"] = "allow"  # forwarded to wandb.init
+            log.info("resuming W&B run %s", run_id)
+            return run_id
+    return None
+
+
+__all__ = ["ExactResume", "WandbResume", "WANDB_ID_FILE", "continue_wandb_run", "read_wandb_id", "wandb_id_file"]

@@ -1,0 +1,99 @@
+"""Save on signal: a SIGTERM (preemption, ``kill``, Kubernetes) writes ``last.ckpt`` at the next step and stops.
+
+SLURM's SIGUSR1 is left to Lightning's ``SLURMEnvironment(auto_requeue=True)`` (it saves
+``hpc_ckpt_*.ckpt`` and requeues the job). See docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+import torch
+from lightning.pytorch import Callback, LightningModule, Trainer
+
+log = logging.getLogger(__name__)
+
+
+class SaveOnSignal(Callback):
+    """On SIGTERM, save ``last.ckpt`` at the next step boundary and stop the fit.
+
+    Lightning's own SIGTERM handler only sets ``trainer.received_sigterm`` and, on one process,
+    stops at the END of the epoch (hours on HM3D) without saving. This callback reads that flag
+    after every training step, writes ``<checkpoint dir>/last.ckpt`` (Lightning's local writes are
+    temp-file + rename) and raises Lightning's ``SIGTERMException``, so a restart with
+    ``--ckpt_path last`` loses at most one step. Extra ``signals`` (e.g. "SIGUSR1" outside SLURM)
+    get a handler of their own; under SLURM with ``auto_requeue`` SIGUSR1 stays Lightning's
+    (it saves ``hpc_ckpt_*.ckpt`` and requeues the job).
+    """
+
+    def __init__(self, signals: tuple[str, ...] = (), filename: str = "last.ckpt") -> None:
+        self.signals = tuple(signals)
+        self.filename = filename
+        self.received: str | None = None
+        self._saved = False
+        self._previous: dict[int, Any] = {}
+
+    def _handler(self, signum, frame) -> None:
+        self.received = signal.Signals(signum).name
+
+    def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        environment = trainer._accelerator_connector.cluster_environment
+        slurm_requeue = getattr(environment, "auto_requeue", False)
+        for name in self.signals:
+            signum = getattr(signal, name)
+            if slurm_requeue and signum == getattr(environment, "requeue_signal", None):
+                continue
+            self._previous[signum] = signal.signal(signum, self._handler)
+
+    def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._restore_handlers()
+
+    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
+        from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+        # Lightning itself raises SIGTERMException when the signal lands during validation or
+        # at an epoch boundary, before any training step ends: save there too, not only after a step.
+        if isinstance(exception, SIGTERMException) and not self._saved:
+            self._save(trainer, self.received or "SIGTERM")
+        self._restore_handlers()
+
+    def _restore_handlers(self) -> None:
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous = {}
+
+    def checkpoint_path(self, trainer: Trainer) -> Path:
+        callback = trainer.checkpoint_callback
+        folder = getattr(callback, "dirpath", None) or os.path.join(trainer.default_root_dir, "checkpoints")
+        return Path(folder) / self.filename
+
+    def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs, batch, batch_idx: int) -> None:
+        from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+        received = self.received or ("SIGTERM" if trainer.received_sigterm else None)
+        # save_checkpoint is collective under DDP: every rank must agree before anyone saves.
+        flag = torch.tensor(1.0 if received else 0.0, device=pl_module.device)
+        if trainer.world_size > 1:
+            flag = trainer.strategy.reduce(flag, reduce_op="max")
+        if float(flag) == 0.0:
+            return
+        self._save(trainer, received or "a signal (on another rank)")
+        raise SIGTERMException()
+
+    def _save(self, trainer: Trainer, received: str) -> None:
+        path = self.checkpoint_path(trainer)
+        trainer.save_checkpoint(path)
+        self._saved = True
+        log.warning(
+            "received %s: saved %s at step %d; resume with --ckpt_path last", received, path, trainer.global_step
+        )
+
+
+__all__ = ["SaveOnSignal"]
