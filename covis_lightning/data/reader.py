@@ -48,6 +48,7 @@ from PIL import Image
 
 from ..errors import DataFormatError
 from ..io import atomic_write_json
+from ..pairs.pairs_file import image_name_problem
 from . import overlap as ov
 from .splits import base_scene_of
 
@@ -529,29 +530,6 @@ def image_sort_key(name: str) -> tuple[list, str]:
     """The one image order of a photo folder: natural (img2 before img10), case-insensitive
     (a.jpg before B.jpg), then the exact name so the order is total."""
     return [int(tok) if tok.isdigit() else tok.casefold() for tok in re.split(r"(\d+)", name)], name
-
-
-def image_name_problem(name: str) -> str | None:
-    """Why ``name`` cannot be an image name in pairs.txt / a COLMAP database, or None.
-
-    pairs.txt is two names per line split at white space, without quoting; a line starting
-    with '#' is a comment; COLMAP stores names with forward slashes.
-    """
-    if not name:
-        return "is empty"
-    if any(ch.isspace() for ch in name):
-        return "contains white space"
-    if name.startswith("#"):
-        return "starts with '#' (a comment line in pairs.txt)"
-    if "\\" in name:
-        return "contains a backslash"
-    if not name.isprintable():
-        return "contains a control character"
-    try:
-        name.encode("utf-8")
-    except UnicodeEncodeError:
-        return "is not valid UTF-8"
-    return None
 
 
 def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:

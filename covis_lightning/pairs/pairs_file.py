@@ -19,7 +19,6 @@ import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path, PurePosixPath
 
-from covis_lightning.data.reader import image_name_problem
 from covis_lightning.io import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -27,10 +26,33 @@ log = logging.getLogger(__name__)
 NamePair = tuple[str, str]
 
 
+def image_name_problem(name: str) -> str | None:
+    """Why ``name`` cannot be an image name in pairs.txt / a COLMAP database, or None.
+
+    pairs.txt is two names per line split at white space, without quoting; a line starting
+    with '#' is a comment; COLMAP stores names with forward slashes.
+    """
+    if not name:
+        return "is empty"
+    if any(ch.isspace() for ch in name):
+        return "contains white space"
+    if name.startswith("#"):
+        return "starts with '#' (a comment line in pairs.txt)"
+    if "\\" in name:
+        return "contains a backslash"
+    if not name.isprintable():
+        return "contains a control character"
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return "is not valid UTF-8"
+    return None
+
+
 def check_image_name(name: str, source: str | os.PathLike | None = None) -> str:
     """Return ``name`` if a pairs file can carry it, else raise ValueError naming ``source``.
 
-    The rule is ``covis_lightning.data.reader.image_name_problem``, the same one the folder
+    The rule is :func:`image_name_problem`, the same one the folder
     listing applies before predict scores anything.
     """
     where = f" (file {source})" if source is not None else ""
