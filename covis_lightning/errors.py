@@ -4,9 +4,10 @@ Each is bad user input, never a bug: the message names the file (or config field
 problem, and ``python -m covis_lightning`` prints it as one ``error:`` line (exit status 2; set
 ``COVIS_DEBUG=1`` for the traceback). All derive from :class:`InputError`, a ``ValueError``, so
 a caller catches every kind at once with ``except InputError`` and existing ``except
-ValueError`` code keeps working. ``OutputWriteError`` (a full disk, no permission) is the environment's
-fault, not the input's, but is reported the same way (``USER_ERRORS``). The modules that raise them re-export the ones their callers
-use (``covis_lightning.data.DataFormatError``, ``covis_lightning.backbone.ImageLoadError``, ...).
+ValueError`` code keeps working. ``OutputWriteError`` (a full disk, no permission) is the
+environment's fault, not the input's, but is reported the same way (``USER_ERRORS``). The
+modules that raise these re-export the ones their callers use
+(``covis_lightning.data.DataFormatError``, ``covis_lightning.backbone.ImageLoadError``, ...).
 
 Not here: ``backbone.parity.ParityError`` (a developer tool cannot compare against the released
 code) and plain ``ValueError`` from functions called with wrong arguments (a programming error).
