@@ -31,9 +31,10 @@ import torch
 import torch.nn.functional as F
 
 # same directory: run as `python benchmarks/attention_bound.py`
-from backbone import BlockTiming, InterleavedMatmul, block_flops
+from backbone import BlockTiming, InterleavedMatmul
 
 from covis_lightning.backbone import build_aggregator
+from covis_lightning.backbone.cost import block_flops
 
 
 def free_attention(q, k, v, *args, **kwargs):

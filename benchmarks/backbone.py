@@ -3,9 +3,15 @@
     python benchmarks/backbone.py                 # tiny presets + vggt-1b at 224/518 px
     python benchmarks/backbone.py --skip-1b       # tiny presets and the reuse sweep only
     python benchmarks/backbone.py --repeats 3     # best of 3 instead of 1 for the 1B runs
+    python benchmarks/backbone.py --skip-reuse --skip-early-exit   # fp32 vs bf16 + kernels
 
-Rows: tiny presets; vggt-1b (random weights) at 224 and 518 px with 2 frames; the
-early-exit cost of layers 1-12 vs all at 518 px; reuse vs naive pair scoring for
+Rows: tiny presets; vggt-1b (random weights) at 224 and 518 px with 2 frames in fp32 AND
+bf16 (alternated, same weights; each row's GFLOP/s next to the same-dtype matmul rate
+sampled between its blocks, the time inside attention, the bf16/fp32 time ratio), the
+per-layer error of bf16 vs fp32, and the bf16 attention kernels (SDPA on views or
+contiguous heads-major copies, head-chunked bmm with fp32 softmax, query chunks) each
+swapped into the whole forward; the fp32 early-exit cost of layers 1-12 vs all at 518 px;
+reuse vs naive pair scoring for
 N = 4, 8, 16 views; and the forward's GFLOP/s next to a large fp32 matmul measured in
 the same run. The reuse sweep runs vggt-1b at 112 px (8x8 patches), so 120 pairs fit in
 minutes while every GEMM keeps vggt-1b's width; the FLOP share of the patch stage, which
@@ -20,6 +26,8 @@ the rate sampled in those same windows; early-exit and reuse ratios compare cost
 from __future__ import annotations
 
 import argparse
+import contextlib
+import copy
 import itertools
 import os
 import re
@@ -27,8 +35,10 @@ import time
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
-from covis_lightning.backbone import build_aggregator
+from covis_lightning.backbone import blocks, build_aggregator
+from covis_lightning.backbone.cost import aggregator_flops  # the one cost model (predict's estimate too)
 from covis_lightning.backbone.dinov2 import DinoV2
 
 
@@ -46,29 +56,6 @@ def _rss_mb(field: str) -> float:
     with open("/proc/self/status") as handle:
         match = re.search(rf"^{field}:\s+(\d+) kB", handle.read(), re.M)
     return int(match.group(1)) / 1024 if match else float("nan")
-
-
-# ------------------------------------------------------------------------ flops
-def block_flops(tokens: int, seq: int, dim: int, mlp_ratio: float = 4.0) -> float:
-    """One pre-norm block on `tokens` tokens split into sequences of length `seq`."""
-    linear = 2 * tokens * dim * dim * (4 + 2 * mlp_ratio)
-    attention = 4 * tokens * seq * dim  # QK^T and AV
-    return linear + attention
-
-
-def aggregator_flops(model, frames: int, height: int, width: int, deepest: int, patch_stage=True) -> float:
-    """Matmul FLOPs of one forward of `frames` frames (B = 1) up to layer `deepest`."""
-    c, p = model.embed_dim, model.patch_size
-    n_patch = (height // p) * (width // p)
-    total = 0.0
-    if patch_stage:
-        total += 2 * frames * n_patch * c * 3 * p * p
-        if isinstance(model.patch_embed, DinoV2):
-            seq = 1 + model.num_register_tokens + n_patch
-            total += len(model.patch_embed.blocks) * block_flops(frames * seq, seq, c)
-    seq = model.num_special_tokens + n_patch
-    per_layer = block_flops(frames * seq, seq, c) + block_flops(frames * seq, frames * seq, c)
-    return total + deepest * per_layer
 
 
 # ------------------------------------------------------------------------ timing
@@ -123,9 +110,11 @@ class InterleavedMatmul:
     with the rate of the sample taken right after it (with ``every_s`` 0: its own sample).
     """
 
-    def __init__(self, n: int = 4096, every_s: float = 0.0) -> None:
-        # out= keeps the probe from allocating: the forward's peak memory stays its own
-        self.a, self.b, self.out = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
+    def __init__(self, n: int = 4096, every_s: float = 0.0, dtype: torch.dtype = torch.float32) -> None:
+        # out= keeps the probe from allocating: the forward's peak memory stays its own.
+        # dtype: the bf16 rows compare the forward with a bf16 matmul (the rate it can reach).
+        self.a, self.b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+        self.out = torch.empty(n, n, dtype=dtype)
         self.flops_each = 2 * n**3
         self.every_s = every_s
         self.seconds, self.samples, self.last, self.rate = 0.0, 0, 0.0, float("nan")
@@ -205,6 +194,193 @@ def _row(table, name, model, frames, size, layers, deepest, repeats, matmul=None
     return seconds * matmul
 
 
+# ------------------------------------------------------------- bf16 vs fp32
+def attention_flops(model, frames: int, size: int, deepest: int | None = None) -> float:
+    """The QK^T and AV FLOPs inside one forward (DINOv2 + frame + global blocks)."""
+    c, p = model.embed_dim, model.patch_size
+    n_patch = (size // p) ** 2
+    deepest = model.depth if deepest is None else deepest
+    total = 0.0
+    if isinstance(model.patch_embed, DinoV2):
+        seq = 1 + model.num_register_tokens + n_patch
+        total += len(model.patch_embed.blocks) * 4 * frames * seq * seq * c
+    seq = model.num_special_tokens + n_patch
+    return total + deepest * (4 * frames * seq * seq * c + 4 * frames * seq * frames * seq * c)
+
+
+# Attention kernels measured inside the real forward (they replace blocks.attend, which
+# takes and returns [B, H, N, D] views of [B, N, H, D] tensors).
+def _sdpa_views(q, k, v):
+    return F.scaled_dot_product_attention(q, k, v)
+
+
+def _sdpa_contiguous(q, k, v):
+    """Heads-major contiguous copies first (what oneDNN / the flash kernel prefer)."""
+    return F.scaled_dot_product_attention(q.contiguous(), k.contiguous(), v.contiguous())
+
+
+def _bmm_heads(q, k, v, heads_per_chunk: int = 4):
+    """bf16 bmm -> fp32 softmax -> bf16 bmm, a few heads at a time (bounded score memory)."""
+    out = q.new_empty(q.shape[0], q.shape[2], q.shape[1], q.shape[3])  # [B, N, H, D]
+    scale = q.shape[-1] ** -0.5
+    for h in range(0, q.shape[1], heads_per_chunk):
+        heads = slice(h, h + heads_per_chunk)
+        scores = torch.matmul(q[:, heads] * scale, k[:, heads].transpose(-2, -1))
+        probs = torch.softmax(scores, dim=-1, dtype=torch.float32).to(q.dtype)
+        out[:, :, heads] = torch.matmul(probs, v[:, heads]).transpose(1, 2)
+    return out.transpose(1, 2)
+
+
+def _sdpa_query_chunks(q, k, v, chunk: int = 512, contiguous: bool = False):
+    """SDPA over blocks of queries (keys/values whole): smaller working set per call."""
+    if contiguous:
+        q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
+    out = q.new_empty(q.shape[0], q.shape[2], q.shape[1], q.shape[3])  # [B, N, H, D]
+    for start in range(0, q.shape[2], chunk):
+        rows = slice(start, start + chunk)
+        out[:, rows] = F.scaled_dot_product_attention(q[:, :, rows], k, v).transpose(1, 2)
+    return out.transpose(1, 2)
+
+
+ATTENTION_VARIANTS = {
+    "sdpa, [B,H,N,D] views (library)": _sdpa_views,
+    "sdpa, contiguous heads-major": _sdpa_contiguous,
+    "bmm 4 heads, fp32 softmax": _bmm_heads,
+    "sdpa, 512-query chunks": _sdpa_query_chunks,
+    "sdpa, 512-query chunks, contiguous": lambda q, k, v: _sdpa_query_chunks(q, k, v, contiguous=True),
+}
+
+
+class AttentionTimer:
+    """Time spent inside ``blocks.attend`` during a forward (its share of the forward)."""
+
+    def __init__(self, kernel=None) -> None:
+        self.kernel = kernel or blocks.attend
+        self.seconds = 0.0
+
+    @contextlib.contextmanager
+    def installed(self):
+        original = blocks.attend
+
+        def timed(q, k, v):
+            start = time.perf_counter()
+            out = self.kernel(q, k, v)
+            self.seconds += time.perf_counter() - start
+            return out
+
+        blocks.attend = timed
+        try:
+            yield self
+        finally:
+            blocks.attend = original
+
+
+def layer_errors(model32, model16, images) -> list[float]:
+    """Per-layer ||bf16 - fp32|| / ||fp32|| of all layers, both forwards in lockstep (two
+    layers in memory at a time, not 2 x 24)."""
+    errors = []
+    with torch.inference_mode():
+        for (_, ref), (_, out) in zip(model32.iter_layers(images, "all"), model16.iter_layers(images, "all")):
+            errors.append(float((out.double() - ref.double()).norm() / ref.double().norm()))
+    return errors
+
+
+@dataclass
+class Timed:
+    seconds: float
+    matmul: float  # GFLOP/s of the same-dtype matmul sampled between the blocks
+    attention: float  # seconds inside attention
+    peak: float  # MB of resident-set growth over the call
+
+
+def timed_forward(model, images, dtype, kernel=None) -> Timed:
+    probe = InterleavedMatmul(2048, every_s=1.0, dtype=dtype)
+    probe.sample()  # warm the probe's own kernel
+    timer = AttentionTimer(kernel)
+    base = _rss_mb("VmRSS")
+    can_reset = _reset_peak_rss()
+    with timer.installed():
+        seconds, matmul = probe.time_forward(model, images, "all")
+    peak = _rss_mb("VmHWM") - base if can_reset else float("nan")
+    return Timed(seconds, matmul, timer.seconds, peak)
+
+
+def precision_rows(model32, model16, sizes, repeats, frames=2):
+    """fp32 and bf16 forwards of the same weights, alternated (fp32, bf16, fp32, ...) so the
+    machine's drift hits both alike; best of ``repeats`` each."""
+    rows, ratios = [], {}
+    for size in sizes:
+        images = torch.rand(1, frames, 3, size, size)
+        for model in (model32, model16):  # warm-up (allocator, oneDNN kernel selection)
+            _forward(model, images, "1")
+        best: dict[str, Timed] = {}
+        for _ in range(repeats):
+            for name, model, dtype in (("fp32", model32, torch.float32), ("bf16", model16, torch.bfloat16)):
+                result = timed_forward(model, images, dtype)
+                if name not in best or result.seconds < best[name].seconds:
+                    best[name] = result
+        flops = aggregator_flops(model32, frames, size, size, model32.depth)
+        attn_flops = attention_flops(model32, frames, size)
+        ratios[size] = best["bf16"].seconds / best["fp32"].seconds
+        for name in ("fp32", "bf16"):
+            r = best[name]
+            rate = flops / r.seconds / 1e9
+            rows.append(
+                (
+                    "vggt-1b",
+                    name,
+                    str(size),
+                    str(frames),
+                    f"{r.seconds:.2f}",
+                    f"{r.peak:.0f}",
+                    f"{flops / 1e9:.0f}",
+                    f"{rate:.0f}",
+                    f"{r.matmul:.0f}",
+                    f"{100 * rate / r.matmul:.0f}%",
+                    f"{100 * r.attention / r.seconds:.0f}% ({100 * attn_flops / flops:.0f}% of FLOPs)",
+                    f"{r.seconds / best['fp32'].seconds:.2f}x",
+                )
+            )
+    return rows, ratios
+
+
+def attention_variant_rows(model32, model16, size, rounds, error_size=224, frames=2):
+    """Each attention kernel inside the whole bf16 forward at ``size`` px, ``rounds``
+    interleaved rounds (best kept), plus its worst per-layer error vs fp32 at ``error_size``."""
+    images = torch.rand(1, frames, 3, size, size)
+    small = torch.rand(1, frames, 3, error_size, error_size)
+    best: dict[str, Timed] = {}
+    for _ in range(rounds):
+        for name, kernel in ATTENTION_VARIANTS.items():
+            result = timed_forward(model16, images, torch.bfloat16, kernel)
+            if name not in best or result.seconds < best[name].seconds:
+                best[name] = result
+    attn_flops = attention_flops(model32, frames, size)
+    rows = []
+    base = best[next(iter(ATTENTION_VARIANTS))].seconds
+    for name, kernel in ATTENTION_VARIANTS.items():
+        r = best[name]
+        original = blocks.attend
+        blocks.attend = kernel
+        try:
+            worst = max(layer_errors(model32, model16, small))
+        finally:
+            blocks.attend = original
+        rows.append(
+            (
+                name,
+                f"{r.seconds:.2f}",
+                f"{r.seconds / base:.2f}x",
+                f"{r.attention:.2f}",
+                f"{100 * r.attention / r.seconds:.0f}%",
+                f"{attn_flops / r.attention / 1e9:.0f}",
+                f"{r.matmul:.0f}",
+                f"{worst:.1e}",
+            )
+        )
+    return rows
+
+
 def _print_table(title, header, rows):
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
     print(f"\n## {title}")
@@ -271,6 +447,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="best-of repeats for the vggt-1b rows")
     parser.add_argument("--skip-1b", action="store_true", help="skip the vggt-1b forward rows (minutes)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[224, 518])
+    parser.add_argument("--skip-early-exit", action="store_true", help="skip the fp32 layers 1-12 row")
+    parser.add_argument("--skip-attention", action="store_true", help="skip the bf16 attention-kernel sweep")
+    parser.add_argument("--attention-rounds", type=int, default=1, help="interleaved rounds of the kernel sweep")
     parser.add_argument("--skip-reuse", action="store_true", help="skip the reuse-vs-naive sweep")
     parser.add_argument("--reuse-views", type=int, nargs="+", default=[4, 8, 16])
     parser.add_argument("--reuse-size", type=int, default=112)
@@ -282,7 +461,11 @@ def main() -> None:
         f"load average {os.getloadavg()[0]:.1f} (other processes skew every figure)"
     )
     matmul = matmul_gflops()
-    print(f"fp32 matmul 4096^3: {matmul:.1f} GFLOP/s")
+    bf16_probe = InterleavedMatmul(dtype=torch.bfloat16)
+    bf16_probe.sample()
+    print(
+        f"4096^3 matmul: fp32 {matmul:.1f} GFLOP/s, bf16 {max(bf16_probe.sample() for _ in range(3)) / 1e9:.1f} GFLOP/s"
+    )
     header = (
         "model",
         "px",
@@ -300,26 +483,75 @@ def main() -> None:
         torch.manual_seed(0)
         model = build_aggregator(preset).eval()
         _row(rows, preset, model, 2, 56, "all", model.depth, 20, matmul)
+    _print_table("forward cost, tiny presets (B = 1, fp32)", header, rows)
 
     if args.skip_1b and args.skip_reuse:
-        _print_table("forward cost (B = 1)", header, rows)
         return
     torch.manual_seed(0)
     start = time.perf_counter()
-    model = build_aggregator("vggt-1b").eval()
+    model = build_aggregator("vggt-1b").freeze()
     print(f"vggt-1b built with random weights in {time.perf_counter() - start:.1f} s")
     if not args.skip_1b:
-        costs = {}
-        for size in args.sizes:
-            costs[size] = _row(rows, "vggt-1b", model, 2, size, "all", 24, args.repeats)
-        big = max(args.sizes)
-        early = _row(rows, "vggt-1b", model, 2, big, "1-12", 12, args.repeats)
-        flop_ratio = aggregator_flops(model, 2, big, big, 12) / aggregator_flops(model, 2, big, big, 24)
-        _print_table("forward cost (B = 1)", header, rows)
-        print(
-            f"\nearly exit at layer 12 / all at {big} px: {early / costs[big]:.2f}x cost (drift-corrected) "
-            f"({flop_ratio:.2f}x FLOPs; target <= 0.70x)"
+        model16 = copy.deepcopy(model).set_precision("bf16")
+        prec_rows, ratios = precision_rows(model, model16, args.sizes, args.repeats)
+        _print_table(
+            "vggt-1b fp32 vs bf16 (B = 1, random weights; alternated in this run)",
+            (
+                "model",
+                "precision",
+                "px",
+                "frames",
+                "seconds",
+                "peak MB",
+                "GFLOP",
+                "GFLOP/s",
+                "same-dtype matmul GFLOP/s",
+                "of matmul",
+                "attention share of time",
+                "time vs fp32",
+            ),
+            prec_rows,
         )
+        big = max(args.sizes)
+        print(f"\nbf16 / fp32 time at {big} px: {ratios[big]:.2f}x (target <= 0.25x)")
+        for size in args.sizes:
+            errors = layer_errors(model, model16, torch.rand(1, 2, 3, size, size))
+            print(
+                f"per-layer rel err bf16 vs fp32 at {size} px: max {max(errors):.2e} (layer "
+                f"{errors.index(max(errors)) + 1}), min {min(errors):.2e}; all: "
+                + " ".join(f"{e:.1e}" for e in errors)
+                + f" -> {'PASS' if max(errors) <= 1e-2 else 'FAIL'} (<= 1e-2)"
+            )
+        weights32 = sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20
+        weights16 = sum(p.numel() * p.element_size() for p in model16.parameters()) / 2**20
+        print(f"weights: fp32 {weights32:.0f} MB, bf16 backbone {weights16:.0f} MB")
+        if not args.skip_attention:
+            variant_rows = attention_variant_rows(model, model16, big, args.attention_rounds)
+            _print_table(
+                f"bf16 attention kernels inside the vggt-1b forward at {big} px (2 frames)",
+                (
+                    "kernel",
+                    "forward s",
+                    "vs library",
+                    "attention s",
+                    "attention share",
+                    "attention GFLOP/s",
+                    "bf16 matmul GFLOP/s",
+                    "max layer err vs fp32 (224 px)",
+                ),
+                variant_rows,
+            )
+        del model16
+        if not args.skip_early_exit:
+            early_rows = []
+            full = _row(early_rows, "vggt-1b", model, 2, big, "all", 24, args.repeats)
+            early = _row(early_rows, "vggt-1b", model, 2, big, "1-12", 12, args.repeats)
+            _print_table("fp32 early exit (B = 1)", header, early_rows)
+            flop_ratio = aggregator_flops(model, 2, big, big, 12) / aggregator_flops(model, 2, big, big, 24)
+            print(
+                f"\nearly exit at layer 12 / all at {big} px: {early / full:.2f}x cost (drift-corrected) "
+                f"({flop_ratio:.2f}x FLOPs; target <= 0.70x)"
+            )
         share = 1 - aggregator_flops(model, 2, big, big, 24, patch_stage=False) / aggregator_flops(
             model, 2, big, big, 24
         )
@@ -328,8 +560,6 @@ def main() -> None:
             f"vggt-1b reuse FLOP ratio at {big} px: "
             + ", ".join(f"N={n}: {reuse_flop_ratio(model, n, n * (n - 1) // 2, big):.2f}x" for n in args.reuse_views)
         )
-    else:
-        _print_table("forward cost (B = 1)", header, rows)
     if not args.skip_reuse:
         reuse_rows = reuse_sweep(model, args.reuse_views, args.reuse_size, args.reuse_repeats)
         _print_table(

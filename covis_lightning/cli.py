@@ -37,6 +37,7 @@ from covis_lightning.checkpoints import resolve_last_checkpoint, safe_torch_load
 from covis_lightning.errors import USER_ERRORS, ConfigError, InputError, UnsafeCheckpointError
 from covis_lightning.io import atomic_write_text
 from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
+from covis_lightning.model.predict_progress import PredictProgress
 from covis_lightning.training import ExactResume, SaveOnSignal, WandbResume, continue_wandb_run
 
 log = logging.getLogger(__name__)
@@ -301,6 +302,8 @@ class CoVisCLI(LightningCLI):
             and not any(isinstance(c, AnalysisReport) for c in callbacks)
         ):
             callbacks.append(AnalysisReport(num_graphs=analysis.get("num_graphs", 2)))
+        if not any(isinstance(c, PredictProgress) for c in callbacks):
+            callbacks.append(PredictProgress())  # CPU eval batch size, predict time estimate and ETA
         # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.training)
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
         kwargs["callbacks"] = callbacks

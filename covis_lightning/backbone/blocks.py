@@ -48,6 +48,18 @@ class Mlp(nn.Module):
         return self.fc2(hidden)
 
 
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """softmax(q k^T / sqrt(D)) v for [B, H, N, D] views of [B, N, H, D] tensors.
+
+    The one attention kernel of every block, on every device: PyTorch's SDPA (CPU flash
+    attention with fp32 softmax statistics in bf16; flash / memory-efficient kernels on
+    CUDA). benchmarks/backbone.py measured the alternatives inside the vggt-1b forward
+    (contiguous heads-major copies, head-chunked bf16 bmm -> fp32 softmax -> bf16 bmm,
+    query chunks; benchmarks/RESULTS.md) and none was faster within tolerance.
+    """
+    return F.scaled_dot_product_attention(q, k, v)
+
+
 class Attention(nn.Module):
     """Multi-head self-attention with a fused qkv projection, optional qk-norm and 2D RoPE.
 
@@ -98,7 +110,7 @@ class Attention(nn.Module):
         if self.capture_probs:
             scores = (q.float() @ k.float().transpose(-2, -1)) * (self.head_dim**-0.5)
             self.captured_probs = scores.softmax(dim=-1).mean(dim=1)
-        out = F.scaled_dot_product_attention(q, k, v)
+        out = attend(q, k, v)
         return self.proj(out.transpose(1, 2).reshape(B, N, C))
 
 
