@@ -44,6 +44,11 @@ class PredictionsFormatError(InputError):
     """A predictions file (or the arrays given to its writer) does not follow the format."""
 
 
+class IncompleteOutputError(InputError):
+    """An output folder read back is not one complete set (no manifest; a file missing, changed
+    or not listed): an interrupted writer or files mixed from two runs."""
+
+
 class OutputWriteError(OSError):
     """An output could not be written (disk full, quota, read-only, no permission); names the path.
 
@@ -62,6 +67,7 @@ __all__ = [
     "WeightLoadError",
     "UnsafeCheckpointError",
     "PredictionsFormatError",
+    "IncompleteOutputError",
     "OutputWriteError",
     "USER_ERRORS",
 ]

@@ -27,7 +27,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from covis_lightning.errors import OutputWriteError
+from covis_lightning.errors import IncompleteOutputError, OutputWriteError
 
 # Errors of the place written to, not of the program: reported as one line naming the file.
 _STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
@@ -106,11 +106,8 @@ MANIFEST_VERSION = 1
 _STAGING_MARK, _OLD_MARK = ".staging-", ".old-"
 
 
-class IncompleteOutputError(ValueError):
-    """An output folder is not one complete set (no manifest, a file missing, changed or extra)."""
-
-
-def _file_digest(path: Path) -> str:
+def file_sha256(path: str | os.PathLike) -> str:
+    """sha256 of a file's bytes (hex); also fsyncs it, so a manifest never names unwritten data."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
@@ -139,7 +136,7 @@ def write_manifest(folder: str | os.PathLike, metadata: dict | None = None) -> d
     ``metadata`` (e.g. the model that made the files). Written last: it marks the set complete."""
     folder = Path(folder)
     files = {
-        name: {"bytes": (folder / name).stat().st_size, "sha256": _file_digest(folder / name)}
+        name: {"bytes": (folder / name).stat().st_size, "sha256": file_sha256(folder / name)}
         for name in _listing(folder)
     }
     manifest = {"version": MANIFEST_VERSION, "files": files, **(metadata or {})}
@@ -165,7 +162,7 @@ def check_manifest(folder: str | os.PathLike, hashes: bool = True) -> dict:
         file = folder / name
         if not file.is_file():
             raise IncompleteOutputError(f"{folder}: {name} is listed in {MANIFEST_NAME} but missing")
-        if file.stat().st_size != entry["bytes"] or (hashes and _file_digest(file) != entry["sha256"]):
+        if file.stat().st_size != entry["bytes"] or (hashes and file_sha256(file) != entry["sha256"]):
             raise IncompleteOutputError(f"{folder}: {name} differs from the one {MANIFEST_NAME} lists (changed since?)")
     extra = sorted(set(_listing(folder)) - set(files))
     if extra:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from covis_lightning.errors import PredictionsFormatError
-from covis_lightning.io import atomic_save_npz
+from covis_lightning.io import MANIFEST_NAME, IncompleteOutputError, atomic_save_npz, check_manifest
 
 PREDICTIONS_VERSION = 1
 PREDICTIONS_FILENAME = "predictions.npz"
@@ -255,6 +255,11 @@ def load_predictions(path: str | os.PathLike) -> Predictions:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: predictions file not found")
+    if (path.parent / MANIFEST_NAME).is_file():  # written by a run: it must be the set its manifest lists
+        try:
+            check_manifest(path.parent)
+        except IncompleteOutputError as err:
+            raise PredictionsFormatError(str(err)) from None
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
@@ -265,7 +270,13 @@ def load_predictions(path: str | os.PathLike) -> Predictions:
 
 def find_predictions(run_dir: str | os.PathLike) -> list[Path]:
     """All predictions files under a run folder, sorted (e.g. val/ and test/)."""
-    return sorted(Path(run_dir).rglob(PREDICTIONS_FILENAME))
+    run_dir = Path(run_dir)
+    # hidden folders are staging copies of an unfinished (or killed) writer (covis_lightning.io.staged_dir)
+    return sorted(
+        p
+        for p in run_dir.rglob(PREDICTIONS_FILENAME)
+        if not any(part.startswith(".") for part in p.relative_to(run_dir).parts)
+    )
 
 
 def _numpy(value: Any) -> np.ndarray:

@@ -16,7 +16,7 @@ import torch
 
 from covis_lightning.analysis import plots
 from covis_lightning.analysis.predictions import Predictions, find_predictions, load_predictions
-from covis_lightning.io import atomic_open, atomic_write_text
+from covis_lightning.io import atomic_open, atomic_write_text, file_sha256, staged_dir
 from covis_lightning.metrics import BIN_NAMES, DifficultyIoU, GraphIoU
 
 logger = logging.getLogger(__name__)
@@ -111,90 +111,99 @@ def analyze_run(
     files = find_predictions(run_dir)
     if not files:
         raise FileNotFoundError(f"{run_dir}: no predictions.npz found (expected RUN_DIR/<stage>/predictions.npz)")
-    out_dir = run_dir / "analysis"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    report = Report(page=out_dir / "report.md")
-    lines = [f"# Analysis of `{run_dir.name}`", ""]
-    curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    final_dir = run_dir / "analysis"
+    report = Report(page=final_dir / "report.md")
+    # The analysis is one set, made from these exact predictions: staged, swapped in whole, and
+    # its manifest names the predictions it read (their sha256), so a stale analysis is detectable.
+    made_from = {p.relative_to(run_dir).as_posix(): file_sha256(p) for p in files}
+    with staged_dir(final_dir, metadata={"kind": "analysis", "predictions": made_from}) as out_dir:
+        lines = [f"# Analysis of `{run_dir.name}`", ""]
+        curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
-    def save(fig, name: str) -> str:
-        path = out_dir / f"{name}.png"
-        with atomic_open(path, "wb") as handle:
-            fig.savefig(handle, format="png", dpi=110)
-        plots.plt.close(fig)
-        report.figures[name] = path
-        return path.name
+        def save(fig, name: str) -> str:
+            path = out_dir / f"{name}.png"
+            with atomic_open(path, "wb") as handle:
+                fig.savefig(handle, format="png", dpi=110)
+            plots.plt.close(fig)
+            report.figures[name] = final_dir / path.name
+            return path.name
 
-    for path in files:
-        predictions = load_predictions(path)
-        label = stage_label(predictions, path)
-        lines += [
-            f"## {label}",
-            "",
-            f"`{path.relative_to(run_dir)}`: {predictions.num_pairs} pairs, {predictions.num_graphs} graphs.",
-            "",
-        ]
-        metrics = stage_metrics(predictions)
-        report.metrics[label] = metrics
-        if not metrics:
-            lines += ["No labelled pairs: metrics and calibration skipped.", ""]
-        else:
-            lines += _metrics_table(metrics)
-            for protocol in ("per_graph", "pooled"):
-                curves[f"{label} ({protocol})"] = (metrics[protocol]["thresholds"], metrics[protocol]["curve"])
-            fig = plots.plot_calibration(
-                predictions.probs, predictions.labels, metrics["calibration"], title=f"Calibration: {label}"
-            )
-            lines += [f"![calibration]({save(fig, f'{label}_calibration')})", ""]
-            classification = plots.classification_curves(predictions.probs, predictions.labels)
-            fig = plots.plot_classification_curves(classification, title=f"ROC / PR / threshold: {label}")
+        for path in files:
+            predictions = load_predictions(path)
+            label = stage_label(predictions, path)
             lines += [
-                f"ROC-AUC {classification['roc_auc']:.4f}, average precision {classification['average_precision']:.4f} "
-                "(p >= tau is positive).",
+                f"## {label}",
                 "",
-                f"![roc pr threshold]({save(fig, f'{label}_classification')})",
+                f"`{path.relative_to(run_dir)}`: {predictions.num_pairs} pairs, {predictions.num_graphs} graphs.",
                 "",
             ]
-        if predictions.has_gate:
-            stats = plots.gate_statistics(predictions.gate, predictions.labels)
-            fig = plots.plot_gate_mass(stats, predictions.layers, title=f"MoE gate mass: {label}")
-            lines += [
-                f"Gating entropy (nats): positive {stats['entropy_pos']:.3f}, negative {stats['entropy_neg']:.3f}.",
-                "",
-                f"![gate mass]({save(fig, f'{label}_gate_mass')})",
-                "",
-            ]
-        if metrics:
-            tau = float(metrics["per_graph"]["tau_star"])
-            roots = [Path(data_root)] if data_root else []
-            roots.append(path.parent)
-            for index in choose_graphs(predictions, graphs, num_graphs):
-                truth, probs = predictions.graph_matrices(index)
-                # view_paths rows are padded with "" to the largest graph: keep this graph's views only
-                paths = predictions.view_paths_of(index)[: truth.shape[0]]
-                images = load_view_images(paths, roots) if paths else None
-                name = str(predictions.graph_names[index])
-                fig = plots.plot_adjacency(truth, probs, tau, images=images, title=f"{name} at tau*={tau:.2f}")
-                lines += [f"![adjacency {name}]({save(fig, f'{label}_adjacency_{name}'.replace('/', '-'))})", ""]
-        if attention_pair is not None and attention_source is not None:
-            graph_name, view_i, view_j = attention_pair
-            try:
-                index = predictions.graph_index(graph_name)
-            except KeyError:
-                index = None
-            if index is not None:
-                maps, images = attention_source(predictions, index, view_i, view_j)
-                fig = plots.plot_attention_maps(
-                    maps,
-                    images,
-                    attention_layer,
-                    title=f"{graph_name} views {view_i},{view_j}: layer {attention_layer}",
+            metrics = stage_metrics(predictions)
+            report.metrics[label] = metrics
+            if not metrics:
+                lines += ["No labelled pairs: metrics and calibration skipped.", ""]
+            else:
+                lines += _metrics_table(metrics)
+                for protocol in ("per_graph", "pooled"):
+                    curves[f"{label} ({protocol})"] = (metrics[protocol]["thresholds"], metrics[protocol]["curve"])
+                fig = plots.plot_calibration(
+                    predictions.probs, predictions.labels, metrics["calibration"], title=f"Calibration: {label}"
                 )
-                lines += [f"![attention]({save(fig, f'{label}_attention_L{attention_layer}')})", ""]
+                lines += [f"![calibration]({save(fig, f'{label}_calibration')})", ""]
+                classification = plots.classification_curves(predictions.probs, predictions.labels)
+                fig = plots.plot_classification_curves(classification, title=f"ROC / PR / threshold: {label}")
+                lines += [
+                    f"ROC-AUC {classification['roc_auc']:.4f}, "
+                    f"average precision {classification['average_precision']:.4f} "
+                    "(p >= tau is positive).",
+                    "",
+                    f"![roc pr threshold]({save(fig, f'{label}_classification')})",
+                    "",
+                ]
+            if predictions.has_gate:
+                stats = plots.gate_statistics(predictions.gate, predictions.labels)
+                fig = plots.plot_gate_mass(stats, predictions.layers, title=f"MoE gate mass: {label}")
+                lines += [
+                    f"Gating entropy (nats): positive {stats['entropy_pos']:.3f}, negative {stats['entropy_neg']:.3f}.",
+                    "",
+                    f"![gate mass]({save(fig, f'{label}_gate_mass')})",
+                    "",
+                ]
+            if metrics:
+                tau = float(metrics["per_graph"]["tau_star"])
+                roots = [Path(data_root)] if data_root else []
+                roots.append(path.parent)
+                for index in choose_graphs(predictions, graphs, num_graphs):
+                    truth, probs = predictions.graph_matrices(index)
+                    # view_paths rows are padded with "" to the largest graph: keep this graph's views only
+                    paths = predictions.view_paths_of(index)[: truth.shape[0]]
+                    images = load_view_images(paths, roots) if paths else None
+                    name = str(predictions.graph_names[index])
+                    fig = plots.plot_adjacency(truth, probs, tau, images=images, title=f"{name} at tau*={tau:.2f}")
+                    lines += [f"![adjacency {name}]({save(fig, f'{label}_adjacency_{name}'.replace('/', '-'))})", ""]
+            if attention_pair is not None and attention_source is not None:
+                graph_name, view_i, view_j = attention_pair
+                try:
+                    index = predictions.graph_index(graph_name)
+                except KeyError:
+                    index = None
+                if index is not None:
+                    maps, images = attention_source(predictions, index, view_i, view_j)
+                    fig = plots.plot_attention_maps(
+                        maps,
+                        images,
+                        attention_layer,
+                        title=f"{graph_name} views {view_i},{view_j}: layer {attention_layer}",
+                    )
+                    lines += [f"![attention]({save(fig, f'{label}_attention_L{attention_layer}')})", ""]
 
-    if curves:
-        lines += ["## IoU vs threshold", "", f"![iou curves]({save(plots.plot_iou_curves(curves), 'iou_curves')})", ""]
-    atomic_write_text(report.page, "\n".join(lines) + "\n")
+        if curves:
+            lines += [
+                "## IoU vs threshold",
+                "",
+                f"![iou curves]({save(plots.plot_iou_curves(curves), 'iou_curves')})",
+                "",
+            ]
+        atomic_write_text(out_dir / report.page.name, "\n".join(lines) + "\n")
     logger.info("analysis of %s written to %s (%d figures)", run_dir, report.page, len(report.figures))
     return report
 

@@ -11,13 +11,14 @@ import csv
 import io
 import logging
 import os
+import shutil
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 import torch
 
-from covis_lightning.io import atomic_save_npy, atomic_write_text
+from covis_lightning.io import atomic_save_npy, atomic_write_text, staged_dir
 from covis_lightning.pairs import select_pairs, write_index_pairs
 
 log = logging.getLogger(__name__)
@@ -103,27 +104,37 @@ class PredictionCollector:
     def write(
         run_dir: str | Path, stage: str, rows: dict[str, np.ndarray], layers: list[int], gated: bool, meta: dict
     ) -> Path:
-        """Save rows as ``RUN_DIR/{stage}/predictions.npz`` with the analysis package's writer."""
+        """Save rows as ``RUN_DIR/{stage}/predictions.npz`` with the analysis package's writer.
+
+        Complete or nothing: the stage folder is built beside the old one and swapped in whole
+        (`covis_lightning.io.staged_dir`, MANIFEST.json naming the file, its sha256 and the
+        model), and an analysis of the run's earlier predictions is removed, never left beside new ones.
+        """
         from covis_lightning.analysis.predictions import predictions_path, save_predictions
 
-        path = predictions_path(run_dir, stage)
+        final = predictions_path(run_dir, stage)
         names = {int(g): str(n) for g, n in zip(rows["graph"], rows["graph_name"])}
-        save_predictions(
-            path,
-            probs=rows["prob"],
-            labels=rows["label"],
-            graph=rows["graph"],
-            view_i=rows["i"],
-            view_j=rows["j"],
-            graph_names=names,
-            gate=rows["alpha"] if gated else None,
-            layers=layers,
-            overlap=rows["overlap"],
-            layer_probs=rows["layer_probs"],
-            view_paths=_view_path_table(rows, sorted(names)),
-            meta=meta,
-        )
-        return path
+        with staged_dir(final.parent, metadata={"kind": "eval predictions", "stage": stage, "model": meta}) as out:
+            save_predictions(
+                out / final.name,
+                probs=rows["prob"],
+                labels=rows["label"],
+                graph=rows["graph"],
+                view_i=rows["i"],
+                view_j=rows["j"],
+                graph_names=names,
+                gate=rows["alpha"] if gated else None,
+                layers=layers,
+                overlap=rows["overlap"],
+                layer_probs=rows["layer_probs"],
+                view_paths=_view_path_table(rows, sorted(names)),
+                meta=meta,
+            )
+        stale = Path(run_dir) / "analysis"
+        if stale.is_dir():
+            shutil.rmtree(stale)
+            log.info("removed %s: it analysed the predictions just replaced", stale)
+        return final
 
 
 def _view_path_table(rows: dict[str, np.ndarray], graph_ids: list[int]) -> list[list[str]] | None:

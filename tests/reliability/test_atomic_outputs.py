@@ -139,7 +139,11 @@ def test_damaged_index_cache_is_rebuilt_not_trusted(synthetic_root, tmp_path, ca
 
     def graphs():
         dm = CoVisionDataModule(
-            train_roots=[str(synthetic_root.gibson_root)], split_file=str(split), image_size=28, cache_dir=str(cache)
+            train_roots=[str(synthetic_root.gibson_root)],
+            split_file=str(split),
+            image_size=28,
+            cache_dir=str(cache),
+            allow_scene_overlap=True,  # the suite's version-level split
         )
         dm.setup("fit")
         return {g.name: (g.pairs, g.labels) for g in dm.graphs["train"]}

@@ -139,3 +139,91 @@ def test_sigkill_at_any_point_leaves_one_complete_set(tmp_path, kill_after):
         assert tags == {"old"} and "stale.txt" in contents
     _write(final, "third")  # the next writer cleans what the killed one left
     assert [p.name for p in tmp_path.iterdir()] == ["graph"]
+
+
+# --------------------------------------------------------------------------- validate / test outputs
+EVAL_WRITER = """
+import sys, time
+import numpy as np
+import covis_lightning.analysis.predictions as cap
+from covis_lightning.model.predict_writer import PredictionCollector
+run_dir, tag, pause = sys.argv[1], sys.argv[2], float(sys.argv[3])
+real = cap.save_predictions
+def slow(path, **kw):
+    real(path, **kw)
+    print("saved", flush=True)
+    time.sleep(pause)
+cap.save_predictions = slow
+n = 4
+rows = {"prob": np.full(n, 0.25 if tag == "old" else 0.75, np.float32), "label": np.array([0, 1, 0, 1], np.float32),
+        "graph": np.zeros(n, np.int64), "graph_name": np.array(["G/0"] * n), "i": np.array([0, 0, 0, 1]),
+        "j": np.array([1, 2, 3, 2]), "alpha": np.zeros((n, 1), np.float32), "overlap": np.full(n, np.nan, np.float32),
+        "layer_probs": np.zeros((n, 1), np.float32)}
+PredictionCollector.write(run_dir, "test", rows, layers=[1], gated=False, meta={"model": tag})
+print("done", flush=True)
+"""
+
+
+def _eval_write(run_dir: Path, tag: str, pause: float = 0.0, kill_after: str | None = None) -> None:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(cio.__file__).parents[1]), *sys.path])}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", EVAL_WRITER, str(run_dir), tag, str(pause)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    for line in proc.stdout:
+        if kill_after and line.strip() == kill_after:
+            os.kill(proc.pid, signal.SIGKILL)
+            break
+    assert proc.wait(timeout=120) in ((-signal.SIGKILL,) if kill_after else (0,))
+
+
+def _eval_write_here(run_dir: Path, tag: str) -> None:
+    """The same write as EVAL_WRITER, in this process."""
+    import numpy as np
+
+    from covis_lightning.model.predict_writer import PredictionCollector
+
+    n = 4
+    rows = {
+        "prob": np.full(n, 0.25 if tag == "old" else 0.75, np.float32),
+        "label": np.array([0, 1, 0, 1], np.float32),
+        "graph": np.zeros(n, np.int64),
+        "graph_name": np.array(["G/0"] * n),
+        "i": np.array([0, 0, 0, 1]),
+        "j": np.array([1, 2, 3, 2]),
+        "alpha": np.zeros((n, 1), np.float32),
+        "overlap": np.full(n, np.nan, np.float32),
+        "layer_probs": np.zeros((n, 1), np.float32),
+    }
+    PredictionCollector.write(run_dir, "test", rows, layers=[1], gated=False, meta={"model": tag})
+
+
+def test_eval_predictions_are_staged_and_an_old_analysis_goes(tmp_path):
+    from covis_lightning.analysis import load_predictions
+
+    run = tmp_path / "run"
+    _eval_write_here(run, "old")
+    (run / "test" / "leftover_from_old_code.txt").write_text("stale")
+    (run / "analysis").mkdir()
+    (run / "analysis" / "report.md").write_text("analysis of the old predictions")
+    # an extra file beside a manifest is refused by the reader, not silently mixed in
+    with pytest.raises(ValueError, match="leftover_from_old_code.txt"):
+        load_predictions(run / "test" / "predictions.npz")
+    _eval_write_here(run, "new")
+    assert sorted(p.name for p in (run / "test").iterdir()) == ["MANIFEST.json", "predictions.npz"]
+    assert not (run / "analysis").exists()
+    manifest = check_manifest(run / "test")
+    assert manifest["model"] == {"model": "new"} and manifest["stage"] == "test"
+    assert float(load_predictions(run / "test" / "predictions.npz").probs[0]) == 0.75
+
+
+def test_eval_writer_killed_mid_write_leaves_the_old_predictions(tmp_path):
+    from covis_lightning.analysis import load_predictions
+
+    run = tmp_path / "run"
+    _eval_write_here(run, "old")
+    _eval_write(run, "new", pause=30, kill_after="saved")  # the new file is complete in staging, not swapped
+    assert float(load_predictions(run / "test" / "predictions.npz").probs[0]) == 0.25
+    check_manifest(run / "test")
+    from covis_lightning.analysis.predictions import find_predictions
+
+    assert find_predictions(run) == [run / "test" / "predictions.npz"]  # the staging copy is never read
