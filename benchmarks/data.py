@@ -118,7 +118,7 @@ def bench_loader(tmp: Path, workers: list[int], batches: int) -> None:
             n = 0
             for _ in range(count):
                 b = next(it)
-                n += b["images"].shape[0]
+                n += b.batch_size
             sec = time.perf_counter() - t
             views = n * (2 if mode == "pairwise" else 8)
             print(f"| {mode} | {batch_size} | {nw} | {n / sec:.1f} | {sec / count:.3f} | {views / sec:.1f} |")

@@ -7,6 +7,7 @@ from .splits import BENCHMARK_GIBSON_TEST_SCENES, load_split, make_split, write_
 
 __all__ = [
     "Augment",
+    "Batch",
     "BENCHMARK_GIBSON_TEST_SCENES",
     "CoVisionDataModule",
     "DataFormatError",
@@ -38,6 +39,7 @@ _LAZY = {
     # `python -m covis_lightning.data.synthetic` does not import itself twice
     "CoVisionDataModule": "datamodule",
     "Augment": "datasets",
+    "Batch": "batch",
     "FolderDataset": "datasets",
     "MultiviewDataset": "datasets",
     "PairwiseDataset": "datasets",

@@ -100,7 +100,7 @@ def _check_options(**options: Any) -> None:
 
 
 class CoVisionDataModule(L.LightningDataModule):
-    """Co-VisiON data in the batch contract of docs/architecture.md (see module docstring)."""
+    """Co-VisiON data as :class:`~covis_lightning.data.batch.Batch` loaders (see module docstring)."""
 
     def __init__(
         self,

@@ -1,17 +1,9 @@
-"""Datasets and the collate that serve the batch contract (docs/architecture.md).
+"""Datasets and the collate that makes the batch contract (:class:`covis_lightning.data.batch.Batch`).
 
-A sample is one graph-shaped dict (S views); `collate_graphs` stacks B samples:
-
-    images      [B, S, 3, H, W] float32 in [0, 1]   (S = max views; zero padding)
-    pairs       [P, 3] int64 (b, i, j), i < j index images[b]
-    label       [P] float32 in {0, 1} (nan when unlabelled)
-    strength    [P] float32 in [0, 1]: rel_mat value clipped to [0, 1], else the label (nan when unlabelled)
-    overlap     [P] float32 co-visible fraction from depth + pose (nan when unknown)
-    graph       [P] int64 global graph id (index into the dataset's graph list)
-    view_index  [B, S] int64 view number inside its graph, -1 for padding
-    view_valid  [B, S] bool
-    graph_name  list[str] (B), view_names list[list[str]] (B lists of the real views, unpadded)
-    view_paths  list[list[str]] (B lists: the image file of each real view; for reports)
+A sample is one graph-shaped dict (its N views; the same keys as a Batch, per graph:
+``images`` [N, 3, H, W], ``pairs`` [P, 2] (i, j), ``label``/``strength``/``overlap`` [P],
+``view_index`` [N], ``graph_id``, ``graph_name``, ``view_names``, optional ``view_paths``);
+`collate_graphs` pads and stacks B samples into one :class:`Batch`.
 
 Randomness (swap, flip, jitter, pair subsampling) comes only from the per-sample seed
 that `SeededSampler` hands over with the index, so it is reproducible and independent of
@@ -30,6 +22,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..backbone.preprocess import load_image, preprocess_image
+from .batch import Batch
 from .overlap import OverlapReduce, reduce_fractions
 from .reader import GraphRecord
 
@@ -248,8 +241,8 @@ class FolderDataset(Dataset):
         }
 
 
-def collate_graphs(samples: Sequence[dict]) -> dict:
-    """Stack samples of different view counts into one padded batch (see module docstring)."""
+def collate_graphs(samples: Sequence[dict]) -> Batch:
+    """Stack samples of different view counts into one padded :class:`Batch` (S = most views)."""
     if not samples:
         raise ValueError("collate_graphs got an empty batch")
     shapes = {tuple(s["images"].shape[1:]) for s in samples}
@@ -273,17 +266,17 @@ def collate_graphs(samples: Sequence[dict]) -> dict:
         p = s["pairs"]
         pairs.append(torch.cat([torch.full((len(p), 1), b, dtype=torch.int64), p], dim=1))
         graph.append(torch.full((len(p),), int(s["graph_id"]), dtype=torch.int64))
-    return {
-        "images": images,
-        "pairs": torch.cat(pairs),
-        "label": torch.cat([s["label"] for s in samples]),
-        "strength": torch.cat([s["strength"] for s in samples]),
-        "overlap": torch.cat([s["overlap"] for s in samples]),
-        "graph": torch.cat(graph),
-        "view_index": view_index,
-        "view_valid": view_valid,
-        "graph_name": [s["graph_name"] for s in samples],
-        "view_names": [list(s["view_names"]) for s in samples],
-        # optional in a sample (hand-made batches): an empty list then
-        "view_paths": [list(s.get("view_paths", ())) for s in samples],
-    }
+    return Batch(
+        images=images,
+        pairs=torch.cat(pairs),
+        label=torch.cat([s["label"] for s in samples]),
+        strength=torch.cat([s["strength"] for s in samples]),
+        overlap=torch.cat([s["overlap"] for s in samples]),
+        graph=torch.cat(graph),
+        view_index=view_index,
+        view_valid=view_valid,
+        graph_name=[s["graph_name"] for s in samples],
+        view_names=[list(s["view_names"]) for s in samples],
+        # optional in a sample (hand-made samples): an empty list then
+        view_paths=[list(s.get("view_paths", ())) for s in samples],
+    )

@@ -24,6 +24,7 @@ from torch.utils.checkpoint import checkpoint
 
 from covis_lightning.backbone import PRESETS, PatchTokenCache, build_aggregator, parse_layers
 from covis_lightning.backbone.precision import check_precision, describe_choice, resolve_precision
+from covis_lightning.data.batch import Batch
 from covis_lightning.metrics.collection import build_eval_metrics
 from covis_lightning.model.embedder import ViewEmbedder
 from covis_lightning.model.heads import CoVisHead
@@ -299,8 +300,8 @@ class CoVisModel(L.LightningModule):
         return self.embedder(tokens)
 
     # ----------------------------------------------------------------- losses
-    def _losses(self, out: CoVisOutput, batch: dict) -> dict[str, torch.Tensor]:
-        label = batch["label"].to(out.logit.dtype)
+    def _losses(self, out: CoVisOutput, batch: Batch) -> dict[str, torch.Tensor]:
+        label = batch.label.to(out.logit.dtype)
         labelled = torch.isfinite(label)
         if not labelled.any():
             zero = out.logit.sum() * 0.0
@@ -308,30 +309,26 @@ class CoVisModel(L.LightningModule):
         bce = F.binary_cross_entropy_with_logits(out.logit[labelled], label[labelled])
         losses = {"bce": bce, "loss": bce}
         if out.strength is not None:
-            strength = batch.get("strength")
-            target = (
-                label.clone()
-                if strength is None
-                else torch.where(torch.isfinite(strength), strength.to(label.dtype), label)
-            )
+            strength = batch.strength
+            target = torch.where(torch.isfinite(strength), strength.to(label.dtype), label)
             mse = F.mse_loss(out.strength[labelled], target[labelled])
             losses["mse"] = mse
             losses["loss"] = bce + self.hparams.regression_weight * mse
         return losses
 
-    def forward_batch(self, batch: dict, patch_tokens: torch.Tensor | None = None) -> CoVisOutput:
-        """A contract batch -> CoVisOutput in the order of ``batch["pairs"]``.
+    def forward_batch(self, batch: Batch, patch_tokens: torch.Tensor | None = None) -> CoVisOutput:
+        """A contract batch -> CoVisOutput in the order of ``batch.pairs``.
 
         Graphs padded with dummy views (multiview, ``view_valid`` False) are run one graph at
         a time on their real views only: global attention spans every view of a sequence, so
         padding views would otherwise change the real views' tokens.
         """
-        images, pairs = batch["images"], batch["pairs"]
+        images, pairs = batch.images, batch.pairs
         size = self.hparams.image_size
         if size is not None and max(images.shape[-2:]) != size:  # every preprocess mode gives max(H, W) = size
             raise ValueError(f"batch images are {tuple(images.shape[-2:])} but model.image_size={size}")
-        valid = batch.get("view_valid")
-        if valid is None or bool(valid.all()) or patch_tokens is not None:
+        valid = batch.view_valid
+        if bool(valid.all()) or patch_tokens is not None:
             return self(images, pairs, patch_tokens=patch_tokens)
         outputs, order = [], []
         for b in range(images.shape[0]):
@@ -362,10 +359,10 @@ class CoVisModel(L.LightningModule):
             zero_shot=self.zero_shot,
         )
 
-    def _step(self, batch: dict, stage: str) -> tuple[CoVisOutput, dict[str, torch.Tensor]]:
+    def _step(self, batch: Batch, stage: str) -> tuple[CoVisOutput, dict[str, torch.Tensor]]:
         out = self.forward_batch(batch)
         losses = self._losses(out, batch)
-        n_pairs = int(batch["pairs"].shape[0])
+        n_pairs = batch.num_pairs
         for name, value in losses.items():
             self.log(
                 f"{stage}/{name}",
@@ -383,7 +380,7 @@ class CoVisModel(L.LightningModule):
         if self.zero_shot:
             raise ValueError("model.head='zero_shot' has no trainable parameters: use validate/test/predict, not fit")
 
-    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+    def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         _, losses = self._step(batch, "train")
         return losses["loss"]
 
@@ -413,16 +410,16 @@ class CoVisModel(L.LightningModule):
         self._gate_stats = torch.zeros(2, len(self.layers) + 1, dtype=torch.float64, device=self.device)
         self._eval_rows = PredictionCollector()
 
-    def validation_step(self, batch: dict, batch_idx: int) -> None:
+    def validation_step(self, batch: Batch, batch_idx: int) -> None:
         self._eval_step(batch, "val", self.val_metrics)
 
-    def test_step(self, batch: dict, batch_idx: int) -> None:
+    def test_step(self, batch: Batch, batch_idx: int) -> None:
         self._eval_step(batch, "test", self.test_metrics)
 
-    def _eval_step(self, batch: dict, stage: str, metrics: nn.Module) -> None:
+    def _eval_step(self, batch: Batch, stage: str, metrics: nn.Module) -> None:
         out, _ = self._step(batch, stage)
-        prob, label = out.prob.detach().float(), batch["label"].float()
-        metrics.update(prob, label, batch["graph"], batch.get("overlap"))
+        prob, label = out.prob.detach().float(), batch.label.float()
+        metrics.update(prob, label, batch.graph, batch.overlap)
         if self._gate_stats is None:
             self._start_eval()
         for row, selected in enumerate((label > 0.5, label < 0.5)):  # row 0 positives, 1 negatives
@@ -485,22 +482,19 @@ class CoVisModel(L.LightningModule):
         self._predict_scores = GraphScoreCollector()
         self._patch_cache.clear()
 
-    def predict_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> None:
+    def predict_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> None:
         # Patch-stage reuse pays off across pairs (pairwise); a multiview batch already sees each view once.
-        patch_tokens = self._cached_patch_tokens(batch) if batch["images"].shape[1] == 2 else None
+        patch_tokens = self._cached_patch_tokens(batch) if batch.num_views == 2 else None
         out = self.forward_batch(batch, patch_tokens=patch_tokens)
         self._predict_scores.add(batch, out, self.layers, gated=self.head is not None and self.head.gate is not None)
         return out.prob.detach().cpu()
 
-    def _cached_patch_tokens(self, batch: dict) -> torch.Tensor | None:
+    def _cached_patch_tokens(self, batch: Batch) -> torch.Tensor:
         """Reuse the per-view patch stage across the pairs of one scene (PatchTokenCache,
         keyed by (graph, view); padding views, index -1, get zeros)."""
-        view_index = batch.get("view_index")
-        if view_index is None:
-            return None
-        names = batch["graph_name"]
-        keys = [[(names[bi], int(v)) if int(v) >= 0 else None for v in row] for bi, row in enumerate(view_index)]
-        return self._patch_cache.tokens(batch["images"], keys)
+        names = batch.graph_name
+        keys = [[(names[bi], int(v)) if int(v) >= 0 else None for v in row] for bi, row in enumerate(batch.view_index)]
+        return self._patch_cache.tokens(batch.images, keys)
 
     def on_predict_epoch_end(self) -> None:
         if self.trainer.fast_dev_run and not self.hparams.predict_dir:

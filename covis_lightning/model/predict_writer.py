@@ -1,8 +1,10 @@
 """Collect per-pair outputs during evaluation / predict and write them to disk.
 
-- ``PredictionCollector``: validate/test rows -> ``<stage>_predictions.npz`` (analysis format).
-- ``GraphScoreCollector``: predict -> per graph folder ``scores.npy`` (N x N), ``edges.csv``
-  and ``pairs.txt`` (pair selection from ``covis_lightning.sfm``). All writes are atomic.
+- ``PredictionCollector``: validate/test rows -> ``RUN_DIR/{stage}/predictions.npz`` (the analysis
+  package's format, ``covis_lightning.analysis.predictions``).
+- ``GraphScoreCollector``: predict -> one folder per graph with ``scores.npy`` (N x N),
+  ``edges.csv`` and ``pairs.txt`` (pair selection and file format from ``covis_lightning.pairs``).
+  All writes are atomic.
 """
 
 from __future__ import annotations
@@ -18,31 +20,25 @@ from typing import Any
 import numpy as np
 import torch
 
+from covis_lightning.data.batch import Batch
 from covis_lightning.io import atomic_save_npy, atomic_write_text, staged_dir
 from covis_lightning.pairs import select_pairs, write_index_pairs
 
 log = logging.getLogger(__name__)
 
 
-def _pair_rows(batch: dict, out: Any, layers: list[int]) -> dict[str, np.ndarray]:
+def _pair_rows(batch: Batch, out: Any, layers: list[int]) -> dict[str, np.ndarray]:
     """Per-pair numpy columns of one batch (pairs [P, 3] -> view indices inside each graph)."""
-    pairs = batch["pairs"].detach().cpu()
+    pairs = batch.pairs.detach().cpu()
     b, i, j = pairs[:, 0], pairs[:, 1], pairs[:, 2]
-    view_index = batch.get("view_index")
-    if view_index is not None:
-        view_index = view_index.detach().cpu()
-        gi, gj = view_index[b, i], view_index[b, j]
-    else:
-        gi, gj = i, j
-    graph_names = batch.get("graph_name") or [""] * int(batch["images"].shape[0])
-    view_names = batch.get("view_names")
+    view_index = batch.view_index.detach().cpu()
+    gi, gj = view_index[b, i], view_index[b, j]
     bl = b.tolist()
-    name_i = [view_names[x][y] if view_names else str(int(v)) for x, y, v in zip(bl, i.tolist(), gi.tolist())]
-    name_j = [view_names[x][y] if view_names else str(int(v)) for x, y, v in zip(bl, j.tolist(), gj.tolist())]
-    view_paths = batch.get("view_paths") or [[] for _ in range(int(batch["images"].shape[0]))]
+    name_i = [batch.view_names[x][y] for x, y in zip(bl, i.tolist())]
+    name_j = [batch.view_names[x][y] for x, y in zip(bl, j.tolist())]
 
-    def path_of(x: int, y: int) -> str:  # "" when the batch carries no image paths
-        row = view_paths[x]
+    def path_of(x: int, y: int) -> str:  # "" when the sample carried no image paths
+        row = batch.view_paths[x]
         return os.path.abspath(row[y]) if y < len(row) and row[y] else ""
 
     path_i = [path_of(x, y) for x, y in zip(bl, i.tolist())]
@@ -51,15 +47,12 @@ def _pair_rows(batch: dict, out: Any, layers: list[int]) -> dict[str, np.ndarray
     layer_ids = np.asarray(layers, dtype=np.int64)
     p = int(pairs.shape[0])
 
-    def column(key: str) -> np.ndarray:
-        value = batch.get(key)
-        if value is None:
-            return np.full(p, np.nan, dtype=np.float32)
+    def column(value: torch.Tensor) -> np.ndarray:
         return value.detach().float().cpu().numpy()
 
     rows = {
-        "graph": batch["graph"].detach().cpu().numpy().astype(np.int64) if "graph" in batch else np.zeros(p, np.int64),
-        "graph_name": np.asarray([graph_names[x] for x in bl], dtype=str),
+        "graph": batch.graph.detach().cpu().numpy().astype(np.int64),
+        "graph_name": np.asarray([batch.graph_name[x] for x in bl], dtype=str),
         "i": gi.numpy().astype(np.int64),
         "j": gj.numpy().astype(np.int64),
         "name_i": np.asarray(name_i, dtype=str),
@@ -68,9 +61,9 @@ def _pair_rows(batch: dict, out: Any, layers: list[int]) -> dict[str, np.ndarray
         "path_j": np.asarray(path_j, dtype=str),
         "prob": out.prob.detach().float().cpu().numpy(),
         "logit": out.logit.detach().float().cpu().numpy(),
-        "label": column("label"),
-        "strength": column("strength"),
-        "overlap": column("overlap"),
+        "label": column(batch.label),
+        "strength": column(batch.strength),
+        "overlap": column(batch.overlap),
         "alpha": alpha,
         "layer_probs": out.layer_probs.detach().float().cpu().T.numpy(),
         "top_layer": layer_ids[alpha.argmax(1)] if alpha.size else np.zeros(p, np.int64),
@@ -86,7 +79,7 @@ class PredictionCollector:
     def __init__(self) -> None:
         self.chunks: list[dict[str, np.ndarray]] = []
 
-    def add(self, batch: dict, out: Any, layers: list[int]) -> None:
+    def add(self, batch: Batch, out: Any, layers: list[int]) -> None:
         self.chunks.append(_pair_rows(batch, out, layers))
 
     def gather(self, strategy: Any) -> dict[str, np.ndarray]:
@@ -163,7 +156,7 @@ class GraphScoreCollector:
     def __init__(self) -> None:
         self.graphs: dict[str, dict[str, Any]] = {}
 
-    def add(self, batch: dict, out: Any, layers: list[int], gated: bool) -> None:
+    def add(self, batch: Batch, out: Any, layers: list[int], gated: bool) -> None:
         rows = _pair_rows(batch, out, layers)
         for k in range(len(rows["prob"])):
             graph = self.graphs.setdefault(str(rows["graph_name"][k]), {"names": {}, "edges": {}})

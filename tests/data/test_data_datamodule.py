@@ -29,17 +29,17 @@ def _dm(synthetic_root, tmp_path, **kw):
 
 
 def _check_contract(batch, batch_size, views):
-    b, s = batch["images"].shape[:2]
-    assert (b, s) == (batch_size, views) and batch["images"].shape[2:] == (3, SIZE, SIZE)
-    assert batch["images"].dtype == torch.float32 and 0 <= batch["images"].min() and batch["images"].max() <= 1
-    p = batch["pairs"]
+    b, s = batch.images.shape[:2]
+    assert (b, s) == (batch_size, views) and batch.images.shape[2:] == (3, SIZE, SIZE)
+    assert batch.images.dtype == torch.float32 and 0 <= batch.images.min() and batch.images.max() <= 1
+    p = batch.pairs
     assert p.dtype == torch.int64 and p.shape[1] == 3 and (p[:, 1] < p[:, 2]).all()
-    assert batch["view_valid"][p[:, 0], p[:, 1]].all() and batch["view_valid"][p[:, 0], p[:, 2]].all()
+    assert batch.view_valid[p[:, 0], p[:, 1]].all() and batch.view_valid[p[:, 0], p[:, 2]].all()
     for key in ("label", "strength", "overlap"):
-        assert batch[key].shape == (len(p),) and batch[key].dtype == torch.float32
-    assert batch["graph"].shape == (len(p),) and batch["graph"].dtype == torch.int64
-    assert batch["view_index"].shape == (b, s) and ((batch["view_index"] >= 0) == batch["view_valid"]).all()
-    assert len(batch["graph_name"]) == b and len(batch["view_names"]) == b
+        assert getattr(batch, key).shape == (len(p),) and getattr(batch, key).dtype == torch.float32
+    assert batch.graph.shape == (len(p),) and batch.graph.dtype == torch.int64
+    assert batch.view_index.shape == (b, s) and ((batch.view_index >= 0) == batch.view_valid).all()
+    assert len(batch.graph_name) == b and len(batch.view_names) == b
 
 
 def test_pairwise_batches(synthetic_root, tmp_path):
@@ -50,13 +50,13 @@ def test_pairwise_batches(synthetic_root, tmp_path):
     assert len(dm.datasets["train"]) == sum(len(synthetic_root.labels[n]) for n in split.sets["train"])
     batch = next(iter(dm.train_dataloader()))
     _check_contract(batch, 4, 2)
-    assert set(batch["label"].tolist()) <= {0.0, 1.0} and not torch.isnan(batch["overlap"]).any()
+    assert set(batch.label.tolist()) <= {0.0, 1.0} and not torch.isnan(batch.overlap).any()
     # every label matches the generator's ground truth for that (graph, i, j)
     ds = dm.datasets["train"]
     for k in range(4):
-        g = ds.graphs[batch["graph"][k]]
-        i, j = (int(batch["view_index"][k, 0]), int(batch["view_index"][k, 1]))
-        assert batch["label"][k] == synthetic_root.labels[g.name][g.pairs.index((min(i, j), max(i, j)))]
+        g = ds.graphs[batch.graph[k]]
+        i, j = (int(batch.view_index[k, 0]), int(batch.view_index[k, 1]))
+        assert batch.label[k] == synthetic_root.labels[g.name][g.pairs.index((min(i, j), max(i, j)))]
 
 
 def test_multiview_batches_pad_graphs(synthetic_root, tmp_path):
@@ -71,15 +71,15 @@ def test_multiview_batches_pad_graphs(synthetic_root, tmp_path):
     assert sizes[small] < sizes[large]
     batch = collate_graphs([ds[small], ds[large]])
     _check_contract(batch, 2, sizes[large])
-    assert len(batch["pairs"]) == len(ds.graphs[small].pairs) + len(ds.graphs[large].pairs)
-    assert batch["view_valid"].sum(1).tolist() == [sizes[small], sizes[large]]
-    assert (batch["images"][~batch["view_valid"]] == 0).all()
-    assert batch["graph"].unique().tolist() == sorted({small, large})
+    assert len(batch.pairs) == len(ds.graphs[small].pairs) + len(ds.graphs[large].pairs)
+    assert batch.view_valid.sum(1).tolist() == [sizes[small], sizes[large]]
+    assert (batch.images[~batch.view_valid] == 0).all()
+    assert batch.graph.unique().tolist() == sorted({small, large})
     # max_pairs_per_graph caps train pairs only
     dm = _dm(synthetic_root, tmp_path, mode="multiview", batch_size=2, max_pairs_per_graph=3)
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
-    assert len(batch["pairs"]) == 6 and np.bincount(batch["pairs"][:, 0].numpy()).tolist() == [3, 3]
+    assert len(batch.pairs) == 6 and np.bincount(batch.pairs[:, 0].numpy()).tolist() == [3, 3]
 
 
 def _first_batches(dm, epoch, count=2):
@@ -95,14 +95,14 @@ def test_seeded_reproducible_order_and_augmentation(synthetic_root, tmp_path):
     a.setup("fit")
     b.setup("fit")
     for x, y in zip(_first_batches(a, 0), _first_batches(b, 0)):
-        assert torch.equal(x["images"], y["images"]) and x["graph_name"] == y["graph_name"]
-        assert torch.equal(x["view_index"], y["view_index"])
+        assert torch.equal(x.images, y.images) and x.graph_name == y.graph_name
+        assert torch.equal(x.view_index, y.view_index)
     e0, e1 = _first_batches(a, 0), _first_batches(a, 1)
-    assert e0[0]["graph_name"] != e1[0]["graph_name"] or not torch.equal(e0[0]["view_index"], e1[0]["view_index"])
+    assert e0[0].graph_name != e1[0].graph_name or not torch.equal(e0[0].view_index, e1[0].view_index)
     # workers do not change the stream
     w = _dm(synthetic_root, tmp_path, num_workers=1, **kw)
     w.setup("fit")
-    assert torch.equal(_first_batches(w, 0, 1)[0]["images"], e0[0]["images"])
+    assert torch.equal(_first_batches(w, 0, 1)[0].images, e0[0].images)
 
 
 def test_augmentation_off_by_default_and_effects(synthetic_root, tmp_path):
@@ -193,12 +193,12 @@ def test_predict_folder_unlabelled(tmp_path):
     dm = CoVisionDataModule(predict_folder=str(folder), image_size=SIZE, batch_size=8)
     dm.setup("predict")
     batch = next(iter(dm.predict_dataloader()))
-    assert batch["images"].shape == (6, 2, 3, SIZE, SIZE) and torch.isnan(batch["label"]).all()
-    assert batch["view_names"][-1] == ["img_2.png", "img_10.png"]  # natural order
+    assert batch.images.shape == (6, 2, 3, SIZE, SIZE) and torch.isnan(batch.label).all()
+    assert batch.view_names[-1] == ["img_2.png", "img_10.png"]  # natural order
     dm = CoVisionDataModule(predict_folder=str(folder), image_size=SIZE, mode="multiview")
     dm.setup("predict")
     batch = next(iter(dm.predict_dataloader()))
-    assert batch["images"].shape == (1, 4, 3, SIZE, SIZE) and len(batch["pairs"]) == 6
+    assert batch.images.shape == (1, 4, 3, SIZE, SIZE) and len(batch.pairs) == 6
 
 
 def test_synthetic_if_missing_generates_roots(tmp_path):
@@ -286,9 +286,9 @@ def test_lightning_fit_sets_epochs_reproducibly(synthetic_root, tmp_path):
 
         def training_step(self, batch, _):
             self.seen.append(
-                (self.current_epoch, tuple(batch["graph_name"]), tuple(map(tuple, batch["view_index"].tolist())))
+                (self.current_epoch, tuple(batch.graph_name), tuple(map(tuple, batch.view_index.tolist())))
             )
-            return (self.w * batch["images"].mean()).sum() + self.w.square().sum()
+            return (self.w * batch.images.mean()).sum() + self.w.square().sum()
 
         def configure_optimizers(self):
             return torch.optim.SGD(self.parameters(), lr=0.1)

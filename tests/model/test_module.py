@@ -1,10 +1,12 @@
-"""CoVisModel on the tiny backbone with random images (no data package, no Trainer)."""
+"""CoVisModel on the tiny backbone with random images (hand-made Batches, no DataModule, no Trainer)."""
 
+import dataclasses
 import logging
 
 import pytest
 import torch
 
+from covis_lightning.data.batch import Batch
 from covis_lightning.model.module import CoVisModel
 
 IMAGES = torch.rand(2, 3, 3, 56, 56)
@@ -84,7 +86,10 @@ def test_regression_branch_loss():
     model = CoVisModel(backbone="tiny", layers="all", regression_weight=0.5)
     out = model(IMAGES, PAIRS)
     assert out.strength is not None and out.strength.shape == (3,)
-    batch = {"label": torch.tensor([1.0, 0.0, 1.0]), "strength": torch.tensor([0.3, float("nan"), 0.9])}
+    batch = dataclasses.replace(
+        Batch.from_tensors(IMAGES, PAIRS, label=torch.tensor([1.0, 0.0, 1.0])),
+        strength=torch.tensor([0.3, float("nan"), 0.9]),
+    )
     losses = model._losses(out, batch)
     target = torch.tensor([0.3, 0.0, 0.9])  # nan strength falls back to the label
     torch.testing.assert_close(losses["mse"], torch.mean((out.strength - target) ** 2))
@@ -94,7 +99,7 @@ def test_regression_branch_loss():
 def test_unlabelled_pairs_are_ignored_by_the_loss():
     model = CoVisModel(backbone="tiny", layers="all")
     out = model(IMAGES, PAIRS)
-    losses = model._losses(out, {"label": torch.tensor([1.0, float("nan"), 0.0])})
+    losses = model._losses(out, Batch.from_tensors(IMAGES, PAIRS, label=torch.tensor([1.0, float("nan"), 0.0])))
     expected = torch.nn.functional.binary_cross_entropy_with_logits(out.logit[[0, 2]], torch.tensor([1.0, 0.0]))
     torch.testing.assert_close(losses["bce"], expected)
 
@@ -104,15 +109,13 @@ def test_patch_stage_reuse_gives_the_same_scores():
     views = torch.rand(4, 3, 56, 56)
     pairs = [(0, 1), (0, 2), (1, 3), (2, 3)]
     images = torch.stack([views[[i, j]] for i, j in pairs])  # [4, 2, 3, H, W]
-    batch = {
-        "images": images,
-        "pairs": torch.tensor([[b, 0, 1] for b in range(4)]),
-        "view_index": torch.tensor(pairs),
-        "graph_name": ["scene"] * 4,
-    }
+    batch = dataclasses.replace(
+        Batch.from_tensors(images, torch.tensor([[b, 0, 1] for b in range(4)]), graph_name=["scene"] * 4),
+        view_index=torch.tensor(pairs),
+    )
     with torch.no_grad():
-        cached = model(images, batch["pairs"], patch_tokens=model._cached_patch_tokens(batch))
-        plain = model(images, batch["pairs"])
+        cached = model(images, batch.pairs, patch_tokens=model._cached_patch_tokens(batch))
+        plain = model(images, batch.pairs)
     assert len(model._patch_cache) == 4  # one patch-stage result per view, not per pair
     torch.testing.assert_close(cached.logit, plain.logit, atol=1e-5, rtol=1e-5)
 
