@@ -26,6 +26,7 @@ import lightning as L
 import torch
 
 from covis_lightning.backbone.cost import aggregator_flops, patch_stage_flops
+from covis_lightning.data.batch import Batch
 
 log = logging.getLogger(__name__)
 
@@ -92,16 +93,16 @@ class PredictProgress(L.Callback):
             self._rate = matmul_rate(dtype) * FORWARD_EFFICIENCY.get(dtype, 0.5)
         return self._rate
 
-    def _batch_flops(self, pl_module, batch: dict) -> float:
+    def _batch_flops(self, pl_module, batch: Batch) -> float:
         """FLOPs this batch costs: patch stage for views not seen before (pairwise reuse),
         the frame/global blocks for every sequence."""
-        images = batch["images"]
+        images = batch.images
         b, s, _, h, w = images.shape
         _, _, deepest = self._geometry(pl_module)
         backbone = pl_module.backbone
         if s != 2:  # multiview: one whole forward per graph, no reuse
             return b * aggregator_flops(backbone, s, h, w, deepest)
-        names, views = batch["graph_name"], batch["view_index"]
+        names, views = batch.graph_name, batch.view_index
         new = {(names[i], int(v)) for i in range(b) for v in views[i] if int(v) >= 0} - self._seen
         self._seen |= new
         return len(new) * patch_stage_flops(backbone, 1, h, w) + b * aggregator_flops(
@@ -179,8 +180,8 @@ class PredictProgress(L.Callback):
         seconds = time.perf_counter() - self._batch_start
         self.seconds += seconds
         self.done_flops += self._batch_flops(pl_module, batch)
-        self.done_pairs += int(batch["pairs"].shape[0])
-        first = self.done_pairs == int(batch["pairs"].shape[0])
+        self.done_pairs += batch.num_pairs
+        first = self.done_pairs == batch.num_pairs
         log.info(
             "predict: %s%d/%d pairs in %s (%.1f s/pair), ETA %s",
             "first batch: " if first else "",
