@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import ctypes
 import itertools
 import os
 import re
@@ -50,6 +51,14 @@ def _reset_peak_rss() -> bool:
         return True
     except OSError:
         return False
+
+
+def _trim_heap() -> None:
+    """Hand freed heap pages back to the OS (glibc), so VmRSS is live memory before a
+    measured call and its VmHWM growth is the call's own peak, not what an earlier, larger
+    call left cached in the heap."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
 def _rss_mb(field: str) -> float:
@@ -297,6 +306,7 @@ def timed_forward(model, images, dtype, kernel=None) -> Timed:
     probe = InterleavedMatmul(2048, every_s=1.0, dtype=dtype)
     probe.sample()  # warm the probe's own kernel
     timer = AttentionTimer(kernel)
+    _trim_heap()
     base = _rss_mb("VmRSS")
     can_reset = _reset_peak_rss()
     with timer.installed():

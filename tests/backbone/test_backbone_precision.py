@@ -190,3 +190,32 @@ def test_model_applies_the_setting_once_and_logs_the_choice(caplog, monkeypatch)
         CoVisModel(backbone="tiny", layers="all", backbone_precision="fp16")
     with pytest.raises(ValueError, match="FROZEN backbone"):
         CoVisModel(backbone="tiny", layers="all", backbone_precision="bf16", finetune_blocks=1)
+
+
+def test_a_trained_heads_pair_scores_move_under_0_01_with_a_bf16_backbone():
+    """Fast stand-in for the demo gate (benchmarks/bf16_demo.py): a head fitted for a few
+    steps on an fp32 backbone scores the same pairs with a bf16 backbone within 0.01."""
+    from covis_lightning.model.module import CoVisModel
+
+    torch.manual_seed(0)
+    model = CoVisModel(backbone="tiny-dinov2", layers="all", proj_dim=32, num_queries=2, backbone_precision="fp32")
+    _realistic(model.backbone)
+    images = torch.rand(4, 2, 3, 56, 56)
+    pairs = torch.tensor([[b, 0, 1] for b in range(4)])
+    label = torch.tensor([1.0, 0.0, 1.0, 0.0])
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    model.train()
+    for _ in range(5):
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(model(images, pairs).logit, label)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model.eval()
+    held_out = torch.rand(8, 2, 3, 56, 56)
+    held_pairs = torch.tensor([[b, 0, 1] for b in range(8)])
+    with torch.no_grad():
+        fp32 = model(held_out, held_pairs).prob
+        model.backbone.set_precision("bf16")
+        bf16 = model(held_out, held_pairs).prob
+    assert float((fp32 - bf16).abs().mean()) <= 0.01
+    assert not torch.equal(fp32, bf16)  # the bf16 forward really ran

@@ -1,0 +1,145 @@
+# lightning.pytorch==2.6.6
+seed_everything: 2026
+trainer:
+  accelerator: cpu
+  strategy: auto
+  devices: 1
+  num_nodes: 1
+  precision: null
+  logger: false
+  callbacks: null
+  fast_dev_run: false
+  max_epochs: null
+  min_epochs: null
+  max_steps: -1
+  min_steps: null
+  max_time: null
+  limit_train_batches: null
+  limit_val_batches: null
+  limit_test_batches: null
+  limit_predict_batches: null
+  overfit_batches: 0.0
+  val_check_interval: null
+  check_val_every_n_epoch: 1
+  num_sanity_val_steps: null
+  log_every_n_steps: null
+  enable_checkpointing: null
+  enable_progress_bar: false
+  enable_model_summary: null
+  accumulate_grad_batches: 1
+  gradient_clip_val: null
+  gradient_clip_algorithm: null
+  deterministic: null
+  benchmark: null
+  inference_mode: true
+  use_distributed_sampler: true
+  profiler: null
+  detect_anomaly: false
+  barebones: false
+  plugins: null
+  sync_batchnorm: false
+  reload_dataloaders_every_n_epochs: 0
+  default_root_dir: null
+  enable_autolog_hparams: true
+  model_registry: null
+model:
+  backbone: tiny
+  weights: null
+  layers: all
+  head: zero_shot
+  pair_features: full
+  proj_dim: 256
+  num_queries: 8
+  summary_heads: 4
+  drop_special_tokens: false
+  regression_weight: 0.0
+  zero_shot_pooling: mean
+  finetune_blocks: 0
+  gradient_checkpointing: true
+  backbone_precision: bf16
+  lr: 0.0001
+  weight_decay: 0.0001
+  scheduler: none
+  plateau_patience: 3
+  plateau_factor: 0.5
+  predict_policy: topk_percent
+  predict_budget: 0.3
+  predict_dir: /tmp/predict_cpu_5cmyw68h/out_bf16
+  save_predictions: true
+data:
+  mode: pairwise
+  train_roots: null
+  val_roots: null
+  test_roots: null
+  split_file: null
+  test_split_file: null
+  test_subset: all
+  protocol: research
+  train_ratio: null
+  split_missing: error
+  allow_scene_overlap: false
+  image_size: 56
+  preprocess_mode: square
+  patch_size: 14
+  batch_size: 32
+  eval_batch_size: null
+  num_workers: 0
+  persistent_workers: false
+  pin_memory: false
+  max_pairs_per_graph: null
+  swap_pairs: false
+  hflip: false
+  color_jitter: 0.0
+  seed: 2026
+  cache_dir: null
+  predict_folder: /tmp/predict_cpu_5cmyw68h/photos
+  synthetic_if_missing: false
+  synthetic_size: 64
+  synthetic_options: null
+  skip_bad_graphs: false
+  compute_overlap: true
+  overlap_stride: 2
+  overlap_reduce: mean
+  pose_convention:
+    hfov_deg: 90.0
+    position_indices:
+    - 0
+    - 1
+    - 2
+    yaw_index: 4
+    yaw_in_degrees: true
+    yaw_sign: 1.0
+    camera_height: 0.0
+    depth_scale: 1.0
+    depth_is_ray_length: false
+    occlusion_tolerance: 0.05
+    backface_test: true
+    min_depth: 0.001
+extends: null
+checkpoint:
+  dirpath: null
+  filename: best-epoch{epoch:03d}
+  monitor: val/auc_per_graph
+  verbose: false
+  save_last: true
+  save_top_k: 1
+  save_on_exception: false
+  save_weights_only: false
+  mode: max
+  auto_insert_metric_name: false
+  every_n_train_steps: null
+  train_time_interval: null
+  every_n_epochs: null
+  save_on_train_epoch_end: null
+  enable_version_counter: true
+early_stopping:
+  patience: null
+  min_delta: 0.0
+analysis:
+  report: true
+  num_graphs: 2
+optimizer: null
+lr_scheduler: null
+return_predictions: null
+ckpt_path: null
+weights_only: null
