@@ -64,6 +64,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="predict_cpu_"))
     _photos(root / "photos", args.photos)
+    os.chdir(root)  # the CLI writes its config copy into the working directory
     print(
         f"{args.photos} photos -> {args.photos * (args.photos - 1) // 2} pairs at {args.size} px; "
         f"load {os.getloadavg()[0]:.1f}"
