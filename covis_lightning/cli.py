@@ -143,6 +143,9 @@ class RunConfigSaver(SaveConfigCallback):
     def setup(self, trainer, pl_module, stage: str) -> None:
         if self.already_saved:
             return
+        if stage == "predict" and pl_module.hparams.get("predict_dir"):
+            self.already_saved = True  # no run folder: predict.json in predict_dir records the run
+            return
         log_dir = trainer.log_dir or trainer.default_root_dir  # collective: every rank calls it
         if trainer.is_global_zero:
             text = self.parser.dump(self.config, skip_none=False)
@@ -280,6 +283,10 @@ class CoVisCLI(LightningCLI):
             raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
         check_inputs_exist(subcommand, cfg.data, cfg.model)  # before the (minutes-long) weights load
 
+    def _predicts_to_own_dir(self) -> bool:
+        model = getattr(self, "model", None)
+        return self.subcommand == "predict" and bool(getattr(model, "hparams", {}).get("predict_dir"))
+
     def instantiate_trainer(self, **kwargs: Any):
         cfg = self._get(self.config_init, "trainer", default={})
         callbacks = list(cfg.get("callbacks") or [])
@@ -307,6 +314,10 @@ class CoVisCLI(LightningCLI):
         # preemption (SIGTERM -> last.ckpt), exact mid-epoch resume, W&B run id (covis_lightning.training)
         callbacks += [SaveOnSignal(), ExactResume(), WandbResume()]
         kwargs["callbacks"] = callbacks
+        if self._predicts_to_own_dir():
+            # predict with model.predict_dir writes nothing else: no logger, so no empty
+            # runs/<name>/version_N per call (predict.json there records the model and settings)
+            kwargs["logger"] = False
         trainer = super().instantiate_trainer(**kwargs)
         if trainer.fast_dev_run:
             # Lightning 2.6's ModelCheckpoint.on_train_end saves last.ckpt even under
@@ -333,8 +344,10 @@ def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
         if split_file and not Path(split_file).is_file():
             raise ConfigError(f"data.split_file {split_file}: no such file")
     predict_dir = model.get("predict_dir") if subcommand == "predict" else None
-    if predict_dir and Path(predict_dir).exists() and not Path(predict_dir).is_dir():
-        raise ConfigError(f"model.predict_dir {predict_dir} is a file, not a folder")
+    if predict_dir:
+        from covis_lightning.model.predict_writer import check_predict_dir
+
+        check_predict_dir(Path(predict_dir))  # a file, or a user folder predict would replace
 
 
 def _is_local_path(ckpt_path: str) -> bool:
@@ -369,8 +382,24 @@ def build_cli(args: list[str] | None, run: bool = True) -> CoVisCLI:
     )
 
 
+def configure_logging() -> None:
+    """Show the package's INFO lines (where predict wrote, what it chose, ...) on stderr.
+
+    Only when nothing else configured logging: with a root handler (an application's own
+    ``logging.basicConfig``, pytest's capture) the records propagate there instead.
+    """
+    package = logging.getLogger("covis_lightning")
+    if package.level == logging.NOTSET:
+        package.setLevel(logging.INFO)
+    if not logging.getLogger().handlers and not any(isinstance(h, logging.StreamHandler) for h in package.handlers):
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        package.addHandler(handler)
+
+
 def main(args: list[str] | None = None) -> CoVisCLI:
     """Run the CLI; a configuration problem exits with status 2 and one ``error:`` line."""
+    configure_logging()
     try:
         return build_cli(args)
     except USER_ERRORS as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)

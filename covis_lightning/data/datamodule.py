@@ -43,7 +43,7 @@ from .datasets import (
     collate_graphs,
 )
 from .overlap import OverlapReduce, PoseConvention
-from .reader import GraphRecord, OverlapSettings, list_images, load_index
+from .reader import GraphRecord, OverlapSettings, folder_graph_name, list_images, load_index
 from .samplers import SeededSampler, eval_sampler
 
 logger = logging.getLogger(__name__)
@@ -349,8 +349,7 @@ class CoVisionDataModule(L.LightningDataModule):
             self._make_missing_synthetic_roots()  # no-op when prepare_data already ran
         if stage == "predict" and self.predict_folder:
             files = [Path(self.predict_folder) / name for name in list_images(self.predict_folder)]
-            # resolve(): "." or "photos/" have no name of their own; the graph is named after the real folder
-            name = Path(self.predict_folder).expanduser().resolve().name or "root"
+            name = folder_graph_name(self.predict_folder)  # "." is named after the real folder
             self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=name)
             return
         if not self.graphs:

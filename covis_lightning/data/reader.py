@@ -532,6 +532,12 @@ def image_sort_key(name: str) -> tuple[list, str]:
     return [int(tok) if tok.isdigit() else tok.casefold() for tok in re.split(r"(\d+)", name)], name
 
 
+def folder_graph_name(folder: str | os.PathLike) -> str:
+    """The graph name of a photo folder, for predict's output folder and the SfM tool alike:
+    the real folder's name ("." or "photos/" have none of their own)."""
+    return Path(folder).expanduser().resolve().name or "root"
+
+
 def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:
     """Names of the images of a photo folder, in the one order predict and sfm both use.
 

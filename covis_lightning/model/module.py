@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import lightning as L
@@ -29,7 +28,7 @@ from covis_lightning.metrics.collection import build_eval_metrics
 from covis_lightning.model.embedder import ViewEmbedder
 from covis_lightning.model.heads import CoVisHead
 from covis_lightning.model.pair_features import gather_pair_features, pair_feature_dim
-from covis_lightning.model.predict_writer import GraphScoreCollector, PredictionCollector
+from covis_lightning.model.predict_writer import PredictionCollector, PredictScoreWriter, pair_rows
 from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
 from covis_lightning.notices import silence_lightning_notices
 
@@ -180,7 +179,6 @@ class CoVisModel(L.LightningModule):
         self.test_metrics = build_eval_metrics("test")
         self._gate_stats: torch.Tensor | None = None
         self._eval_rows = PredictionCollector()
-        self._predict_scores = GraphScoreCollector()
         self._patch_cache = PatchTokenCache(self.backbone)
 
     # ----------------------------------------------------------------- construction
@@ -478,16 +476,20 @@ class CoVisModel(L.LightningModule):
         self._gate_stats = None
 
     # ----------------------------------------------------------------- predict
+    def configure_callbacks(self) -> list:
+        # predict's files are written by their own callback (model.predict_writer), whatever Trainer runs this
+        return [PredictScoreWriter()]
+
     def on_predict_epoch_start(self) -> None:
-        self._predict_scores = GraphScoreCollector()
         self._patch_cache.clear()
 
-    def predict_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> None:
+    def predict_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> dict:
+        """The batch's per-pair rows, for ``PredictScoreWriter`` (which writes the files)."""
         # Patch-stage reuse pays off across pairs (pairwise); a multiview batch already sees each view once.
         patch_tokens = self._cached_patch_tokens(batch) if batch.num_views == 2 else None
         out = self.forward_batch(batch, patch_tokens=patch_tokens)
-        self._predict_scores.add(batch, out, self.layers, gated=self.head is not None and self.head.gate is not None)
-        return out.prob.detach().cpu()
+        gated = self.head is not None and self.head.gate is not None
+        return {"rows": pair_rows(batch, out, self.layers), "uniform_top": not gated and len(self.layers) > 1}
 
     def _cached_patch_tokens(self, batch: Batch) -> torch.Tensor:
         """Reuse the per-view patch stage across the pairs of one scene (PatchTokenCache,
@@ -497,18 +499,6 @@ class CoVisModel(L.LightningModule):
         return self._patch_cache.tokens(batch.images, keys)
 
     def on_predict_epoch_end(self) -> None:
-        if self.trainer.fast_dev_run and not self.hparams.predict_dir:
-            log.info("fast_dev_run: predictions not written (set model.predict_dir to keep them)")
-            self._patch_cache.clear()
-            return
-        root = Path(self.hparams.predict_dir) if self.hparams.predict_dir else Path(self._output_root()) / "predictions"
-        written = self._predict_scores.write(
-            root,
-            policy=self.hparams.predict_policy,
-            budget=self.hparams.predict_budget,
-            rank=self.global_rank if self.trainer.world_size > 1 else None,
-        )
-        log.info("predict: wrote %d graph(s) under %s", written, root)
         self._patch_cache.clear()
 
     def _output_root(self) -> str:
@@ -536,6 +526,10 @@ class CoVisModel(L.LightningModule):
         return same_hparam(field, saved, self.hparams.get(field), self.hparams.backbone)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if self._trainer is not None and self.trainer.state.fn != "fit":
+            # validate / test / predict restore the model only: the training callbacks' states would
+            # just make ModelCheckpoint warn that its "dirpath has changed" (it saves nothing here)
+            checkpoint.pop("callbacks", None)
         saved = checkpoint.get("hyper_parameters", {}) or {}
         for field in ARCHITECTURE_FIELDS:
             if field in saved and not self._same_setting(field, saved[field]):

@@ -1,10 +1,18 @@
 """Collect per-pair outputs during evaluation / predict and write them to disk.
 
 - ``PredictionCollector``: validate/test rows -> ``RUN_DIR/{stage}/predictions.npz`` (the analysis
-  package's format, ``covis_lightning.analysis.predictions``).
-- ``GraphScoreCollector``: predict -> one folder per graph with ``scores.npy`` (N x N),
-  ``edges.csv`` and ``pairs.txt`` (pair selection and file format from ``covis_lightning.pairs``).
-  All writes are atomic.
+  package's format, ``covis_lightning.analysis.predictions``), written through ``io.staged_dir``.
+- ``GraphScoreCollector``: predict rows -> per graph folder ``scores.npy`` (N x N),
+  ``edges.csv`` and ``pairs.txt`` (pair selection from ``covis_lightning.pairs``).
+- ``PredictScoreWriter``: the Lightning prediction-writer callback that owns predict's output
+  folder (``model.predict_dir``, default ``<run dir>/predictions``). ``predict_step`` hands it
+  each batch's rows; at the end of the epoch it gathers every rank's rows and rank 0 writes
+  the whole folder complete-or-nothing through ``io.staged_dir``: the graph folders,
+  ``predict.json`` (policy, budget, wall time, per graph views / pairs scored / pairs selected,
+  and the model that scored them) and ``MANIFEST.json``. A kill mid-write leaves the previous
+  complete folder; no file of an earlier predict survives beside new ones. A ``predict_dir``
+  that exists, is not empty and is not a predict output (no ``MANIFEST.json``) is refused
+  before any inference, so a user folder is never replaced.
 """
 
 from __future__ import annotations
@@ -14,20 +22,23 @@ import io
 import logging
 import os
 import shutil
+import time
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 import torch
+from lightning.pytorch.callbacks import BasePredictionWriter
 
 from covis_lightning.data.batch import Batch
-from covis_lightning.io import atomic_save_npy, atomic_write_text, staged_dir
+from covis_lightning.errors import ConfigError
+from covis_lightning.io import MANIFEST_NAME, atomic_save_npy, atomic_write_json, atomic_write_text, staged_dir
 from covis_lightning.pairs import select_pairs, write_index_pairs
 
 log = logging.getLogger(__name__)
 
 
-def _pair_rows(batch: Batch, out: Any, layers: list[int]) -> dict[str, np.ndarray]:
+def pair_rows(batch: Batch, out: Any, layers: list[int]) -> dict[str, np.ndarray]:
     """Per-pair numpy columns of one batch (pairs [P, 3] -> view indices inside each graph)."""
     pairs = batch.pairs.detach().cpu()
     b, i, j = pairs[:, 0], pairs[:, 1], pairs[:, 2]
@@ -80,7 +91,7 @@ class PredictionCollector:
         self.chunks: list[dict[str, np.ndarray]] = []
 
     def add(self, batch: Batch, out: Any, layers: list[int]) -> None:
-        self.chunks.append(_pair_rows(batch, out, layers))
+        self.chunks.append(pair_rows(batch, out, layers))
 
     def gather(self, strategy: Any) -> dict[str, np.ndarray]:
         chunks = self.chunks
@@ -150,6 +161,9 @@ def graph_folder(root: Path, graph_name: str) -> Path:
     return root.joinpath(*parts)
 
 
+PREDICT_SUMMARY = "predict.json"
+
+
 class GraphScoreCollector:
     """Fills one N x N score matrix per graph from predicted pairs; writes them per folder."""
 
@@ -157,21 +171,31 @@ class GraphScoreCollector:
         self.graphs: dict[str, dict[str, Any]] = {}
 
     def add(self, batch: Batch, out: Any, layers: list[int], gated: bool) -> None:
-        rows = _pair_rows(batch, out, layers)
+        self.add_rows(pair_rows(batch, out, layers), uniform_top=not gated and len(layers) > 1)
+
+    def add_rows(self, rows: dict[str, np.ndarray], uniform_top: bool) -> None:
+        """Rows of one batch (``pair_rows``). ``uniform_top``: an ungated mixture of several
+        layers, whose "top layer" is meaningless (written as -1)."""
         for k in range(len(rows["prob"])):
             graph = self.graphs.setdefault(str(rows["graph_name"][k]), {"names": {}, "edges": {}})
             i, j = int(rows["i"][k]), int(rows["j"][k])
             graph["names"][i] = str(rows["name_i"][k])
             graph["names"][j] = str(rows["name_j"][k])
-            # Without a gate the mixture is uniform: the "top layer" is the single layer or none.
-            top = int(rows["top_layer"][k]) if gated or len(layers) == 1 else -1
+            top = -1 if uniform_top else int(rows["top_layer"][k])
             graph["edges"][(min(i, j), max(i, j))] = (float(rows["prob"][k]), top)
 
-    def write(self, root: Path, policy: str, budget: float, rank: int | None = None) -> int:
+    def merge(self, graphs: dict[str, dict[str, Any]]) -> None:
+        """Add another rank's graphs (each pair is scored on exactly one rank)."""
+        for name, graph in graphs.items():
+            mine = self.graphs.setdefault(name, {"names": {}, "edges": {}})
+            mine["names"].update(graph["names"])
+            mine["edges"].update(graph["edges"])
+
+    def write(self, root: Path, policy: str, budget: float) -> dict[str, dict]:
+        """Write every graph's files under ``root``; returns per graph views / pairs / folder."""
+        written: dict[str, dict] = {}
         for name, graph in sorted(self.graphs.items()):
             folder = graph_folder(Path(root), name)
-            if rank is not None:  # DDP predict: each rank scores its own graphs; keep files apart
-                folder = folder / f"rank{rank}"
             n = max(graph["names"]) + 1
             names = [graph["names"].get(v, f"view_{v}") for v in range(n)]
             scores = np.full((n, n), np.nan, dtype=np.float32)
@@ -184,12 +208,110 @@ class GraphScoreCollector:
                 writer.writerow([i, j, names[i], names[j], f"{prob:.6f}", top])
             atomic_save_npy(folder / "scores.npy", scores)
             atomic_write_text(folder / "edges.csv", buffer.getvalue())
+            selected = None
             if np.isfinite(scores).all():
-                selected = select_pairs(scores, policy, budget)
-                write_index_pairs(folder / "pairs.txt", selected, names)
+                selected = write_index_pairs(folder / "pairs.txt", select_pairs(scores, policy, budget), names)
             else:
                 missing = int((~np.isfinite(scores)).sum() // 2)
                 log.warning(
                     "graph %s: %d of %d pairs were not scored; pairs.txt not written", name, missing, n * (n - 1) // 2
                 )
-        return len(self.graphs)
+            written[name] = {
+                "folder": folder.relative_to(root).as_posix(),
+                "views": n,
+                "pairs_scored": len(graph["edges"]),
+                "pairs_selected": selected,
+            }
+        return written
+
+
+def predict_root(pl_module: Any) -> Path:
+    """Where predict writes: ``model.predict_dir``, else ``<run dir>/predictions``."""
+    if pl_module.hparams.get("predict_dir"):
+        return Path(pl_module.hparams.predict_dir)
+    return Path(pl_module.trainer.log_dir or pl_module.trainer.default_root_dir) / "predictions"
+
+
+def check_predict_dir(root: Path) -> None:
+    """Refuse a folder that ``staged_dir`` would replace but that no predict wrote."""
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"model.predict_dir {root} is a file, not a folder")
+    if root.is_dir() and any(root.iterdir()) and not (root / MANIFEST_NAME).is_file():
+        raise ConfigError(
+            f"model.predict_dir {root} holds files that no predict wrote (no {MANIFEST_NAME}); predict replaces "
+            "its whole output folder, so give a new or empty folder (or an earlier predict's output)"
+        )
+
+
+class PredictScoreWriter(BasePredictionWriter):
+    """Owns predict's output folder (see the module docstring). Added by ``CoVisModel.configure_callbacks``.
+
+    ``predict_step`` returns ``{"rows": pair_rows(...), "uniform_top": bool}`` per batch.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(write_interval="batch")
+        self.collector = GraphScoreCollector()
+        self._start = 0.0
+
+    def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        super().setup(trainer, pl_module, stage)
+        if stage == "predict" and not (trainer.fast_dev_run and not pl_module.hparams.get("predict_dir")):
+            check_predict_dir(predict_root(pl_module))  # before any inference
+
+    def on_predict_epoch_start(self, trainer: Any, pl_module: Any) -> None:
+        self.collector = GraphScoreCollector()
+        self._start = time.perf_counter()
+
+    def write_on_batch_end(self, trainer, pl_module, prediction, batch_indices, batch, batch_idx, dataloader_idx):
+        self.collector.add_rows(prediction["rows"], prediction["uniform_top"])
+
+    def on_predict_epoch_end(self, trainer: Any, pl_module: Any) -> None:
+        seconds = time.perf_counter() - self._start
+        if torch.distributed.is_available() and torch.distributed.is_initialized() and trainer.world_size > 1:
+            everything: list[Any] = [None] * torch.distributed.get_world_size()
+            torch.distributed.all_gather_object(everything, self.collector.graphs)
+            self.collector = GraphScoreCollector()
+            for graphs in everything:
+                self.collector.merge(graphs)
+        if trainer.fast_dev_run and not pl_module.hparams.get("predict_dir"):
+            log.info("fast_dev_run: predictions not written (set model.predict_dir to keep them)")
+            return
+        root = predict_root(pl_module)  # collective (trainer.log_dir broadcasts): every rank calls it
+        if not trainer.is_global_zero:
+            return
+        hp = pl_module.hparams
+        summary = {
+            "policy": hp.predict_policy,
+            "budget": hp.predict_budget,
+            "time_s": seconds,
+            "model": {
+                "checkpoint": str(trainer.ckpt_path) if trainer.ckpt_path else None,
+                **{k: hp.get(k) for k in ("backbone", "weights", "head", "layers", "mode", "image_size")},
+            },
+        }
+        with staged_dir(root, metadata={"kind": "predict scores", "model": summary["model"]}) as staging:
+            summary["graphs"] = self.collector.write(staging, hp.predict_policy, hp.predict_budget)
+            atomic_write_json(staging / PREDICT_SUMMARY, summary)
+        graphs = summary["graphs"]
+        scored = sum(g["pairs_scored"] for g in graphs.values())
+        selected = sum(g["pairs_selected"] or 0 for g in graphs.values())
+        log.info(
+            "predict: wrote %d graph(s) under %s in %.1f s: %d pairs scored, %d selected for pairs.txt (%s, budget %g)",
+            len(graphs),
+            root,
+            seconds,
+            scored,
+            selected,
+            hp.predict_policy,
+            hp.predict_budget,
+        )
+        first = next(iter(graphs.values()), None)
+        if first is not None:
+            log.info(
+                "predict: files %s/{scores.npy,edges.csv,pairs.txt}%s, %s, %s",
+                root / first["folder"],
+                f" (and {len(graphs) - 1} more graph folders)" if len(graphs) > 1 else "",
+                root / PREDICT_SUMMARY,
+                root / MANIFEST_NAME,
+            )

@@ -26,7 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from covis_lightning.data.reader import CSV_NAME, IMAGE_EXTENSIONS, graph_identity, list_images, list_views
+from covis_lightning.data.reader import (
+    CSV_NAME,
+    IMAGE_EXTENSIONS,
+    folder_graph_name,
+    graph_identity,
+    list_images,
+    list_views,
+)
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +65,7 @@ def covision_scene(saved_obs: Path) -> Scene:
 
 def folder_scene(folder: Path, min_images: int = 2) -> Scene:
     """A folder of photos (``reader.list_images``: the same list and order predict scores)."""
-    return Scene(folder.name, folder, tuple(list_images(folder, min_images=min_images)))
+    return Scene(folder_graph_name(folder), folder, tuple(list_images(folder, min_images=min_images)))
 
 
 def discover_scenes(paths: list[str | Path]) -> list[Scene]:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import json
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -134,20 +136,24 @@ def test_test_and_predict_from_checkpoint(trained, cli_dir):
     assert "adjacency" in report and list((run / "analysis").glob("*adjacency*.png"))
 
     out = cli_dir / "pred"
-    # A second run in the same folder must not collide on config.yaml.
-    main(
-        [
-            "predict",
-            "-c",
-            str(cfg),
-            "--ckpt_path",
-            str(ckpt),
-            f"--model.predict_dir={out}",
-            "--model.predict_budget=0.5",
-        ]
-    )
-    second = only_version(cli_dir / "runs")
-    assert second != run and (second / "config.yaml").is_file() and (run / "config.yaml").is_file()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        main(
+            [
+                "predict",
+                "-c",
+                str(cfg),
+                "--ckpt_path",
+                str(ckpt),
+                f"--model.predict_dir={out}",
+                "--model.predict_budget=0.5",
+            ]
+        )
+    messages = [str(w.message) for w in caught]
+    assert not [m for m in messages if "dirpath has changed" in m or "callbacks used to create" in m], messages
+    # predict into its own predict_dir makes no run folder (no empty runs/<name>/version_N)
+    assert only_version(cli_dir / "runs") == run and (run / "config.yaml").is_file()
+    assert json.loads((out / "predict.json").read_text())["model"]["checkpoint"] == str(ckpt)
     scores = sorted(out.rglob("scores.npy"))
     assert scores, "predict wrote no score matrix"
     folder = scores[0].parent

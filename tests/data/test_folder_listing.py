@@ -71,3 +71,12 @@ def test_too_few_images_and_missing_folder(tmp_path):
         list_images(tmp_path / "one")
     with pytest.raises(DataFormatError, match="not found"):
         list_images(tmp_path / "nowhere")
+
+
+def test_dot_folder_gets_the_same_name_in_predict_and_sfm(tmp_path, monkeypatch):
+    photos = _folder(tmp_path)
+    monkeypatch.chdir(photos)
+    data = CoVisionDataModule(predict_folder=".", image_size=28)
+    data.setup("predict")
+    (scene,) = discover_scenes(["."])
+    assert data.datasets["predict"].name == scene.name == "photos"

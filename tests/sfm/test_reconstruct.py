@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import subprocess
 import sys
 from pathlib import Path
 
@@ -31,24 +32,28 @@ def photos(tmp_path_factory) -> Path:
 
 
 def _predict(photos: Path, tmp: Path, budget: float = 1.0) -> Path:
-    """Zero-shot predict (tiny random backbone) on the folder -> the folder's pairs.txt."""
-    from covis_lightning.cli import main as cli_main
-
+    """Zero-shot predict (tiny random backbone) on the folder, as a user runs it (a new process,
+    so the CLI's own logging setup is what shows) -> the folder's pairs.txt."""
     config = {
-        "trainer": {"accelerator": "cpu", "devices": 1, "enable_progress_bar": False, "logger": False},
+        "trainer": {"accelerator": "cpu", "devices": 1, "enable_progress_bar": False},
         "model": {"backbone": "tiny", "head": "zero_shot", "layers": "all", "predict_policy": "topk_percent"},
         "data": {"mode": "pairwise", "predict_folder": str(photos), "image_size": 28, "batch_size": 32},
     }
     (tmp / "predict.yaml").write_text(yaml.safe_dump(config))
     out = tmp / "pred"
-    cli_main(
-        ["predict", "-c", str(tmp / "predict.yaml"), f"--model.predict_dir={out}", f"--model.predict_budget={budget}"]
+    command = ["predict", "-c", "predict.yaml", f"--model.predict_dir={out}", f"--model.predict_budget={budget}"]
+    done = subprocess.run(
+        [sys.executable, "-m", "covis_lightning", *command], cwd=tmp, capture_output=True, text=True, timeout=300
     )
+    assert done.returncode == 0, done.stderr[-3000:]
+    # predict says where it wrote and what it chose; it leaves no run folder and no config.yaml behind
+    assert f"predict: wrote 1 graph(s) under {out}" in done.stderr
+    assert "28 pairs scored, 28 selected for pairs.txt (topk_percent, budget 1)" in done.stderr
+    assert sorted(p.name for p in tmp.iterdir()) == ["pred", "predict.yaml"]
     return out / photos.name / "pairs.txt"
 
 
-def test_photo_folder_predict_then_reconstruct_with_the_default_camera_mode(photos, tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(tmp_path)
+def test_photo_folder_predict_then_reconstruct_with_the_default_camera_mode(photos, tmp_path, capsys):
     pairs = _predict(photos, tmp_path)
     named = read_pairs(pairs)
     assert sorted({n for pair in named for n in pair}) == sorted(LISTED) and len(named) == 28
