@@ -19,7 +19,7 @@
 #             leave a value out of the sweep, `note` (extra comment line for that value)
 
 layers:
-  table: "Table 6 left (layer-count ablation, Gibson)"
+  table: "Table 5 left (layer-count ablation, Gibson)"
   label: "Layer-count ablation, MoE range {value_label}, {mode}, Gibson"
   row: "ablation/layers/{mode}_{value}.yaml"
   extends: ["{mode}_gibson.yaml"]
@@ -35,7 +35,7 @@ layers:
     "1-12": {label: "[1,12]", set: {model.layers: "1-12"}, paper: {multiview: [0.53, 0.50], pairwise: [0.30, 0.11]}}
 
 aggregator:
-  table: "Table 5 (aggregator ablation, multiview)"
+  table: "Table 4 (aggregator ablation, multiview)"
   label: "Aggregator ablation (multiview, {dataset}), {value}: {value_label}"
   row: "ablation/aggregator/{dataset}_{value}.yaml"
   extends: ["multiview_{dataset}.yaml"]
@@ -65,7 +65,7 @@ aggregator:
       paper: {gibson: [0.74, 0.73], hm3d: [0.76, 0.74]}
 
 zero_shot_layers:
-  table: "Table 7 and supplement Table S1 (zero-shot layer ablation)"
+  table: "Table 6 and supplement Table S1 (zero-shot layer ablation)"
   label: "Zero-shot layer ablation, layers {value_label}, {dataset} {mode}"
   row: "zero_shot_layers/{dataset}_{mode}_{value}.yaml"
   extends: ["{mode}_{dataset}_zero_shot.yaml"]
@@ -108,7 +108,7 @@ zero_shot_layers:
       paper: {gibson/multiview: [0.34, 0.30], gibson/pairwise: [0.41, 0.29], hm3d/multiview: [0.34, 0.29], hm3d/pairwise: [0.37, 0.27]}
 
 cross_domain:
-  table: "Table 6 right (cross-domain transfer)"
+  table: "Table 5 right (cross-domain transfer)"
   label: "Cross-domain transfer, {mode}: train and select on {value_label}"
   row: "cross_domain/{mode}_{value}.yaml"
   extends: ["{mode}_{value_source}.yaml", "base/target_{value_target}.yaml"]
@@ -131,7 +131,7 @@ cross_domain:
       paper: {pairwise: [0.83, 0.76], multiview: [0.72, 0.72]}
 
 finetune:
-  table: "Supplement Table S3 (VGGT fine-tuning, Gibson)"
+  table: "Supplement Table S4 (VGGT fine-tuning, Gibson)"
   label: "Supplement fine-tuning, {mode} Gibson: {value_label}"
   row: "supplement/finetune_{mode}_{value}.yaml"
   extends: ["{mode}_gibson.yaml", "base/finetune.yaml"]
@@ -167,7 +167,7 @@ finetune:
       note: "All 1.2B parameters train: run with -c experiments/scale/fsdp.yaml after this file (several GPUs)."
 
 regression:
-  table: "Supplement Table S4 (strength regression branch, Gibson)"
+  table: "Supplement Table S5 (strength regression branch, Gibson)"
   label: "Supplement, {mode} Gibson: Co-VGGT + strength regression branch"
   row: "supplement/regression_{mode}.yaml"
   extends: ["{mode}_gibson.yaml"]

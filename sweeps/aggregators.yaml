@@ -1,4 +1,4 @@
-# Table 5 (aggregator ablation, multiview): one run per row file of axis 'aggregator' (generated from experiments/axes.yaml).
+# Table 4 (aggregator ablation, multiview): one run per row file of axis 'aggregator' (generated from experiments/axes.yaml).
 # Start: wandb sweep sweeps/aggregators.yaml ; then wandb agent ENTITY/co-vggt/SWEEP_ID
 name: aggregators
 project: co-vggt

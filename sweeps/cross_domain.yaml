@@ -1,4 +1,4 @@
-# Table 6 right (cross-domain transfer): one run per row file of axis 'cross_domain' (generated from experiments/axes.yaml).
+# Table 5 right (cross-domain transfer): one run per row file of axis 'cross_domain' (generated from experiments/axes.yaml).
 # Start: wandb sweep sweeps/cross_domain.yaml ; then wandb agent ENTITY/co-vggt/SWEEP_ID
 name: cross_domain
 project: co-vggt

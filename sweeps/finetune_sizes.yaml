@@ -1,4 +1,4 @@
-# Supplement Table S3 (VGGT fine-tuning, Gibson): one run per row file of axis 'finetune' (generated from experiments/axes.yaml).
+# Supplement Table S4 (VGGT fine-tuning, Gibson): one run per row file of axis 'finetune' (generated from experiments/axes.yaml).
 # Start: wandb sweep sweeps/finetune_sizes.yaml ; then wandb agent ENTITY/co-vggt/SWEEP_ID
 # Not swept (they need experiments/scale/fsdp.yaml, see docs/reproduce.md): supplement/finetune_multiview_1.2b_mlp.yaml, supplement/finetune_pairwise_1.2b_mlp.yaml, supplement/finetune_multiview_1.2b_moe.yaml, supplement/finetune_pairwise_1.2b_moe.yaml
 name: finetune_sizes

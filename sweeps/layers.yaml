@@ -1,4 +1,4 @@
-# Table 6 left (layer-count ablation, Gibson): one run per row file of axis 'layers' (generated from experiments/axes.yaml).
+# Table 5 left (layer-count ablation, Gibson): one run per row file of axis 'layers' (generated from experiments/axes.yaml).
 # Start: wandb sweep sweeps/layers.yaml ; then wandb agent ENTITY/co-vggt/SWEEP_ID
 name: layers
 project: co-vggt

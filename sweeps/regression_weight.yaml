@@ -1,4 +1,4 @@
-# Supplement Table S4 (strength regression branch, Gibson): one run per row file of axis 'regression' (generated from experiments/axes.yaml).
+# Supplement Table S5 (strength regression branch, Gibson): one run per row file of axis 'regression' (generated from experiments/axes.yaml).
 # Start: wandb sweep sweeps/regression_weight.yaml ; then wandb agent ENTITY/co-vggt/SWEEP_ID
 name: regression_weight
 project: co-vggt

@@ -1,4 +1,4 @@
-# Table 7 and supplement Table S1 (zero-shot layer ablation): one run per row file of axis 'zero_shot_layers' (generated from experiments/axes.yaml).
+# Table 6 and supplement Table S1 (zero-shot layer ablation): one run per row file of axis 'zero_shot_layers' (generated from experiments/axes.yaml).
 # Start: wandb sweep sweeps/zero_shot_layers.yaml ; then wandb agent ENTITY/co-vggt/SWEEP_ID
 name: zero_shot_layers
 project: co-vggt

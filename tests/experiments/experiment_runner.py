@@ -76,12 +76,16 @@ def smoke_overrides(config: Path, synthetic_root, workdir: Path, cache: Path) ->
     return args
 
 
-def composed_data(config: Path) -> dict:
-    """The ``data`` section after composing the config's ``extends`` chain (later files win)."""
-    data: dict = {}
+def composed_section(config: Path, section: str) -> dict:
+    """One top-level section after composing the config's ``extends`` chain (later files win)."""
+    out: dict = {}
     for path in expand_config_file(config):
-        data.update((yaml.safe_load(Path(path).read_text()) or {}).get("data") or {})
-    return data
+        out.update((yaml.safe_load(Path(path).read_text()) or {}).get(section) or {})
+    return out
+
+
+def composed_data(config: Path) -> dict:
+    return composed_section(config, "data")
 
 
 def trains_on_gibson(config: Path) -> bool:

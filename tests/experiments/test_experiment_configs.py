@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import pytest
 import yaml
-from experiment_runner import EXPERIMENTS, experiment_configs, set_fixture_env, smoke_overrides, subcommand_for
+from experiment_runner import (
+    EXPERIMENTS,
+    composed_section,
+    experiment_configs,
+    set_fixture_env,
+    smoke_overrides,
+    subcommand_for,
+)
 
 from covis_lightning.cli import build_cli, main
 
@@ -102,3 +109,47 @@ def test_cross_domain_row_selects_on_the_source_and_tests_the_target_val(
     assert {g.dataset for g in cross["train"] + cross["val"]} == {"gibson"}  # no target data in selection
     # `test` scores exactly the graphs an in-domain HM3D run validates on (HM3D's own 10 %)
     assert [g.name for g in cross["test"]] == [g.name for g in graphs[f"{mode}_hm3d.yaml"]["val"]]
+
+
+@pytest.mark.parametrize("config", [p for p in CONFIGS if p.name != "demo.yaml"], ids=lambda p: p.stem)
+def test_every_paper_row_trains_with_the_papers_batch_of_32(config):
+    """Pairwise: 32 pairs per step. Multiview: 1 graph per step, one optimizer step per 32 graphs."""
+    data, trainer = composed_section(config, "data"), composed_section(config, "trainer")
+    accumulate = trainer.get("accumulate_grad_batches", 1)
+    if data["mode"] == "multiview":
+        assert (data["batch_size"], accumulate) == (1, 32), config
+    else:
+        assert (data["batch_size"], accumulate) == (32, 1), config
+
+
+def test_multiview_accumulation_reaches_the_trainer(synthetic_root, tmp_path, monkeypatch, index_cache):
+    monkeypatch.chdir(tmp_path)
+    set_fixture_env(monkeypatch, synthetic_root)
+    config = EXPERIMENTS / "multiview_gibson.yaml"
+    overrides = [a for a in smoke_overrides(config, synthetic_root, tmp_path, index_cache) if "batch_size" not in a]
+    cli = build_cli(["-c", str(config), *overrides], run=False)
+    assert cli.trainer.accumulate_grad_batches == 32 and cli.datamodule.batch_size == 1
+
+
+def test_reproduce_md_gives_every_row_its_command_and_paper_number():
+    """docs/reproduce.md cannot drift from the rows: each row's line has its path and paper numbers."""
+    import re
+
+    page = (EXPERIMENTS.parent / "docs" / "reproduce.md").read_text().splitlines()
+    for config in CONFIGS:
+        if config.name == "demo.yaml":
+            continue
+        rel = config.relative_to(EXPERIMENTS).as_posix()
+        first = config.read_text().splitlines()[0]
+        iou, auc = re.search(r"IoU\* / AUC ([0-9]+\.[0-9]+) / ([0-9]+\.[0-9]+)", first).groups()
+        lines = [line for line in page if f"-c experiments/{rel}`" in line or f"-c experiments/{rel} " in line]
+        assert lines, f"docs/reproduce.md has no command for {rel}"
+        assert any(f"| {iou} / {auc} |" in line for line in lines), (rel, iou, auc)
+
+
+def test_sfm_head_config_uses_the_benchmark_protocol(synthetic_root, tmp_path, monkeypatch, index_cache):
+    monkeypatch.chdir(tmp_path)
+    set_fixture_env(monkeypatch, synthetic_root)
+    config = EXPERIMENTS / "sfm_gibson20_head.yaml"
+    cli = build_cli(["-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)], run=False)
+    assert cli.datamodule.hparams["protocol"] == "benchmark" and cli.datamodule.hparams["mode"] == "pairwise"
