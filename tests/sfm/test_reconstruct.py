@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import yaml
+from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _photos import LISTED, make_photo_folder  # noqa: E402
@@ -122,3 +124,12 @@ def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
         reconstruct(photos, out, pairs, ColmapOptions(num_threads=2, max_num_features=2048), resume=True)
     assert "features: recomputing" in caplog.text and "max_num_features" in caplog.text
     assert "matching + mapping: recomputing" in caplog.text and "features" in caplog.text
+    # an image replaced under the same name (another size) is a changed input too
+    caplog.clear()
+    copy = tmp_path / "copy"
+    shutil.copytree(photos, copy)
+    reconstruct(copy, out, pairs, OPTIONS, resume=True)
+    Image.open(copy / "f.jpg").resize((200, 150)).save(copy / "f.jpg")
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
+        reconstruct(copy, out, pairs, OPTIONS, resume=True)
+    assert "features: recomputing, changed since" in caplog.text and ": images" in caplog.text
