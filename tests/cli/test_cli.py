@@ -15,6 +15,7 @@ import yaml
 
 from covis_lightning.analysis import load_predictions
 from covis_lightning.cli import expand_config_file, main
+from covis_lightning.metrics import GraphIoU
 
 
 def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", cache: Path | None = None, **model) -> Path:
@@ -70,6 +71,23 @@ def last_value(rows: list[dict[str, str]], key: str) -> float:
     return values[-1]
 
 
+def assert_logged_auc_is_that_of_the_predictions(run: Path, stage: str) -> None:
+    """The logged per-graph AUC is the one of the pairs written to RUN_DIR/<stage>/predictions.npz,
+    recomputed here from the file: the metric saw exactly the scored pairs, and the value is no
+    placeholder (a range check like 0 <= auc <= 1 holds for any logged number)."""
+    predictions = load_predictions(run / stage / "predictions.npz")
+    metric = GraphIoU(protocol="per_graph")
+    metric.update(
+        torch.from_numpy(predictions.probs).float(),
+        torch.from_numpy(predictions.labels).float(),
+        torch.from_numpy(predictions.graph).long(),
+    )
+    want = float(metric.compute()["auc"])
+    got = last_value(read_metrics(run), f"{stage}/auc_per_graph")
+    assert predictions.num_pairs > 0 and np.isfinite(want)
+    assert abs(got - want) < 1e-6, (got, want)
+
+
 FAST = ["--trainer.limit_train_batches=2", "--trainer.limit_val_batches=2", "--trainer.limit_test_batches=2"]
 
 
@@ -114,7 +132,7 @@ def test_fit_writes_head_only_checkpoint_config_and_val_predictions(trained):
     assert saved["model"]["backbone"] == "tiny" and saved["data"]["mode"] == "pairwise"
     assert (run / "val" / "predictions.npz").is_file()
     rows = read_metrics(run)
-    assert 0.0 <= last_value(rows, "val/auc_per_graph") <= 1.0
+    assert_logged_auc_is_that_of_the_predictions(run, "val")
     gate_keys = [k for k in rows[0] if k.startswith("val/gate_pos/")]
     assert len(gate_keys) == 4 and any(k.startswith("val/gate_neg/") for k in rows[0])
 
@@ -124,7 +142,7 @@ def test_test_and_predict_from_checkpoint(trained, cli_dir):
     main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
     run = only_version(cli_dir / "runs")
     assert (run / "config.yaml").is_file() and (run / "test" / "predictions.npz").is_file()
-    assert 0.0 <= last_value(read_metrics(run), "test/auc_per_graph") <= 1.0
+    assert_logged_auc_is_that_of_the_predictions(run, "test")
     # test adds the AnalysisReport callback: report + adjacency figures with the views' images
     predictions = load_predictions(run / "test" / "predictions.npz")
     assert predictions.view_paths is not None
@@ -186,7 +204,7 @@ def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root,
     main(["test", "-c", str(cfg), "--data.mode=pairwise", "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
     run = only_version(cli_dir / "runs")
     assert yaml.safe_load((run / "hparams.yaml").read_text())["mode"] == "pairwise"  # data.mode wins
-    assert 0.0 <= last_value(read_metrics(run), "test/auc_per_graph") <= 1.0
+    assert_logged_auc_is_that_of_the_predictions(run, "test")
 
 
 def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir, index_cache, capsys):
@@ -201,7 +219,7 @@ def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir
     )
     main(["validate", "-c", str(cfg), "--trainer.limit_val_batches=2"])
     run = only_version(cli_dir / "runs")
-    assert 0.0 <= last_value(read_metrics(run), "val/auc_per_graph") <= 1.0
+    assert_logged_auc_is_that_of_the_predictions(run, "val")
     with pytest.raises(SystemExit):
         main(["fit", "-c", str(cfg)])
     assert "zero_shot" in capsys.readouterr().err
@@ -314,7 +332,7 @@ def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, ind
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
-    main(
+    cli = main(
         [
             "fit",
             "-c",
@@ -330,13 +348,40 @@ def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, ind
     wandb.finish()
     runs = list((cli_dir / "wandb").glob("offline-run-*"))
     assert len(runs) == 1
-    files = runs[0] / "files"
-    saved = yaml.safe_load((files / "config.yaml").read_text())
+    # the resolved config, saved into the run's files (synced by wandb)
+    saved = yaml.safe_load((runs[0] / "files" / "config.yaml").read_text())
     assert saved["model"]["backbone"] == "tiny"
-    wandb_config = yaml.safe_load((files / "config.yaml").read_text())
-    assert wandb_config
+    # ... and pushed into the W&B run config under "cli"; the metric logged to the run's history
     blob = b"".join(p.read_bytes() for p in runs[0].glob("*.wandb"))
-    assert b"val/auc_per_graph" in blob and b"cli" in blob  # logged metric and pushed config
+    (pushed,) = wandb_values(blob, b"cli")
+    assert json.loads(pushed)["model"] == saved["model"] and json.loads(pushed)["data"] == saved["data"]
+    logged = [float(v) for v in wandb_values(blob, b"val/auc_per_graph")]
+    assert logged and logged[-1] == pytest.approx(float(cli.trainer.callback_metrics["val/auc_per_graph"]))
+
+
+def wandb_values(blob: bytes, key: bytes) -> list[bytes]:
+    """The ``value_json`` of every config item / history item named ``key`` in a .wandb file.
+
+    The file is a log of protobuf records; an item is ``key`` (field 1, or field 2 for history's
+    nested key), then ``value_json`` (field 16: tag bytes 0x82 0x01, a varint length, the JSON).
+    Reading the wire format directly avoids wandb's internal (and often renamed) reader modules.
+    """
+    out = []
+    for tag in (b"\x0a", b"\x12"):
+        start = 0
+        needle = tag + bytes([len(key)]) + key + b"\x82\x01"
+        while (found := blob.find(needle, start)) >= 0:
+            pos, length, shift = found + len(needle), 0, 0
+            while True:
+                byte = blob[pos]
+                pos += 1
+                length |= (byte & 0x7F) << shift
+                shift += 7
+                if not byte & 0x80:
+                    break
+            out.append(blob[pos : pos + length])
+            start = pos + length
+    return out
 
 
 @pytest.mark.slow  # ~60 s on 2 shared cores

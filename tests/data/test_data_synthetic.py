@@ -3,6 +3,7 @@ import filecmp
 import numpy as np
 
 from covis_lightning.data import synthetic
+from covis_lightning.data.reader import load_index
 from covis_lightning.data.splits import load_split
 from covis_lightning.data.synthetic import SyntheticConfig, generate_dataset, label_statistics
 
@@ -95,4 +96,15 @@ def test_cli(tmp_path, capsys):
         == 0
     )
     out = capsys.readouterr().out
-    assert "positive" in out and (tmp_path / "gvgg").is_dir() and (tmp_path / "splits").is_dir()
+    # the summary states what is on disk: read the written roots back and compare line by line
+    for name, root in (("gibson", tmp_path / "gvgg"), ("hm3d", tmp_path / "hvgg" / "part*")):
+        index = load_index([str(root)], str(tmp_path / "cache"))
+        labels = [x for g in index.values() for x in g.labels]
+        views = np.mean([g.num_views for g in index.values()])
+        line = next(row for row in out.splitlines() if row.startswith(name))
+        assert line.endswith(
+            f"{len(index)} graphs, {len(labels)} pairs, {100 * np.mean(labels):.1f}% positive, "
+            f"N = {views:.1f} views/graph"
+        ), line
+        assert len(index) == 1 and len(labels) == 3  # 1 scene x 1 floor x 3 views -> 3 pairs
+    assert any(row.startswith("splits:") for row in out.splitlines()) and (tmp_path / "splits").is_dir()
