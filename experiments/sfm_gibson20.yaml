@@ -26,7 +26,7 @@ scene_filter: [Sumas-1/0, Roxboro-1/0, Eudora-1/0, Arkansaw-1/0, Convoy-1/0, Rib
                Mosinee-1/0, Avonia-1/0, Anaheim-1/0, Azusa-1/0]
 out: runs/sfm_gibson20
 budget: 0.3                           # top-30% of all pairs, as in the paper
-policy: topk_percent                  # Co-VGGT selection (mst_budget: connected variant)
+policy: topk_percent                  # every method's selection; [topk_percent, mst_budget] adds the spanning-tree rows
 methods: [exhaustive, random, covggt, retrieval]
 seed: 0                               # random baseline (per scene: seed + CRC32(scene))
 # COLMAP: the simulator's cameras are one pinhole with a 90 degree horizontal FOV
