@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from covis_lightning.errors import UnsafeCheckpointError
+from covis_lightning.errors import ConfigError, UnsafeCheckpointError
 
 log = logging.getLogger(__name__)
 
@@ -107,8 +107,16 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
     """Why the checkpoint belongs to another experiment than ``config`` (None = same one)."""
     try:
         ckpt = safe_torch_load(ckpt_path, what="checkpoint", mmap=True)
-    except Exception as err:  # unreadable / unsafe: never resume from it
-        return f"unreadable: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
+    except Exception as err:
+        # Unreadable (a save killed mid-write by an older version, a full disk, a copy cut short):
+        # it may well be THIS run's newest state, so neither resume an older one nor start from
+        # scratch without a word; the user decides.
+        reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]
+        raise ConfigError(
+            f"--ckpt_path last: {ckpt_path} is not a readable checkpoint ({reason}; "
+            f"{ckpt_path.stat().st_size} bytes). Move it away to resume from an older checkpoint, "
+            "or drop --ckpt_path to start from scratch"
+        ) from None
     for section, saved_key, fields in (
         ("data", "datamodule_hyper_parameters", RESUME_DATA_FIELDS),
         ("model", "hyper_parameters", RESUME_MODEL_FIELDS),

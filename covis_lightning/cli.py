@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint, RichProgressBar
+from lightning.pytorch.callbacks import EarlyStopping, RichProgressBar
 from lightning.pytorch.callbacks.progress import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.loggers import CSVLogger
@@ -38,7 +38,7 @@ from covis_lightning.errors import USER_ERRORS, ConfigError, InputError, UnsafeC
 from covis_lightning.io import atomic_write_text
 from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
 from covis_lightning.model.predict_progress import PredictProgress
-from covis_lightning.training import ExactResume, SaveOnSignal, WandbResume, continue_wandb_run
+from covis_lightning.training import CovisCheckpoint, ExactResume, SaveOnSignal, WandbResume, continue_wandb_run
 
 log = logging.getLogger(__name__)
 
@@ -175,7 +175,7 @@ class CoVisCLI(LightningCLI):
         )
         parser.link_arguments("data.mode", "model.mode")
         parser.link_arguments("data.image_size", "model.image_size")
-        parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        parser.add_lightning_class_args(CovisCheckpoint, "checkpoint")
         parser.set_defaults(
             {
                 "checkpoint.monitor": MONITOR,

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import lightning as L
+import torch
 from torch.utils.data import DataLoader
 
 from ..errors import DataFormatError
@@ -44,7 +45,7 @@ from .datasets import (
 )
 from .overlap import OverlapReduce, PoseConvention
 from .reader import GraphRecord, OverlapSettings, folder_graph_name, list_images, load_index
-from .samplers import SeededSampler, eval_sampler
+from .samplers import ResumableLoader, SeededSampler, eval_sampler
 
 logger = logging.getLogger(__name__)
 
@@ -371,19 +372,34 @@ class CoVisionDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------ loaders
     def _loader(self, dataset, batch_size: int, shuffle: bool) -> DataLoader:
-        return DataLoader(
-            dataset,
+        common = dict(
             batch_size=batch_size,
-            # eval under DDP: each sample on exactly one rank (no padding duplicates; data/samplers.py)
-            sampler=SeededSampler(len(dataset), self.seed, shuffle=True)
-            if shuffle
-            else eval_sampler(dataset, self.trainer),
             shuffle=False,
             collate_fn=collate_graphs,
             num_workers=self.num_workers,
             persistent_workers=self.persistent_workers and self.num_workers > 0,
             pin_memory=self.pin_memory,
         )
+        if not shuffle:
+            # eval under DDP: each sample on exactly one rank (no padding duplicates; data/samplers.py)
+            return DataLoader(dataset, sampler=eval_sampler(dataset, self.trainer), **common)
+        # train: resumable mid-epoch (ResumableLoader); worker seeds from a generator of its own
+        return ResumableLoader(
+            dataset,
+            sampler=SeededSampler(len(dataset), self.seed, shuffle=True),
+            generator=torch.Generator().manual_seed(self.seed),
+            position=self._train_position,
+            **common,
+        )
+
+    def _train_position(self) -> tuple[int, int]:
+        """(batches of this epoch whose step finished, batches per epoch) for a checkpoint saved now."""
+        trainer = self.trainer
+        if trainer is None:
+            return 0, 0
+        done = trainer.fit_loop.epoch_loop.batch_progress.current.processed
+        per_epoch = trainer.num_training_batches
+        return int(done), int(per_epoch) if per_epoch != float("inf") else 0
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.datasets["train"], self.batch_size, shuffle=True)

@@ -1,7 +1,7 @@
 """Resuming a fit: exactly where the saved run stood (``ExactResume``), in the same W&B run (``WandbResume``).
 
-- ``ExactResume``: a resumed mid-epoch fit skips the batches already trained and restores the
-  RNG states, so it ends with exactly the metrics of an uninterrupted run.
+- ``ExactResume``: a resumed fit restores the RNG states (the train loader itself skips the
+  batches already trained), so it ends with exactly the metrics of an uninterrupted run.
 - ``WandbResume``: stores the W&B run id in ``<checkpoint dir>/wandb_run_id``; when a fit is
   resumed from a checkpoint in that folder, ``continue_wandb_run`` makes the WandbLogger
   continue that run (``resume="allow"``).
@@ -26,46 +26,21 @@ log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------- exact mid-epoch resume
-class _SkipFirst:
-    """A sampler that drops its first ``skip`` items once, then behaves like ``inner``.
-
-    ``len`` stays the inner length so the loop's batch count (and progress bookkeeping) is unchanged;
-    the shortened iteration simply ends the resumed epoch where the original one ended.
-    """
-
-    def __init__(self, inner, skip: int) -> None:
-        self.inner, self.skip = inner, int(skip)
-
-    def __len__(self) -> int:
-        return len(self.inner)
-
-    def __iter__(self):
-        skip, self.skip = self.skip, 0
-        iterator = iter(self.inner)
-        for _ in range(skip):
-            next(iterator, None)
-        yield from iterator
-
-    def __getattr__(self, name: str):  # set_epoch etc. reach the wrapped sampler
-        if name == "inner":  # not set yet (e.g. while unpickling): no recursion
-            raise AttributeError(name)
-        return getattr(self.inner, name)
-
-
 class ExactResume(Callback):
-    """Make a fit resumed from a mid-epoch checkpoint continue exactly where the saved one stood.
+    """Make a resumed fit continue exactly where the saved one stood, with any ``num_workers``.
 
     Lightning restores weights, optimizer, loop counters and the epoch (so ``SeededSampler`` gives
-    the same order), but a plain DataLoader restarts the epoch at its first batch, and the global
-    RNG (dropout) is not restored. This callback (1) stores the torch / numpy / python RNG states in
-    the checkpoint and restores them right before the next training step runs, and (2) makes the
-    train loader skip the batches the saved run had already trained on in that epoch (indices only:
-    skipped images are never loaded). Both hold with any ``num_workers``.
+    the same order). The train loader (``covis_lightning.data.samplers.ResumableLoader``) skips
+    the batches the saved run had trained in that epoch; Lightning hands it its saved position
+    before the first iterator exists. What is left is the global RNG (dropout), which Lightning
+    does not restore: this callback stores the torch / numpy / python RNG states in the
+    checkpoint and restores them right before the first training step of the resumed run. (The
+    loader draws its worker seeds from a generator of its own, so creating iterators at other
+    moments than the uninterrupted run did leaves the global RNG alone.)
     """
 
     def __init__(self) -> None:
         self._pending_rng: dict | None = None
-        self._restore_at_batch = False
 
     def state_dict(self) -> dict:
         import random
@@ -103,35 +78,20 @@ class ExactResume(Callback):
         random.setstate(state["python"])
 
     def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        # Runs after the checkpoint was restored and the loaders were built, before the first
-        # train iterator exists (Lightning skips on_train_epoch_start when restarting mid-epoch).
-        if self._pending_rng is None:
+        if self._pending_rng is None or not trainer.fit_loop.restarted_mid_epoch:
             return
-        if not trainer.fit_loop.restarted_mid_epoch:
-            # Saved at an epoch boundary: restore now, before the epoch's iterators draw their
-            # seeds from the global RNG, as in the uninterrupted run.
-            self._restore_rng()
-            return
-        # "processed": the batches whose step finished (the save happens before "completed" is bumped)
         done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
         loader = trainer.train_dataloader
-        batch_sampler = getattr(loader, "batch_sampler", None)
-        if (
-            batch_sampler is None
-            or not hasattr(batch_sampler, "sampler")
-            or not getattr(batch_sampler, "batch_size", None)
-        ):
-            log.warning("mid-epoch resume: the train loader has no batch sampler; its epoch restarts at batch 0")
-        elif done > 0:
-            batch_sampler.sampler = _SkipFirst(batch_sampler.sampler, done * batch_sampler.batch_size)
-            log.info(
-                "mid-epoch resume: skipping the %d batch(es) already trained in epoch %d", done, trainer.current_epoch
+        if done > 0 and getattr(loader, "resumed_at", None) is None:  # not a ResumableLoader, or an old checkpoint
+            log.warning(
+                "mid-epoch resume at batch %d: the train loader did not restore its position (not resumable, or "
+                "a checkpoint without one); epoch %d restarts at batch 0",
+                done,
+                trainer.current_epoch,
             )
-        self._restore_at_batch = True  # the new iterator draws a seed first; the saved run had not
 
     def on_train_batch_start(self, trainer: Trainer, pl_module: LightningModule, batch, batch_idx: int) -> None:
-        if self._restore_at_batch:
-            self._restore_at_batch = False
+        if self._pending_rng is not None:
             self._restore_rng()
 
 

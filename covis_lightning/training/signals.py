@@ -16,6 +16,8 @@ from typing import Any
 import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 
+from covis_lightning.training.checkpointing import CovisCheckpoint, atomic_save_checkpoint
+
 log = logging.getLogger(__name__)
 
 
@@ -89,7 +91,10 @@ class SaveOnSignal(Callback):
 
     def _save(self, trainer: Trainer, received: str) -> None:
         path = self.checkpoint_path(trainer)
-        trainer.save_checkpoint(path)
+        atomic_save_checkpoint(trainer, path)
+        callback = trainer.checkpoint_callback
+        if isinstance(callback, CovisCheckpoint) and path.name == "last.ckpt":
+            callback._last_saved_step = trainer.global_step  # on_train_end need not write it again
         self._saved = True
         log.warning(
             "received %s: saved %s at step %d; resume with --ckpt_path last", received, path, trainer.global_step

@@ -126,6 +126,15 @@ def case_missing_checkpoint(ctx):
     return cli_error(ctx.capsys, ["validate", "-c", str(run.cfg), "--ckpt_path", str(ctx.tmp / "none.ckpt")])
 
 
+def case_zero_byte_last_ckpt_with_ckpt_path_last(ctx):
+    """A 0-byte last.ckpt (a copy killed mid-way): an error naming it, never a silent fresh start."""
+    cfg = mini_config(ctx.root, ctx.tmp)
+    folder = ctx.tmp / "runs" / "r" / "version_0" / "checkpoints"
+    folder.mkdir(parents=True)
+    (folder / "last.ckpt").write_bytes(b"")
+    return fit_error(ctx.capsys, cfg, "--ckpt_path", "last")
+
+
 def case_weights_for_another_preset(ctx):
     source = build_aggregator("tiny-dinov2")
     path = ctx.tmp / "other.pt"
@@ -409,6 +418,10 @@ CASES = {
     "truncated checkpoint": (case_truncated_checkpoint, ["half.ckpt", "not a readable checkpoint"]),
     "checkpoint path that does not exist": (case_missing_checkpoint, ["none.ckpt", "no such"]),
     "weights of another preset": (case_weights_for_another_preset, ["other.pt", "do not fit"]),
+    "0-byte last.ckpt with --ckpt_path last": (
+        case_zero_byte_last_ckpt_with_ckpt_path_last,
+        ["last.ckpt", "not a readable checkpoint", "0 bytes", "drop --ckpt_path"],
+    ),
     "empty val split": (case_empty_val_split, ["val", "empty"]),
     "split naming a graph not in the root": (case_split_names_unknown_graph, ["Nowhere-1/0", "split.json"]),
     "split file that is not JSON": (case_split_file_not_json, ["split.json", "JSON"]),

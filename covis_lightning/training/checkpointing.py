@@ -1,0 +1,169 @@
+"""Checkpoints a fit can trust: atomic saves, a last.ckpt that is always the latest state, honest "best" files.
+
+- ``atomic_save_checkpoint``: ``trainer.save_checkpoint`` into a temporary name IN THE
+  CHECKPOINT'S OWN FOLDER, fsync, then ``os.replace``. (Lightning's fsspec transaction stages
+  the file under $TMPDIR and moves it; across filesystems the move is a copy, and a kill during
+  it leaves a truncated or 0-byte last.ckpt.) A full disk is one error naming the path.
+- ``CovisCheckpoint``: Lightning's ``ModelCheckpoint`` with three rules changed:
+  1. ``last.ckpt`` is rewritten at every validation, every step save (``every_n_train_steps``),
+     the end of training and (through ``SaveOnSignal``) a signal, whatever top-k does (Lightning
+     2.6 refreshes it only when a top-k file is saved in the same step);
+  2. with a monitored metric, "best" (top-k) files are saved only right after the validation
+     that computed the score, so a best file holds the weights its score belongs to (a step
+     save would otherwise store later weights under an older score);
+  3. a fit stopped by ``max_steps`` in the middle of an epoch writes last.ckpt at that step, in
+     the loop state of a mid-epoch checkpoint, so a resume continues the epoch (Lightning's own
+     end-of-training save marks the epoch as finished).
+
+See docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from lightning.pytorch import LightningModule, Trainer
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.trainer.states import TrainerFn
+
+from covis_lightning.io import storage_error
+
+log = logging.getLogger(__name__)
+
+
+def _fsync(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_save_checkpoint(trainer: Trainer, path: str | os.PathLike, weights_only: bool = False) -> None:
+    """Save the trainer's checkpoint to ``path`` atomically on ``path``'s own filesystem.
+
+    Collective like ``trainer.save_checkpoint`` (every rank calls it; rank 0 writes). The
+    temporary name is the same on every rank and lives beside ``path``; a sharded checkpoint (a
+    folder, FSDP) is swapped in by two renames.
+    """
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.partial")
+    try:
+        if trainer.is_global_zero:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _remove(temporary)
+        trainer.save_checkpoint(temporary, weights_only)
+        if trainer.is_global_zero:
+            if temporary.is_dir():
+                old = path.with_name(f".{path.name}.old")
+                _remove(old)
+                if path.exists():
+                    os.rename(path, old)
+                os.rename(temporary, path)
+                _remove(old)
+            else:
+                _fsync(temporary)
+                os.replace(temporary, path)
+            _fsync(path.parent)
+    except OSError as err:
+        if trainer.is_global_zero:
+            _remove(temporary)
+        mapped = storage_error(path, err)
+        if mapped is None:
+            raise
+        raise mapped from None
+    trainer.strategy.barrier("atomic_save_checkpoint")
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+class CovisCheckpoint(ModelCheckpoint):
+    """``ModelCheckpoint`` whose last.ckpt is always the latest state and whose best files are
+    honest; every save is atomic (see the module docstring for the three rules)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._last_saved_step: int | None = None
+
+    # ---------------------------------------------------------------- saving
+    def _save_checkpoint(self, trainer: Trainer, filepath: str) -> None:
+        atomic_save_checkpoint(trainer, filepath, self.save_weights_only)
+        self._last_global_step_saved = trainer.global_step
+        self._last_checkpoint_saved = filepath
+        if trainer.is_global_zero:
+            for logger in trainer.loggers:
+                logger.after_save_checkpoint(self)
+
+    def _save_last_checkpoint(self, trainer: Trainer, monitor_candidates: dict) -> None:
+        super()._save_last_checkpoint(trainer, monitor_candidates)
+        if self.save_last:
+            self._last_saved_step = trainer.global_step
+
+    def _refresh_last(self, trainer: Trainer) -> None:
+        if self.save_last and not self._off(trainer):
+            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+
+    @staticmethod
+    def _off(trainer: Trainer) -> bool:
+        """No checkpoints in smoke runs, outside fit and in the sanity check (as Lightning)."""
+        return bool(trainer.fast_dev_run) or trainer.state.fn != TrainerFn.FITTING or trainer.sanity_checking
+
+    # ---------------------------------------------------------------- hooks
+    def on_train_batch_end(
+        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        if self.monitor is None:  # step-based top-k without a score: Lightning's rules are right
+            super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
+        elif self._every_n_train_steps >= 1 and trainer.global_step % self._every_n_train_steps == 0:
+            self._refresh_last(trainer)  # no fresh score here: last.ckpt only, top-k at the next validation
+        if (
+            trainer.max_steps > 0
+            and trainer.global_step >= trainer.max_steps
+            and self._last_saved_step != trainer.global_step
+        ):
+            self._refresh_last(trainer)  # the stop on max_steps, in the state of a mid-epoch checkpoint
+
+    @staticmethod
+    def _stopped_mid_epoch(trainer: Trainer) -> bool:
+        """max_steps ended the epoch early: Lightning still calls the epoch-end hooks."""
+        done = trainer.fit_loop.epoch_loop.batch_progress.current.completed
+        return 0 < trainer.max_steps <= trainer.global_step and done < trainer.num_training_batches
+
+    def on_train_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self._off(trainer) or not self._should_save_on_train_epoch_end(trainer) or self._stopped_mid_epoch(trainer):
+            return  # (after a max_steps stop last.ckpt was written at the step, as a mid-epoch checkpoint)
+        # with validation every epoch, it ran just before this hook: the score is fresh here too
+        self._save_scored(trainer)
+
+    def _save_scored(self, trainer: Trainer) -> None:
+        """Top-k (by the score computed just now, on the current weights), then last.ckpt."""
+        candidates = self._monitor_candidates(trainer)
+        step_mode = self._every_n_train_steps >= 1 and self.monitor is not None  # top-k moved here from steps
+        if step_mode or (self._every_n_epochs >= 1 and (trainer.current_epoch + 1) % self._every_n_epochs == 0):
+            self._save_topk_checkpoint(trainer, candidates)
+        self._defer_save_until_validation = False
+        self._save_last_checkpoint(trainer, candidates)
+
+    def on_validation_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self._off(trainer) or self._should_save_on_train_epoch_end(trainer):
+            return
+        self._save_scored(trainer)  # the score was computed just now: the one moment a best file is honest
+
+    def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self._last_saved_step != trainer.global_step:
+            self._refresh_last(trainer)
+
+
+__all__ = ["CovisCheckpoint", "atomic_save_checkpoint"]
