@@ -14,10 +14,6 @@
 # in the research code's TRAIN split, so the head is trained under the benchmark protocol
 # (sfm_gibson20_head.yaml: train/val exclude all 20, predict scores exactly them).
 # The root is the one docs/reproduce.md creates (data/covision/gvgg = COVIS_GIBSON_ROOT).
-scenes: the paper does not list them. We take the benchmark's own Gibson TEST
-# base scenes (specs/covision_format.md), one graph each: version 1, floor 0. Note 17 of
-# them are in the research code's TRAIN split: score them with a head trained on a split
-# that excludes them, or the Co-VGGT row is optimistic.
 scenes:
   - data/covision/gvgg/temp/More_vis # every {Scene}-{v}/{floor}/saved_obs below it
 scene_filter: [Sumas-1/0, Roxboro-1/0, Eudora-1/0, Arkansaw-1/0, Convoy-1/0, Ribera-1/0,

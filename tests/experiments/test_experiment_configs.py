@@ -156,3 +156,14 @@ def test_sfm_head_config_uses_the_benchmark_protocol(synthetic_root, tmp_path, m
     config = EXPERIMENTS / "sfm_gibson20_head.yaml"
     cli = build_cli(["-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)], run=False)
     assert cli.datamodule.hparams["protocol"] == "benchmark" and cli.datamodule.hparams["mode"] == "pairwise"
+
+
+def test_sfm_config_reads_the_root_the_docs_create():
+    """One root layout: sfm_gibson20.yaml's scenes live under base/gibson.yaml's default root."""
+    text = (EXPERIMENTS / "sfm_gibson20.yaml").read_text()
+    assert sum(line.startswith("scenes:") for line in text.splitlines()) == 1
+    (root,) = yaml.safe_load(text)["scenes"]
+    default = yaml.safe_load((EXPERIMENTS / "base" / "gibson.yaml").read_text())["data"]["train_roots"][0]
+    prefix = default.split(",", 1)[1].rstrip("}").rstrip("*")  # ${oc.env:COVIS_GIBSON_ROOT,data/covision/gvgg*}
+    assert root == f"{prefix}/temp/More_vis", (root, prefix)
+    assert "data/covision/gvgg" in (EXPERIMENTS.parent / "docs" / "reproduce.md").read_text()
