@@ -284,6 +284,20 @@ class AttentionTimer:
             blocks.attend = original
 
 
+def realistic_scales(model, seed: int = 0):
+    """Released-like scales on random weights: LayerScale 0.05..1 (the random init's 0.01
+    makes every aggregator block nearly an identity, so the error would be the patch
+    stage's alone), O(1) camera/register tokens."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for module in model.modules():
+            if hasattr(module, "gamma"):
+                module.gamma.copy_(torch.rand(module.gamma.shape, generator=gen) * 0.95 + 0.05)
+        model.camera_token.normal_(generator=gen)
+        model.register_token.normal_(generator=gen)
+    return model
+
+
 def layer_errors(model32, model16, images) -> list[float]:
     """Per-layer ||bf16 - fp32|| / ||fp32|| of all layers, both forwards in lockstep (two
     layers in memory at a time, not 2 x 24)."""
@@ -499,8 +513,8 @@ def main() -> None:
         return
     torch.manual_seed(0)
     start = time.perf_counter()
-    model = build_aggregator("vggt-1b").freeze()
-    print(f"vggt-1b built with random weights in {time.perf_counter() - start:.1f} s")
+    model = realistic_scales(build_aggregator("vggt-1b").freeze())
+    print(f"vggt-1b built with random weights (realistic LayerScale) in {time.perf_counter() - start:.1f} s")
     if not args.skip_1b:
         model16 = copy.deepcopy(model).set_precision("bf16")
         prec_rows, ratios = precision_rows(model, model16, args.sizes, args.repeats)

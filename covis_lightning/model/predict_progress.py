@@ -75,6 +75,7 @@ class PredictProgress(L.Callback):
         self._seen: set[Hashable] = set()
         self._batch_start = math.nan
         self._rate = math.nan  # calibrated FLOP/s
+        self._active = False  # on_predict_start saw a CoVisModel
 
     # ------------------------------------------------------------------ cost model
     def _geometry(self, pl_module) -> tuple[int, int, int]:
@@ -141,6 +142,8 @@ class PredictProgress(L.Callback):
         datamodule = getattr(trainer, "datamodule", None)
         if datamodule is None or datamodule.hparams.get("eval_batch_size") is not None:
             return  # an explicit eval batch size is the user's choice
+        if not hasattr(pl_module, "apply_backbone_precision"):
+            return  # not a CoVisModel: no cost model
         pl_module.apply_backbone_precision(trainer.strategy.root_device)  # the rate depends on it
         per_pair = self.pair_seconds(pl_module)
         chosen = max(1, min(int(datamodule.batch_size), int(self.target_batch_s // per_pair)))
@@ -157,6 +160,9 @@ class PredictProgress(L.Callback):
     # ------------------------------------------------------------------ predict
     def on_predict_start(self, trainer, pl_module) -> None:
         self._reset()
+        self._active = hasattr(pl_module, "backbone") and hasattr(pl_module, "layers")
+        if not self._active:
+            return
         loaders = trainer.predict_dataloaders
         loaders = loaders if isinstance(loaders, (list, tuple)) else [loaders]
         for loader in loaders:
@@ -177,6 +183,8 @@ class PredictProgress(L.Callback):
         self._batch_start = time.perf_counter()
 
     def on_predict_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        if not self._active:
+            return
         seconds = time.perf_counter() - self._batch_start
         self.seconds += seconds
         self.done_flops += self._batch_flops(pl_module, batch)

@@ -74,3 +74,18 @@ def test_estimate_before_the_first_batch_then_progress_and_eta_per_batch(tmp_pat
 def test_target_must_be_positive():
     with pytest.raises(ValueError, match="target_batch_s must be > 0"):
         PredictProgress(target_batch_s=0)
+
+
+def test_other_modules_are_left_alone():
+    from types import SimpleNamespace
+
+    progress = PredictProgress()
+    plain = torch.nn.Linear(2, 2)
+    datamodule = SimpleNamespace(hparams={"eval_batch_size": None}, batch_size=32, eval_batch_size=32)
+    trainer = SimpleNamespace(strategy=SimpleNamespace(root_device=torch.device("cpu")), datamodule=datamodule)
+    progress.setup(trainer, plain, "predict")
+    assert datamodule.eval_batch_size == 32
+    progress.on_predict_start(trainer, plain)
+    progress.on_predict_batch_start(trainer, plain, {}, 0)
+    progress.on_predict_batch_end(trainer, plain, None, {}, 0)
+    assert progress.done_pairs == 0
