@@ -279,8 +279,11 @@ class CoVisCLI(LightningCLI):
         if subcommand is None:
             return
         cfg = self.config[subcommand]
-        if subcommand == "fit" and cfg.model.head == "zero_shot":
+        bank = cfg.model.get("bank")
+        if bank is None and subcommand == "fit" and cfg.model.head == "zero_shot":
             raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
+        if bank is not None:
+            check_bank_run(subcommand, cfg)
         check_inputs_exist(subcommand, cfg.data, cfg.model)  # before the (minutes-long) weights load
 
     def _predicts_to_own_dir(self) -> bool:
@@ -293,6 +296,12 @@ class CoVisCLI(LightningCLI):
         if cfg.get("enable_progress_bar") is not False and not any(isinstance(c, ProgressBar) for c in callbacks):
             callbacks.append(RichProgressBar())
         stopping = self._get(self.config_init, "early_stopping", default=None)
+        banked = getattr(getattr(self, "model", None), "is_bank", False)
+        if banked and stopping is not None and stopping.get("patience") is not None:
+            raise ConfigError(
+                "early_stopping.patience with model.bank: the heads share every epoch, so one head cannot stop "
+                "early; each head's best epoch is kept (checkpoints/heads/<name>/best.ckpt). Drop early_stopping."
+            )
         if stopping is not None and stopping.get("patience") is not None:
             callbacks.append(
                 EarlyStopping(
@@ -306,6 +315,7 @@ class CoVisCLI(LightningCLI):
             and analysis.get("report", True)
             and saves_predictions
             and not cfg.get("fast_dev_run")
+            and not banked  # a bank writes RUN_DIR/<head>/test/: analyse one head with the analysis command
             and not any(isinstance(c, AnalysisReport) for c in callbacks)
         ):
             callbacks.append(AnalysisReport(num_graphs=analysis.get("num_graphs", 2)))
@@ -319,12 +329,35 @@ class CoVisCLI(LightningCLI):
             # runs/<name>/version_N per call (predict.json there records the model and settings)
             kwargs["logger"] = False
         trainer = super().instantiate_trainer(**kwargs)
+        if banked:
+            # Each head keeps its own best / last (checkpoints/heads/<name>/); the bank's own
+            # checkpoint is last.ckpt only (for resume): there is no one val/auc_per_graph to rank by.
+            for checkpoint in trainer.checkpoint_callbacks:
+                if getattr(checkpoint, "monitor", None) == MONITOR:
+                    checkpoint.monitor, checkpoint.save_top_k = None, 0
         if trainer.fast_dev_run:
             # Lightning 2.6's ModelCheckpoint.on_train_end saves last.ckpt even under
             # fast_dev_run, into <cwd>/checkpoints (the dummy logger has no run folder).
             for checkpoint in trainer.checkpoint_callbacks:
                 checkpoint.save_last = False
         return trainer
+
+
+def check_bank_run(subcommand: str, cfg: Any) -> None:
+    """What a head bank cannot do, as one line each (the heads themselves are checked by the model)."""
+    from covis_lightning.model.bank import resolve_bank
+
+    try:
+        specs = resolve_bank(cfg.model.bank, cfg.model)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if subcommand == "predict":
+        raise ConfigError(
+            "model.bank: predict scores one head; run predict with the head's row config and "
+            "--ckpt_path <run>/checkpoints/heads/<name>/best.ckpt"
+        )
+    if subcommand == "fit" and all(spec.zero_shot for spec in specs.values()):
+        raise ConfigError("model.bank has only zero-shot heads (nothing to train): run validate or test, not fit")
 
 
 def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:

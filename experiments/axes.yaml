@@ -14,6 +14,10 @@
 #   subcommand  fit | validate (the row's and the sweep's first command)
 #   note      extra comment line(s) for every row (optional)
 #   sweep     sweeps/<name>.yaml; `sweep_params` adds swept CLI keys next to the row files
+#   bank      optional: the axis as ONE head bank run per file (experiments/bank/, model.bank; one
+#             frozen backbone pass trains every value's head). `row` and `extends` as above, `over`
+#             the dimensions of the bank files; one head per value (its model.* `set` keys), or with
+#             `heads_from: <CLI key>` one head per `sweep_params` value of that key
 #   values    value name -> label, `set` (dotted CLI keys the row sets), `paper`
 #             (IoU* / AUC keyed by the `over` values joined with "/"), `sweep: false` to
 #             leave a value out of the sweep, `note` (extra comment line for that value)
@@ -26,6 +30,10 @@ layers:
   over: {mode: [multiview, pairwise]}
   subcommand: fit
   sweep: layers
+  bank:
+    row: "bank/layers_{mode}_{dataset}.yaml"
+    extends: ["{mode}_{dataset}.yaml"]
+    over: {mode: [multiview, pairwise], dataset: [gibson, hm3d]}
   values:
     "1-24": {label: "[1,24]", set: {model.layers: "1-24"}, paper: {multiview: [0.74, 0.73], pairwise: [0.84, 0.78]}}
     "14-24": {label: "[14,24]", set: {model.layers: "14-24"}, paper: {multiview: [0.74, 0.72], pairwise: [0.84, 0.77]}}
@@ -42,6 +50,10 @@ aggregator:
   over: {dataset: [gibson, hm3d]}
   subcommand: fit
   sweep: aggregators
+  bank:
+    row: "bank/aggregator_{dataset}.yaml"
+    extends: ["multiview_{dataset}.yaml"]
+    over: {dataset: [gibson, hm3d]}
   values:
     simple:
       label: "MoE, [e_i, e_j]"
@@ -73,6 +85,10 @@ zero_shot_layers:
   subcommand: validate
   note: "Run with `validate` (nothing to train)."
   sweep: zero_shot_layers
+  bank:
+    row: "bank/zero_shot_layers_{dataset}_{mode}.yaml"
+    extends: ["{mode}_{dataset}_zero_shot.yaml"]
+    over: {dataset: [gibson, hm3d], mode: [multiview, pairwise]}
   values:
     "1-24":
       label: "[1,24]"
@@ -176,6 +192,11 @@ regression:
   note: "MSE on the sigmoid strength (target: rel_mat clipped to [0, 1], docs/metrics.md), weighted with BCE."
   sweep: regression_weight
   sweep_params: {model.regression_weight: [0.0, 0.1, 0.5, 1.0, 2.0]}
+  bank:
+    row: "bank/regression_weight_{mode}.yaml"
+    extends: ["{mode}_gibson.yaml"]
+    over: {mode: [multiview, pairwise]}
+    heads_from: model.regression_weight
   values:
     "on":
       label: ""

@@ -178,6 +178,82 @@ def sweep_text(name: str, axis: dict, sweep: dict) -> str:
     return "\n".join(header) + "\n" + yaml.safe_dump(sweep, sort_keys=False, width=200)
 
 
+@dataclass
+class Bank:
+    """One generated head-bank file: every value of an axis as a head of one run (model.bank)."""
+
+    axis: str
+    coords: dict[str, str]
+    path: str  # relative to experiments/
+    extends: list[str]
+    heads: dict[str, dict[str, object]]  # head name -> its model.* keys (without "model.")
+    subcommand: str
+    table: str
+
+    def text(self) -> str:
+        where = ", ".join(self.coords.values())
+        lines = [
+            f"# {self.table}, {where}: every row of axis {self.axis!r} as one head bank",
+            "# (one frozen backbone pass per batch; metrics val/<head>/..., checkpoints/heads/<head>/best.ckpt,",
+            "# bank_summary_*.md in the run folder; docs/architecture.md, model.bank).",
+            f"# Generated from experiments/axes.yaml (axis {self.axis}): edit there, then run experiments/generate.py.",
+        ]
+        here = (EXPERIMENTS / self.path).parent
+        lines.append(f"extends: [{', '.join(os.path.relpath(EXPERIMENTS / b, here) for b in self.extends)}]")
+        lines += ["model:", "  bank:"]
+        for name, keys in self.heads.items():
+            inner = ", ".join(f"{k}: {_scalar(v)}" for k, v in keys.items())
+            lines.append(f"    {_scalar(name)}: {{{inner}}}")
+        return "\n".join(lines) + "\n"
+
+    def command(self) -> str:
+        return f"python -m covis_lightning {self.subcommand} -c experiments/{self.path}"
+
+
+def _head_name(value: object) -> str:
+    """A value as a head name (letters, digits, '_', '-'): "1-24" stays, 0.5 -> "w0_5"."""
+    text = str(value)
+    return text if not isinstance(value, float) else "w" + text.replace(".", "_")
+
+
+def banks_of(name: str, axis: dict) -> list[Bank]:
+    """The bank files of one axis (none when the axis has no `bank` block)."""
+    spec = axis.get("bank")
+    if not spec:
+        return []
+    if spec.get("heads_from"):
+        key = spec["heads_from"]
+        heads = {_head_name(v): {key.split(".", 1)[1]: v} for v in axis["sweep_params"][key]}
+    else:
+        heads = {}
+        for value, entry in axis["values"].items():
+            settings = entry.get("set") or {}
+            if any(not k.startswith("model.") for k in settings):
+                raise SystemExit(f"{AXES_FILE}: axis {name!r} value {value!r} sets non-model keys: no bank head")
+            heads[_head_name(value)] = {k.split(".", 1)[1]: v for k, v in settings.items()}
+    dims = list(spec["over"])
+    out = []
+    for combo in itertools.product(*(spec["over"][d] for d in dims)):
+        coords = dict(zip(dims, combo))
+        out.append(
+            Bank(
+                axis=name,
+                coords=coords,
+                path=spec["row"].format(**coords),
+                extends=[e.format(**coords) for e in spec["extends"]],
+                heads=heads,
+                subcommand=axis["subcommand"],
+                table=axis["table"],
+            )
+        )
+    return out
+
+
+def all_banks(axes: dict[str, dict] | None = None) -> list[Bank]:
+    axes = load_axes() if axes is None else axes
+    return [bank for name, axis in axes.items() for bank in banks_of(name, axis)]
+
+
 def outputs(axes: dict[str, dict] | None = None) -> dict[Path, str]:
     """Every generated file (absolute path) -> its content."""
     axes = load_axes() if axes is None else axes
@@ -190,6 +266,10 @@ def outputs(axes: dict[str, dict] | None = None) -> dict[Path, str]:
         if axis.get("sweep"):
             path, sweep = sweep_of(name, axis)
             files[REPO / path] = sweep_text(name, axis, sweep)
+        for bank in banks_of(name, axis):
+            if EXPERIMENTS / bank.path in files:
+                raise SystemExit(f"{AXES_FILE}: two files write {bank.path}")
+            files[EXPERIMENTS / bank.path] = bank.text()
     return files
 
 

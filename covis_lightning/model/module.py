@@ -12,24 +12,23 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+import os
+from pathlib import Path
 from typing import Any, Literal
 
 import lightning as L
 import torch
-import torch.nn.functional as F
+from lightning.pytorch.trainer.states import TrainerFn
 from torch import nn
-from torch.utils.checkpoint import checkpoint
 
 from covis_lightning.backbone import PRESETS, PatchTokenCache, build_aggregator, parse_layers
 from covis_lightning.backbone.precision import check_precision, describe_choice, resolve_precision
 from covis_lightning.data.batch import Batch
 from covis_lightning.metrics.collection import build_eval_metrics
-from covis_lightning.model.embedder import ViewEmbedder
-from covis_lightning.model.heads import CoVisHead
-from covis_lightning.model.pair_features import gather_pair_features, pair_feature_dim
+from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, resolve_bank
+from covis_lightning.model.bank_outputs import BankRecorder, Plateau
+from covis_lightning.model.head import CoVisOutput, Head
 from covis_lightning.model.predict_writer import PredictionCollector, PredictScoreWriter, pair_rows
-from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
 from covis_lightning.notices import silence_lightning_notices
 
 log = logging.getLogger(__name__)
@@ -48,29 +47,12 @@ ARCHITECTURE_FIELDS = (
     "drop_special_tokens",
     "zero_shot_pooling",
     "finetune_blocks",
+    "bank",
 )
 # A random backbone (weights=None) is drawn from this seed, independent of the global seed,
 # so a head checkpoint reloads against exactly the backbone it was trained on.
 RANDOM_BACKBONE_SEED = 0
-LOGIT_EPS = 1e-6
-
-
-@dataclass
-class CoVisOutput:
-    """logit [P], prob [P], alpha [L, P] (layer weights), layer_scores [L, P] (per-layer logit,
-    or cosine for zero-shot), strength [P] (sigmoid of the regression branch) or None."""
-
-    logit: torch.Tensor
-    prob: torch.Tensor
-    alpha: torch.Tensor
-    layer_scores: torch.Tensor
-    strength: torch.Tensor | None = None
-    zero_shot: bool = False
-
-    @property
-    def layer_probs(self) -> torch.Tensor:
-        """[L, P] per-layer probability: sigmoid of the layer logit, (cos + 1) / 2 for zero-shot."""
-        return (self.layer_scores + 1.0) / 2.0 if self.zero_shot else torch.sigmoid(self.layer_scores)
+MONITORED = "auc_per_graph"  # a head's best epoch: its own val/<head>/auc_per_graph (max)
 
 
 class CoVisModel(L.LightningModule):
@@ -102,6 +84,12 @@ class CoVisModel(L.LightningModule):
         predict_policy, predict_budget: pair selection for pairs.txt (covis_lightning.sfm).
         predict_dir: where predict writes; None = <logger dir>/predictions.
         save_predictions: write predictions.npz at the end of validate / test.
+        bank: a head bank over one frozen backbone pass, ``{name: {layers: "14-24", ...}}`` (or a
+            list of ``{name: ..., layers: ...}``); each head takes the head keys above (layers, head,
+            pair_features, proj_dim, num_queries, summary_heads, drop_special_tokens,
+            regression_weight, zero_shot_pooling), omitted keys default to the single-head values.
+            None = the single-head config (a bank of one). Metrics are logged per head under
+            ``{stage}/<name>/...``; see model/bank.py and docs/architecture.md.
     """
 
     def __init__(
@@ -131,9 +119,14 @@ class CoVisModel(L.LightningModule):
         predict_budget: float = 0.3,
         predict_dir: str | None = None,
         save_predictions: bool = True,
+        bank: dict[str, dict[str, Any] | None] | list[dict[str, Any]] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
+        # Heads draw their init / dropout streams from (run seed, head name); read the run seed
+        # (seed_everything's, else the global generator's) before anything draws from it.
+        run_seed = int(os.environ.get("PL_GLOBAL_SEED", torch.initial_seed()))
+
         if mode not in ("pairwise", "multiview"):
             raise ValueError(f"model.mode must be 'pairwise' or 'multiview', got {mode!r}")
         if head not in ("moe", "standard", "single", "zero_shot"):
@@ -147,15 +140,28 @@ class CoVisModel(L.LightningModule):
                 "model.head='zero_shot' has no parameters: regression_weight and finetune_blocks must be 0"
             )
 
-        self.backbone = self._build_backbone(backbone, weights)
-        try:
-            self.layers = parse_layers(layers, self.backbone.depth)
-        except ValueError as err:
-            raise ValueError(f"model.layers: {err}") from None
-        if head == "single" and len(self.layers) != 1:
+        self.is_bank = bank is not None
+        specs = resolve_bank(bank, self.hparams)
+        if self.is_bank and finetune_blocks not in (0, "0"):
             raise ValueError(
-                f"model.head='single' needs exactly one layer, model.layers={layers!r} selects {len(self.layers)}"
+                f"model.bank shares one frozen backbone pass between its heads; model.finetune_blocks="
+                f"{finetune_blocks!r} would train the backbone for all of them. Run fine-tuning rows one at a time."
             )
+        if not self.is_bank and head == "zero_shot" and finetune_blocks not in (0, "0"):
+            raise ValueError(
+                "model.head='zero_shot' has no parameters: regression_weight and finetune_blocks must be 0"
+            )
+
+        self.backbone = self._build_backbone(backbone, weights)
+        self.bank = HeadBank(
+            specs,
+            depth=self.backbone.depth,
+            token_dim=self.backbone.out_dim,
+            num_special_tokens=self.backbone.num_special_tokens,
+            run_seed=run_seed,
+            single=not self.is_bank,
+        )
+        self.layers = self.bank.layers  # every layer some head reads (the single head's own)
         self.finetune_blocks = self._configure_finetuning(finetune_blocks, gradient_checkpointing)
         check_precision(backbone_precision, "model.backbone_precision")
         try:  # bf16 + fine-tuned blocks is refused now, not when the trainer starts
@@ -163,23 +169,37 @@ class CoVisModel(L.LightningModule):
         except ValueError as err:
             raise ValueError(f"model.{err}") from None
 
-        self.zero_shot = head == "zero_shot"
-        if self.zero_shot:
-            self.embedder = None
-            self.head = None
-        else:
-            self.embedder = ViewEmbedder(self.backbone.out_dim, proj_dim, num_queries, summary_heads)
-            self.head = CoVisHead(
-                pair_feature_dim(pair_features, self.embedder.out_dim),
-                num_layers=len(self.layers),
-                kind=head,
-                regression=regression_weight > 0,
-            )
-        self.val_metrics = build_eval_metrics("val")
-        self.test_metrics = build_eval_metrics("test")
-        self._gate_stats: torch.Tensor | None = None
-        self._eval_rows = PredictionCollector()
+        self.zero_shot = all(h.zero_shot for h in self.bank.values())
+        self.val_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("val", n)) for n in self.bank.names()})
+        self.test_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("test", n)) for n in self.bank.names()})
+        self._gate_stats: dict[str, torch.Tensor] = {}
+        self._eval_rows = {n: PredictionCollector() for n in self.bank.names()}
         self._patch_cache = PatchTokenCache(self.backbone)
+        self.plateaus = {n: Plateau(plateau_patience, plateau_factor) for n in self.bank.names()}
+        self.recorder = BankRecorder(self.bank)
+        self._head_seconds: dict[str, float] = {}
+
+    # ----------------------------------------------------------------- heads
+    def _prefix(self, stage: str, name: str) -> str:
+        """Log prefix of a head: ``stage`` for the single-head config, ``stage/<name>`` in a bank."""
+        return f"{stage}/{name}" if self.is_bank else stage
+
+    def _single(self) -> Head:
+        if len(self.bank) != 1:
+            raise AttributeError(
+                f"model.bank has {len(self.bank)} heads ({', '.join(self.bank.names())}): name one (model.bank[name])"
+            )
+        return self.bank.values()[0]
+
+    @property
+    def embedder(self):
+        """The view embedder of the one head (single-head config or a bank of one)."""
+        return self._single().embedder
+
+    @property
+    def head(self):
+        """The CoVisHead of the one head (None for zero-shot)."""
+        return self._single().head
 
     # ----------------------------------------------------------------- construction
     @staticmethod
@@ -249,73 +269,42 @@ class CoVisModel(L.LightningModule):
     ) -> CoVisOutput:
         """images [B, S, 3, H, W] in [0, 1], pairs [P, 3] (b, i, j) -> CoVisOutput over the P pairs.
 
-        ``patch_tokens``: optional output of ``backbone.embed_patches(images)`` to skip the
-        per-view patch stage (scene scoring reuses it across pairs).
+        The one head's output (single-head config or a bank of one); ``forward_heads`` gives every
+        head of a bank. ``patch_tokens``: optional output of ``backbone.embed_patches(images)`` to
+        skip the per-view patch stage (scene scoring reuses it across pairs).
         """
-        layer_values = []  # per layer: pair features [P, F] or cosines [P]
-        grad = torch.enable_grad() if (torch.is_grad_enabled() and not self.backbone_frozen) else torch.no_grad()
-        iterator = self._iter_layers(images, patch_tokens)
-        while True:
-            with grad:
-                item = next(iterator, None)
-            if item is None:
-                break
-            _, tokens = item
-            if self.zero_shot:
-                layer_values.append(pair_cosine(pool_tokens(tokens, self.hparams.zero_shot_pooling), pairs))
-                continue
-            embeddings = self._embed(tokens)
-            layer_values.append(gather_pair_features(embeddings, pairs, self.hparams.pair_features))
-        if len(layer_values) != len(self.layers):
-            raise RuntimeError(f"backbone yielded {len(layer_values)} layers, expected {len(self.layers)}")
-        stacked = torch.stack(layer_values)
-        if self.zero_shot:
-            prob = zero_shot_probability(stacked)
-            logit = torch.logit(prob, eps=LOGIT_EPS)
-            alpha = torch.full_like(stacked, 1.0 / len(self.layers))
-            return CoVisOutput(logit=logit, prob=prob, alpha=alpha, layer_scores=stacked, zero_shot=True)
-        out = self.head(stacked)
-        strength = None if out.strength_logit is None else torch.sigmoid(out.strength_logit)
-        return CoVisOutput(
-            logit=out.logit,
-            prob=torch.sigmoid(out.logit),
-            alpha=out.alpha,
-            layer_scores=out.layer_logits,
-            strength=strength,
+        return self.forward_heads(images, pairs, patch_tokens)[self._single().name]
+
+    def forward_heads(
+        self,
+        images: torch.Tensor,
+        pairs: torch.Tensor,
+        patch_tokens: torch.Tensor | None = None,
+    ) -> dict[str, CoVisOutput]:
+        """One backbone pass -> {head name: CoVisOutput over the P pairs} (model/bank.py)."""
+        outs = self.bank(
+            self.backbone,
+            images,
+            pairs,
+            patch_tokens=patch_tokens,
+            backbone_grad=not self.backbone_frozen,
+            checkpointing=bool(self.hparams.gradient_checkpointing),
         )
-
-    def _iter_layers(self, images: torch.Tensor, patch_tokens: torch.Tensor | None):
-        kwargs: dict[str, Any] = {"drop_special_tokens": self.hparams.drop_special_tokens}
-        if patch_tokens is not None:
-            kwargs["patch_tokens"] = patch_tokens
-        return iter(self.backbone.iter_layers(images, self.layers, **kwargs))
-
-    def _embed(self, tokens: torch.Tensor) -> torch.Tensor:
-        """tokens [B, S, P_tok, C] -> [B, S, D]; recomputed in backward when checkpointing."""
-        tokens = tokens.to(self.embedder.projector[0].weight.dtype)
-        if self.hparams.gradient_checkpointing and self.training and torch.is_grad_enabled():
-            return checkpoint(self.embedder, tokens, use_reentrant=False)
-        return self.embedder(tokens)
+        for head in self.bank.values():  # head-only time, summed over the calls of one step
+            self._head_seconds[head.name] = self._head_seconds.get(head.name, 0.0) + head.forward_seconds
+        return outs
 
     # ----------------------------------------------------------------- losses
-    def _losses(self, out: CoVisOutput, batch: Batch) -> dict[str, torch.Tensor]:
-        label = batch.label.to(out.logit.dtype)
-        labelled = torch.isfinite(label)
-        if not labelled.any():
-            zero = out.logit.sum() * 0.0
-            return {"loss": zero, "bce": zero}
-        bce = F.binary_cross_entropy_with_logits(out.logit[labelled], label[labelled])
-        losses = {"bce": bce, "loss": bce}
-        if out.strength is not None:
-            strength = batch.strength
-            target = torch.where(torch.isfinite(strength), strength.to(label.dtype), label)
-            mse = F.mse_loss(out.strength[labelled], target[labelled])
-            losses["mse"] = mse
-            losses["loss"] = bce + self.hparams.regression_weight * mse
-        return losses
+    def _losses(self, out: CoVisOutput, batch: Batch, name: str | None = None) -> dict[str, torch.Tensor]:
+        head = self._single() if name is None else self.bank[name]
+        return head.losses(out, batch.label, batch.strength)
 
     def forward_batch(self, batch: Batch, patch_tokens: torch.Tensor | None = None) -> CoVisOutput:
-        """A contract batch -> CoVisOutput in the order of ``batch.pairs``.
+        """A contract batch -> the one head's CoVisOutput (``forward_batch_heads`` for a bank)."""
+        return self.forward_batch_heads(batch, patch_tokens)[self._single().name]
+
+    def forward_batch_heads(self, batch: Batch, patch_tokens: torch.Tensor | None = None) -> dict[str, CoVisOutput]:
+        """A contract batch -> {head name: CoVisOutput in the order of ``batch.pairs``}.
 
         Graphs padded with dummy views (multiview, ``view_valid`` False) are run one graph at
         a time on their real views only: global attention spans every view of a sequence, so
@@ -327,7 +316,7 @@ class CoVisModel(L.LightningModule):
             raise ValueError(f"batch images are {tuple(images.shape[-2:])} but model.image_size={size}")
         valid = batch.view_valid
         if bool(valid.all()) or patch_tokens is not None:
-            return self(images, pairs, patch_tokens=patch_tokens)
+            return self.forward_heads(images, pairs, patch_tokens=patch_tokens)
         outputs, order = [], []
         for b in range(images.shape[0]):
             selected = torch.nonzero(pairs[:, 0] == b).flatten()
@@ -336,42 +325,55 @@ class CoVisModel(L.LightningModule):
             n = int(valid[b].sum())
             local = pairs[selected].clone()
             local[:, 0] = 0
-            outputs.append(self(images[b : b + 1, :n], local))
+            outputs.append(self.forward_heads(images[b : b + 1, :n], local))
             order.append(selected)
         index = torch.cat(order)
         inverse = torch.empty_like(index)
         inverse[index] = torch.arange(index.numel(), device=index.device)
 
-        def join(name: str, dim: int = 0):
-            values = [getattr(o, name) for o in outputs]
+        def join(head: str, field: str, dim: int = 0):
+            values = [getattr(o[head], field) for o in outputs]
             if values[0] is None:
                 return None
             return torch.cat(values, dim=dim).index_select(dim, inverse)
 
-        return CoVisOutput(
-            logit=join("logit"),
-            prob=join("prob"),
-            alpha=join("alpha", 1),
-            layer_scores=join("layer_scores", 1),
-            strength=join("strength"),
-            zero_shot=self.zero_shot,
-        )
-
-    def _step(self, batch: Batch, stage: str) -> tuple[CoVisOutput, dict[str, torch.Tensor]]:
-        out = self.forward_batch(batch)
-        losses = self._losses(out, batch)
-        n_pairs = batch.num_pairs
-        for name, value in losses.items():
-            self.log(
-                f"{stage}/{name}",
-                value,
-                batch_size=max(n_pairs, 1),
-                sync_dist=stage != "train",
-                on_step=stage == "train",
-                on_epoch=True,
-                prog_bar=name == "loss",
+        return {
+            name: CoVisOutput(
+                logit=join(name, "logit"),
+                prob=join(name, "prob"),
+                alpha=join(name, "alpha", 1),
+                layer_scores=join(name, "layer_scores", 1),
+                strength=join(name, "strength"),
+                zero_shot=self.bank[name].zero_shot,
             )
-        return out, losses
+            for name in self.bank.names()
+        }
+
+    def _step(self, batch: Batch, stage: str) -> tuple[dict[str, CoVisOutput], torch.Tensor]:
+        """Every head's output and the summed loss (heads share no parameter: the sum's gradient
+        w.r.t. a head is that head's own loss gradient)."""
+        self._head_seconds = {}
+        outs = self.forward_batch_heads(batch)
+        n_pairs = batch.num_pairs
+        total = None
+        for name, out in outs.items():
+            losses = self._losses(out, batch, name)
+            if not self.bank[name].zero_shot:
+                total = losses["loss"] if total is None else total + losses["loss"]
+            for key, value in losses.items():
+                self.log(
+                    f"{self._prefix(stage, name)}/{key}",
+                    value,
+                    batch_size=max(n_pairs, 1),
+                    sync_dist=stage != "train",
+                    on_step=stage == "train",
+                    on_epoch=True,
+                    prog_bar=key == "loss" and not self.is_bank,
+                )
+        self.recorder.add_step_time(stage, self._head_seconds)
+        if total is None:  # only zero-shot heads: nothing to train
+            total = next(iter(outs.values())).logit.sum() * 0.0
+        return outs, total
 
     # ----------------------------------------------------------------- fit
     def on_fit_start(self) -> None:
@@ -379,23 +381,57 @@ class CoVisModel(L.LightningModule):
             raise ValueError("model.head='zero_shot' has no trainable parameters: use validate/test/predict, not fit")
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
-        _, losses = self._step(batch, "train")
-        return losses["loss"]
+        _, loss = self._step(batch, "train")
+        return loss
 
     def configure_optimizers(self):
-        params = [p for p in self.parameters() if p.requires_grad]
-        if not params:
+        # One AdamW with one parameter group per head: AdamW updates every tensor from its own
+        # gradient and state, so the heads stay independent; the groups let each head's plateau
+        # scheduler lower only its own learning rate.
+        groups = []
+        for head in self.bank.values():
+            params = [p for p in head.parameters() if p.requires_grad]
+            if params:
+                groups.append({"params": params, "name": head.name})
+        backbone = [p for p in self.backbone.parameters() if p.requires_grad]
+        if backbone:  # fine-tuning (single-head config only): the backbone shares the head's schedule
+            groups.append({"params": backbone, "name": "backbone"})
+        if not groups:
             raise ValueError("model has no trainable parameters (zero-shot head?); nothing to optimise")
-        optimizer = torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-        if self.hparams.scheduler == "none":
-            return optimizer
-        scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
-            optimizer,
-            mode="max",
-            patience=self.hparams.plateau_patience,
-            factor=self.hparams.plateau_factor,
-        )
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "monitor": "val/auc_per_graph"}}
+        return torch.optim.AdamW(groups, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+
+    def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None) -> None:
+        """Clip each head's gradients on its own: a global norm across heads would couple them."""
+        if len(self.bank) == 1 or gradient_clip_val is None or gradient_clip_val <= 0:
+            return super().configure_gradient_clipping(optimizer, gradient_clip_val, gradient_clip_algorithm)
+        for head in self.bank.values():
+            params = [p for p in head.parameters() if p.grad is not None]
+            if not params:
+                continue
+            if gradient_clip_algorithm == "value":
+                torch.nn.utils.clip_grad_value_(params, gradient_clip_val)
+            else:
+                torch.nn.utils.clip_grad_norm_(params, gradient_clip_val)
+
+    def _step_plateaus(self, metrics: dict[str, dict[str, float]]) -> None:
+        """ReduceLROnPlateau per head on its own val auc_per_graph (only its own lr group)."""
+        if self.hparams.scheduler != "plateau" or not self.fitting:
+            return
+        optimizer = self.trainer.optimizers[0] if self.trainer.optimizers else None
+        if optimizer is None:
+            return
+        for name, values in metrics.items():
+            value = values.get(f"{self._prefix('val', name)}/{MONITORED}")
+            if value is None or not math.isfinite(value) or self.bank[name].zero_shot:
+                continue
+            # The single-head config lowers every group (head and any fine-tuned backbone).
+            groups = [g for g in optimizer.param_groups if not self.is_bank or g.get("name") == name]
+            self.plateaus[name].step(value, groups)
+
+    @property
+    def fitting(self) -> bool:
+        """Inside ``trainer.fit`` (its validation epochs included), not validate / test."""
+        return self._trainer is not None and self.trainer.state.fn == TrainerFn.FITTING
 
     # ----------------------------------------------------------------- validate / test
     def on_validation_epoch_start(self) -> None:
@@ -405,8 +441,11 @@ class CoVisModel(L.LightningModule):
         self._start_eval()
 
     def _start_eval(self) -> None:
-        self._gate_stats = torch.zeros(2, len(self.layers) + 1, dtype=torch.float64, device=self.device)
-        self._eval_rows = PredictionCollector()
+        self._gate_stats = {
+            name: torch.zeros(2, len(head.layers) + 1, dtype=torch.float64, device=self.device)
+            for name, head in zip(self.bank.names(), self.bank.values())
+        }
+        self._eval_rows = {n: PredictionCollector() for n in self.bank.names()}
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         self._eval_step(batch, "val", self.val_metrics)
@@ -414,18 +453,20 @@ class CoVisModel(L.LightningModule):
     def test_step(self, batch: Batch, batch_idx: int) -> None:
         self._eval_step(batch, "test", self.test_metrics)
 
-    def _eval_step(self, batch: Batch, stage: str, metrics: nn.Module) -> None:
-        out, _ = self._step(batch, stage)
-        prob, label = out.prob.detach().float(), batch.label.float()
-        metrics.update(prob, label, batch.graph, batch.overlap)
-        if self._gate_stats is None:
+    def _eval_step(self, batch: Batch, stage: str, metrics: nn.ModuleDict) -> None:
+        outs, _ = self._step(batch, stage)
+        if not self._gate_stats:
             self._start_eval()
-        for row, selected in enumerate((label > 0.5, label < 0.5)):  # row 0 positives, 1 negatives
-            if selected.any():
-                self._gate_stats[row, :-1] += out.alpha[:, selected].detach().double().sum(1)
-                self._gate_stats[row, -1] += selected.sum()
-        if self._keeps_eval_predictions():
-            self._eval_rows.add(batch, out, self.layers)
+        label = batch.label.float()
+        for name, out in outs.items():
+            metrics[name].update(out.prob.detach().float(), label, batch.graph, batch.overlap)
+            stats = self._gate_stats[name]
+            for row, selected in enumerate((label > 0.5, label < 0.5)):  # row 0 positives, 1 negatives
+                if selected.any():
+                    stats[row, :-1] += out.alpha[:, selected].detach().double().sum(1)
+                    stats[row, -1] += selected.sum()
+            if self._keeps_eval_predictions():
+                self._eval_rows[name].add(batch, out, self.bank[name].layers)
 
     def on_validation_epoch_end(self) -> None:
         self._end_eval("val", self.val_metrics)
@@ -433,27 +474,46 @@ class CoVisModel(L.LightningModule):
     def on_test_epoch_end(self) -> None:
         self._end_eval("test", self.test_metrics)
 
-    def _end_eval(self, stage: str, metrics: nn.Module) -> None:
-        # compute() is already synced across ranks (torchmetrics states), so no sync_dist here.
-        for key, value in metrics.compute().items():
-            if math.isfinite(value):
-                self.log(key, value, prog_bar=key.endswith(("auc_per_graph", "iou_star_per_graph")))
-        metrics.reset()
-        self._log_gate_stats(stage)
+    def _end_eval(self, stage: str, metrics: nn.ModuleDict) -> None:
+        computed: dict[str, dict[str, float]] = {}
+        for name in self.bank.names():
+            # compute() is already synced across ranks (torchmetrics states), so no sync_dist here.
+            values = metrics[name].compute()
+            computed[name] = values
+            for key, value in values.items():
+                if math.isfinite(value):
+                    self.log(
+                        key, value, prog_bar=not self.is_bank and key.endswith(("auc_per_graph", "iou_star_per_graph"))
+                    )
+            metrics[name].reset()
+            self._log_gate_stats(stage, name)
         if self.hparams.save_predictions and self.trainer.fast_dev_run:
             log.info("fast_dev_run: %s predictions not written (fast_dev_run writes no outputs)", stage)
         if self._keeps_eval_predictions():
-            rows = self._eval_rows.gather(self.trainer.strategy)
-            root = self._output_root()  # collective (broadcast): every rank calls it
-            if self.trainer.is_global_zero and rows:
-                gated = self.head is not None and self.head.gate is not None
-                meta = {
-                    "stage": stage,
-                    **{k: self.hparams[k] for k in ("mode", "backbone", "head", "layers", "pair_features")},
-                }
-                path = self._eval_rows.write(root, stage, rows, layers=self.layers, gated=gated, meta=meta)
-                log.info("wrote %s", path)
-        self._eval_rows = PredictionCollector()
+            for name in self.bank.names():
+                self._write_eval_predictions(stage, name)
+        self._eval_rows = {n: PredictionCollector() for n in self.bank.names()}
+        if self.trainer.sanity_checking:
+            return
+        self._step_plateaus(computed if stage == "val" else {})
+        if self.is_bank:
+            self.recorder.end_eval(self, stage, computed)
+
+    def _write_eval_predictions(self, stage: str, name: str) -> None:
+        head = self.bank[name]
+        rows = self._eval_rows[name].gather(self.trainer.strategy)
+        root = self._output_root()  # collective (broadcast): every rank calls it
+        if self.is_bank:  # each head its own run-like folder: RUN_DIR/<head>/<stage>/predictions.npz
+            root = str(Path(root) / name)
+        if self.trainer.is_global_zero and rows:
+            meta = {
+                "stage": stage,
+                "mode": self.hparams.mode,
+                "backbone": self.hparams.backbone,
+                **{k: getattr(head.spec, k) for k in ("head", "layers", "pair_features")},
+            }
+            path = self._eval_rows[name].write(root, stage, rows, layers=head.layers, gated=head.gated, meta=meta)
+            log.info("wrote %s", path)
 
     def _keeps_eval_predictions(self) -> bool:
         """save_predictions, except in the sanity check and under fast_dev_run: as with
@@ -462,18 +522,25 @@ class CoVisModel(L.LightningModule):
         trainer = self.trainer
         return bool(self.hparams.save_predictions) and not trainer.sanity_checking and not trainer.fast_dev_run
 
-    def _log_gate_stats(self, stage: str) -> None:
+    def _log_gate_stats(self, stage: str, name: str) -> None:
         """Mean gate weight per layer for positive and negative pairs (summed over ranks)."""
-        if self._gate_stats is None:
+        if name not in self._gate_stats:
             return
-        stats = self.trainer.strategy.reduce(self._gate_stats.clone(), reduce_op="sum")
+        stats = self.trainer.strategy.reduce(self._gate_stats.pop(name).clone(), reduce_op="sum")
         for row, kind in enumerate(("pos", "neg")):
             count = float(stats[row, -1])
             if count == 0:
                 continue
-            for k, layer in enumerate(self.layers):
-                self.log(f"{stage}/gate_{kind}/L{layer:02d}", float(stats[row, k]) / count, sync_dist=False)
-        self._gate_stats = None
+            for k, layer in enumerate(self.bank[name].layers):
+                self.log(
+                    f"{self._prefix(stage, name)}/gate_{kind}/L{layer:02d}",
+                    float(stats[row, k]) / count,
+                    sync_dist=False,
+                )
+
+    def on_fit_end(self) -> None:
+        if self.is_bank:
+            self.recorder.end_fit(self)
 
     # ----------------------------------------------------------------- predict
     def configure_callbacks(self) -> list:
@@ -481,6 +548,11 @@ class CoVisModel(L.LightningModule):
         return [PredictScoreWriter()]
 
     def on_predict_epoch_start(self) -> None:
+        if len(self.bank) != 1:
+            raise ValueError(
+                "model.bank: predict scores one head; use a head's exported checkpoint "
+                "(checkpoints/heads/<name>/best.ckpt) with its row config"
+            )
         self._patch_cache.clear()
 
     def predict_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> dict:
@@ -488,7 +560,7 @@ class CoVisModel(L.LightningModule):
         # Patch-stage reuse pays off across pairs (pairwise); a multiview batch already sees each view once.
         patch_tokens = self._cached_patch_tokens(batch) if batch.num_views == 2 else None
         out = self.forward_batch(batch, patch_tokens=patch_tokens)
-        gated = self.head is not None and self.head.gate is not None
+        gated = self._single().gated
         return {"rows": pair_rows(batch, out, self.layers), "uniform_top": not gated and len(self.layers) > 1}
 
     def _cached_patch_tokens(self, batch: Batch) -> torch.Tensor:
@@ -511,16 +583,52 @@ class CoVisModel(L.LightningModule):
         trainable = {f"backbone.{n}" for n, p in self.backbone.named_parameters() if p.requires_grad}
         return {k for k in self.state_dict() if k.startswith("backbone.") and k not in trainable}
 
+    # Checkpoint layout: the single-head config writes the ordinary head checkpoint, its head's
+    # tensors as ``embedder.*`` / ``head.*`` (the layout before banks, and the layout of a bank
+    # head's exported checkpoint); a bank writes ``bank.heads.<name>.*``.
+    def _single_prefix(self) -> str | None:
+        return None if self.is_bank else f"bank.heads.{SINGLE_HEAD}."
+
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         frozen = self._frozen_backbone_keys()
         state = checkpoint["state_dict"]
         for key in [k for k in state if k in frozen]:
             del state[key]
+        prefix = self._single_prefix()
+        if prefix:
+            checkpoint["state_dict"] = {(k[len(prefix) :] if k.startswith(prefix) else k): v for k, v in state.items()}
         checkpoint["covis_frozen_backbone"] = {
             "backbone": self.hparams.backbone,
             "weights": self.hparams.weights,
             "num_keys": len(frozen),
         }
+        # Per-head random streams and schedulers: an exact resume continues each head's own.
+        checkpoint["covis_heads"] = {
+            name: {"rng": self.bank[name].rng_state(), "plateau": self.plateaus[name].state_dict()}
+            for name in self.bank.names()
+        }
+        if self.is_bank:
+            checkpoint["covis_bank_record"] = self.recorder.state_dict()
+
+    def export_head_checkpoint(self, name: str) -> dict:
+        """Bank head ``name`` as an ordinary head checkpoint: the single-head layout and hparams
+        (``bank`` None, the head's own keys), loadable by ``test`` / ``predict`` with its row config."""
+        head = self.bank[name]
+        hparams = {k: v for k, v in dict(self.hparams).items() if not k.startswith("_")}
+        hparams.update(head.spec.as_hparams())
+        hparams["bank"] = None
+        ckpt: dict[str, Any] = {
+            "state_dict": {k: v.detach().cpu().clone() for k, v in head.state_dict().items()},
+            "hyper_parameters": hparams,
+            "epoch": int(self.current_epoch),
+            "global_step": int(self.global_step),
+            "pytorch-lightning_version": L.__version__,
+        }
+        self.on_save_checkpoint(ckpt)  # the same annotations as any checkpoint of this model
+        ckpt.pop("covis_bank_record", None)
+        ckpt["covis_heads"] = {SINGLE_HEAD: {"rng": head.rng_state(), "plateau": self.plateaus[name].state_dict()}}
+        ckpt["covis_bank_head"] = name
+        return ckpt
 
     def _same_setting(self, field: str, saved: Any) -> bool:
         return same_hparam(field, saved, self.hparams.get(field), self.hparams.backbone)
@@ -542,10 +650,16 @@ class CoVisModel(L.LightningModule):
                 f"checkpoint has model.regression_weight={saved.get('regression_weight')!r} and the config "
                 f"{self.hparams.regression_weight!r}: the regression branch must be on (or off) in both"
             )
+        prefix = self._single_prefix()
         state = checkpoint["state_dict"]
+        if prefix:  # ordinary head checkpoint -> this model's keys (in place: Lightning loads it next)
+            renamed = {(k if k.startswith("backbone.") else prefix + k): v for k, v in state.items()}
+            state.clear()
+            state.update(renamed)
         own = self.state_dict()
         missing = [k for k in own if k not in state]
-        not_backbone = [k for k in missing if not k.startswith("backbone.")]
+        not_backbone = [k[len(prefix) :] if prefix and k.startswith(prefix) else k for k in missing]
+        not_backbone = [k for k in not_backbone if not k.startswith("backbone.")]
         if not_backbone:
             raise ValueError(f"checkpoint lacks trained tensors {not_backbone[:5]} (of {len(not_backbone)})")
         # Frozen backbone tensors were left out on save: take them from the rebuilt backbone.
@@ -558,6 +672,12 @@ class CoVisModel(L.LightningModule):
                 self.hparams.backbone,
                 self.hparams.weights,
             )
+        for name, extra in (checkpoint.get("covis_heads") or {}).items():
+            if name in self.bank.heads:
+                self.bank[name].set_rng_state(extra.get("rng") or {})
+                self.plateaus[name].load_state_dict(extra.get("plateau") or {})
+        if self.is_bank and checkpoint.get("covis_bank_record"):
+            self.recorder.load_state_dict(checkpoint["covis_bank_record"])
 
 
 def same_hparam(field: str, a: Any, b: Any, backbone: str) -> bool:

@@ -4,9 +4,11 @@ on disk are exactly what it generates, and the CLI reads each row as the axis sa
 from __future__ import annotations
 
 import pytest
+import yaml
 from experiment_runner import EXPERIMENTS, load_generator, set_fixture_env, smoke_overrides
 
 from covis_lightning.cli import build_cli
+from covis_lightning.model.bank import resolve_bank
 
 GENERATE = load_generator()
 ROWS = GENERATE.all_rows()
@@ -56,3 +58,36 @@ def test_cli_reads_each_row_as_its_axis_defines_it(row, synthetic_root, tmp_path
             continue  # the smoke run replaces it with the fixture's (e.g. test_split_file)
         assert str({"model": cli.model, "data": cli.datamodule}[group].hparams[field]) == str(value), key
     assert cli.datamodule.hparams["mode"] == row.coords.get("mode", "multiview")
+
+
+BANKS = GENERATE.all_banks()
+
+
+def test_every_bank_table_has_its_bank_files():
+    paths = {bank.path for bank in BANKS}
+    expected = {
+        *(f"bank/layers_{m}_{d}.yaml" for m in ("pairwise", "multiview") for d in ("gibson", "hm3d")),
+        *(f"bank/aggregator_{d}.yaml" for d in ("gibson", "hm3d")),
+        *(f"bank/zero_shot_layers_{d}_{m}.yaml" for m in ("pairwise", "multiview") for d in ("gibson", "hm3d")),
+        *(f"bank/regression_weight_{m}.yaml" for m in ("pairwise", "multiview")),
+    }
+    assert paths == expected
+    on_disk = {p.relative_to(EXPERIMENTS).as_posix() for p in (EXPERIMENTS / "bank").glob("*.yaml")}
+    assert on_disk == expected
+
+
+@pytest.mark.parametrize("bank", BANKS, ids=[bank.path for bank in BANKS])
+def test_each_bank_has_one_head_per_axis_value_as_its_row_sets_it(bank):
+    """The heads as the model resolves them (test_experiment_configs runs each bank file)."""
+    content = yaml.safe_load((EXPERIMENTS / bank.path).read_text())
+    specs = resolve_bank(content["model"]["bank"], {})
+    assert list(specs) == list(bank.heads)
+    rows = {row.value: row for row in ROWS if row.axis == bank.axis}
+    for name, keys in bank.heads.items():
+        for key, value in keys.items():
+            assert str(getattr(specs[name], key)) == str(value), (name, key)
+        row = rows.get(name)  # the matching row file sets the same head keys
+        if row is not None:
+            for key, value in row.settings.items():
+                assert str(getattr(specs[name], key.split(".", 1)[1])) == str(value), (name, key)
+    assert content["extends"], bank.path

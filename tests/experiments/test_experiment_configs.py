@@ -91,9 +91,12 @@ def test_config_runs_one_batch(config, synthetic_root, tmp_path, monkeypatch, in
         [subcommand_for(config), "-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)]
     )
     metrics = cli.trainer.callback_metrics
-    assert "val/auc_per_graph" in metrics, sorted(metrics)
-    # nan when the validation batch reached the metric without a labelled pair (key present, value void)
-    assert math.isfinite(float(metrics["val/auc_per_graph"]))
+    bank = cli.model.hparams.get("bank")  # a head bank logs each head under val/<head>/
+    keys = [f"val/{name}/auc_per_graph" for name in bank] if bank else ["val/auc_per_graph"]
+    for key in keys:
+        assert key in metrics, (key, sorted(metrics))
+        # nan when the validation batch reached the metric without a labelled pair (key present, value void)
+        assert math.isfinite(float(metrics[key]))
 
 
 @pytest.mark.parametrize("mode", ["pairwise", "multiview"])

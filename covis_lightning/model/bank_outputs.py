@@ -1,0 +1,226 @@
+"""What a head bank run produces per head: its plateau schedule, best epoch, exported head
+checkpoints and the end-of-run summary table.
+
+- ``Plateau``: ReduceLROnPlateau (mode max, torch's defaults) on ONE head's own monitor,
+  lowering only that head's parameter group, so one head's plateau never moves another's lr.
+- ``BankRecorder``: per head, the best epoch by its own ``val/<head>/auc_per_graph`` and that
+  epoch's metrics; ``checkpoints/heads/<head>/{best,last}.ckpt`` written as ordinary head
+  checkpoints (the single-head layout and hparams, so ``test`` / ``predict`` load them with the
+  matching row config); ``bank_summary_<stage>.{md,csv}`` in the run dir (and a W&B Table when
+  a WandbLogger is attached) with one row per head.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from covis_lightning.io import atomic_open, atomic_write_text
+
+if TYPE_CHECKING:
+    from covis_lightning.model.bank import HeadBank
+
+log = logging.getLogger(__name__)
+
+SUMMARY_METRICS = ("iou_star_per_graph", "auc_per_graph", "auc_pooled", "ece")
+SUMMARY_COLUMNS = (
+    "head",
+    "layers",
+    "type",
+    "pair_features",
+    "regression_weight",
+    *SUMMARY_METRICS,
+    "best_epoch",
+    "params",
+    "head_ms_per_step",
+)
+
+
+class Plateau:
+    """ReduceLROnPlateau(mode="max", threshold=1e-4 relative, cooldown 0, min_lr 0) for one head."""
+
+    def __init__(self, patience: int, factor: float, threshold: float = 1e-4, eps: float = 1e-8) -> None:
+        self.patience, self.factor, self.threshold, self.eps = patience, factor, threshold, eps
+        self.best = -math.inf
+        self.num_bad_epochs = 0
+
+    def step(self, value: float, groups: list[dict]) -> None:
+        if value > self.best * (1.0 + self.threshold):  # torch's "rel" rule (-inf at the start)
+            self.best, self.num_bad_epochs = value, 0
+        else:
+            self.num_bad_epochs += 1
+        if self.num_bad_epochs > self.patience:
+            for group in groups:
+                old = float(group["lr"])
+                new = old * self.factor
+                if old - new > self.eps:
+                    group["lr"] = new
+            self.num_bad_epochs = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"best": self.best, "num_bad_epochs": self.num_bad_epochs}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.best = float(state.get("best", -math.inf))
+        self.num_bad_epochs = int(state.get("num_bad_epochs", 0))
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    with atomic_open(path, "wb") as handle:
+        torch.save(obj, handle)
+
+
+class BankRecorder:
+    """Per-head best epoch, exported checkpoints and summary tables of a bank run (module doc)."""
+
+    def __init__(self, bank: HeadBank) -> None:
+        self.bank = bank
+        self.best: dict[str, dict[str, Any]] = {}  # name -> {"epoch": int, "metrics": {short key: value}}
+        self._seconds: dict[str, dict[str, float]] = {}
+        self._steps: dict[str, int] = {}
+
+    # ----------------------------------------------------------------- timing
+    def add_step_time(self, stage: str, seconds: dict[str, float]) -> None:
+        per_stage = self._seconds.setdefault(stage, {})
+        for name, value in seconds.items():
+            per_stage[name] = per_stage.get(name, 0.0) + value
+        self._steps[stage] = self._steps.get(stage, 0) + 1
+
+    def ms_per_step(self, stage: str, name: str) -> float:
+        steps = self._steps.get(stage, 0)
+        return 1000.0 * self._seconds.get(stage, {}).get(name, 0.0) / steps if steps else math.nan
+
+    # ----------------------------------------------------------------- eval / fit ends
+    def end_eval(self, model: Any, stage: str, computed: dict[str, dict[str, float]]) -> None:
+        trainer = model.trainer
+        short = {name: _short(values, model._prefix(stage, name)) for name, values in computed.items()}
+        if stage == "val" and model.fitting:
+            epoch = int(model.current_epoch)
+            improved = []
+            for name, values in short.items():
+                value = values.get("auc_per_graph", math.nan)
+                best = self.best.get(name)
+                if math.isfinite(value) and (best is None or value > best["metrics"]["auc_per_graph"]):
+                    self.best[name] = {"epoch": epoch, "metrics": values}
+                    improved.append(name)
+            self._export(model, improved)
+            return
+        if not trainer.fast_dev_run:  # validate / test of a bank (e.g. all zero-shot layer ranges)
+            rows = {name: {"epoch": None, "metrics": values} for name, values in short.items()}
+            self._write_summary(model, "validate" if stage == "val" else stage, rows, time_stage=stage)
+
+    def end_fit(self, model: Any) -> None:
+        if model.trainer.fast_dev_run:
+            return
+        self._write_summary(model, "fit", self.best, time_stage="train")
+
+    # ----------------------------------------------------------------- checkpoints
+    def checkpoint_dir(self, model: Any) -> Path:
+        callback = getattr(model.trainer, "checkpoint_callback", None)
+        dirpath = getattr(callback, "dirpath", None)
+        root = Path(dirpath) if dirpath else Path(model._output_root()) / "checkpoints"
+        return root / "heads"
+
+    def _export(self, model: Any, improved: list[str]) -> None:
+        trainer = model.trainer
+        if trainer.fast_dev_run or trainer.sanity_checking:
+            return
+        folder = self.checkpoint_dir(model)  # collective: every rank resolves it
+        if not trainer.is_global_zero:
+            return
+        for name in self.bank.names():
+            head = self.bank[name]
+            if head.zero_shot:
+                continue
+            ckpt = model.export_head_checkpoint(name)
+            _atomic_torch_save(ckpt, folder / name / "last.ckpt")
+            if name in improved:
+                _atomic_torch_save(ckpt, folder / name / "best.ckpt")
+
+    # ----------------------------------------------------------------- summary
+    def rows(self, records: dict[str, dict[str, Any]], time_stage: str) -> list[dict[str, Any]]:
+        out = []
+        for name in self.bank.names():
+            head = self.bank[name]
+            record = records.get(name) or {}
+            metrics = record.get("metrics") or {}
+            out.append(
+                {
+                    "head": name,
+                    "layers": head.spec.layers,
+                    "type": head.spec.head,
+                    "pair_features": head.spec.pair_features,
+                    "regression_weight": head.spec.regression_weight,
+                    **{k: metrics.get(k, math.nan) for k in SUMMARY_METRICS},
+                    "best_epoch": record.get("epoch"),
+                    "params": head.num_parameters(),
+                    "head_ms_per_step": self.ms_per_step(time_stage, name),
+                }
+            )
+        return out
+
+    def _write_summary(self, model: Any, stage: str, records: dict[str, dict[str, Any]], time_stage: str) -> None:
+        root = Path(model._output_root())  # collective
+        if not model.trainer.is_global_zero:
+            return
+        rows = self.rows(records, time_stage)
+        metric_stage = "test" if stage == "test" else "val"
+        md = [
+            f"# Head bank summary ({stage}; metrics: {metric_stage}, each head at its own best epoch)"
+            if stage == "fit"
+            else f"# Head bank summary ({stage})",
+            "",
+            "| " + " | ".join(SUMMARY_COLUMNS) + " |",
+            "|" + "---|" * len(SUMMARY_COLUMNS),
+        ]
+        md += ["| " + " | ".join(_cell(row[c]) for c in SUMMARY_COLUMNS) + " |" for row in rows]
+        md += [
+            "",
+            "head_ms_per_step: wall time of the head's own forward (embedder, pair features, head) per "
+            f"{time_stage} step; the shared backbone pass and backward are not in it.",
+        ]
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(SUMMARY_COLUMNS), lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({c: "" if row[c] is None else row[c] for c in SUMMARY_COLUMNS})
+        atomic_write_text(root / f"bank_summary_{stage}.md", "\n".join(md) + "\n")
+        atomic_write_text(root / f"bank_summary_{stage}.csv", buffer.getvalue())
+        log.info("head bank summary written to %s", root / f"bank_summary_{stage}.md")
+        for logger in model.trainer.loggers:
+            if type(logger).__name__ == "WandbLogger":
+                logger.log_table(
+                    key=f"bank_summary/{stage}",
+                    columns=list(SUMMARY_COLUMNS),
+                    data=[[row[c] for c in SUMMARY_COLUMNS] for row in rows],
+                )
+
+    # ----------------------------------------------------------------- resume
+    def state_dict(self) -> dict[str, Any]:
+        return {"best": self.best}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.best = dict(state.get("best") or {})
+
+
+def _short(values: dict[str, float], prefix: str) -> dict[str, float]:
+    """{"val/l1_24/auc_per_graph": x} -> {"auc_per_graph": x}."""
+    cut = len(prefix) + 1
+    return {key[cut:]: float(v) for key, v in values.items() if key.startswith(prefix + "/")}
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return "-" if math.isnan(value) else f"{value:.4f}" if abs(value) < 100 else f"{value:.0f}"
+    return str(value)
+
+
+__all__ = ["BankRecorder", "Plateau", "SUMMARY_COLUMNS"]
