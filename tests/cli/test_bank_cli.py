@@ -11,9 +11,9 @@ import torch
 from lightning.pytorch import Trainer
 from test_cli import write_config
 
+from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.cli import main
 from covis_lightning.model.module import CoVisModel
-from covis_lightning.checkpoints import safe_torch_load
 
 STEPS = ["--trainer.limit_train_batches=3", "--trainer.max_epochs=2", "--trainer.limit_val_batches=4"]
 HEAD = {"layers": "2-4", "regression_weight": 0.5}  # the head compared across runs
