@@ -3,12 +3,14 @@ written in (its shared spec folder), so a clone anywhere — the GitHub workflow
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-# Built from pieces so that this file does not match itself.
-FORBIDDEN = ("/" + "work/", "../" + "shared/")
+# Built from pieces so that this file does not match itself. An absolute path starts a token
+# (after a space, quote, bracket or "="); "OUT/work/" in a docstring is a relative folder.
+FORBIDDEN = re.compile(r"(?:^|[\s\"'(=\[])(/" + "work/|\\.\\./" + "shared/)", re.MULTILINE)
 
 
 def test_no_tracked_file_reads_outside_the_checkout():
@@ -19,7 +21,7 @@ def test_no_tracked_file_reads_outside_the_checkout():
         if path.suffix not in {".py", ".yaml", ".yml", ".toml", ".cfg", ".sh", ""} or not path.is_file():
             continue
         text = path.read_text(errors="replace")
-        offenders += [f"{name}: {bad}" for bad in FORBIDDEN if bad in text]
+        offenders += [f"{name}: {hit.group(1)}" for hit in FORBIDDEN.finditer(text)]
     assert not offenders, offenders
 
 
