@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from lightning.pytorch.callbacks import EarlyStopping, RichProgressBar
+from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint, RichProgressBar
 from lightning.pytorch.callbacks.progress import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.loggers import CSVLogger
@@ -333,13 +333,14 @@ class CoVisCLI(LightningCLI):
             # Each head keeps its own best / last (checkpoints/heads/<name>/); the bank's own
             # checkpoint is last.ckpt only (for resume): there is no one val/auc_per_graph to rank by.
             for checkpoint in trainer.checkpoint_callbacks:
-                if getattr(checkpoint, "monitor", None) == MONITOR:
+                if isinstance(checkpoint, ModelCheckpoint) and checkpoint.monitor == MONITOR:
                     checkpoint.monitor, checkpoint.save_top_k = None, 0
-        if trainer.fast_dev_run:
+        if getattr(trainer, "fast_dev_run", False):  # set by Trainer.__init__, not declared on the class
             # Lightning 2.6's ModelCheckpoint.on_train_end saves last.ckpt even under
             # fast_dev_run, into <cwd>/checkpoints (the dummy logger has no run folder).
             for checkpoint in trainer.checkpoint_callbacks:
-                checkpoint.save_last = False
+                if isinstance(checkpoint, ModelCheckpoint):
+                    checkpoint.save_last = False
         return trainer
 
 

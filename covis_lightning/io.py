@@ -97,7 +97,9 @@ def atomic_save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     with atomic_open(path, "wb") as handle:
-        np.savez(handle, **arrays)
+        # typed as Any: numpy's stub lets a ``**`` dict fill its ``allow_pickle: bool`` parameter
+        payload: dict[str, Any] = dict(arrays)
+        np.savez(handle, **payload)
 
 
 # ----------------------------------------------------------------------------- complete-or-nothing folders

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import functools
 import logging
 import sys
 
@@ -43,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         backbone = build_aggregator(args.backbone_preset).eval()
         if args.backbone_weights:
             load_aggregator_weights(backbone, args.backbone_weights)
-        source = functools.partial(backbone_attention_source(backbone, args.data_root), layer=args.layer)
+        source = backbone_attention_source(backbone, args.data_root, layer=args.layer)
     report = analyze_run(
         args.run_dir,
         data_root=args.data_root,

@@ -7,6 +7,7 @@ draw them. The Agg backend is forced: analysis runs headless (clusters, CI, call
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import matplotlib
 
@@ -15,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from numpy.typing import ArrayLike  # noqa: E402
 
 from covis_lightning.metrics import DEFAULT_CALIBRATION_BINS, CalibrationMetrics  # noqa: E402
 
@@ -38,7 +40,7 @@ def gate_statistics(gate: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
-def plot_gate_mass(stats: Mapping, layers: Sequence[int], title: str = "MoE gate mass per layer") -> Figure:
+def plot_gate_mass(stats: Mapping, layers: ArrayLike, title: str = "MoE gate mass per layer") -> Figure:
     """Grouped bars of mean gate weight per layer for positive and negative pairs."""
     layers = np.asarray(layers)
     x = np.arange(len(layers))
@@ -168,9 +170,10 @@ def calibration_summary(probs: np.ndarray, labels: np.ndarray, n_bins: int = DEF
     metrics = CalibrationMetrics(n_bins=n_bins)
     metrics.update(torch.as_tensor(np.asarray(probs, np.float32)), torch.as_tensor(np.asarray(labels, np.float32)))
     out = metrics.compute()
-    reliability = {key: value.numpy() for key, value in out.pop("reliability").items()}
-    summary = {key: float(value) for key, value in out.items()}
-    summary["reliability"] = reliability
+    reliability = out.pop("reliability")
+    assert isinstance(reliability, dict)
+    summary: dict[str, Any] = {key: float(value) for key, value in out.items() if isinstance(value, torch.Tensor)}
+    summary["reliability"] = {key: value.numpy() for key, value in reliability.items()}
     return summary
 
 
@@ -220,6 +223,11 @@ def plot_calibration(probs: np.ndarray, labels: np.ndarray, summary: Mapping, ti
 
 
 # ---------------------------------------------------------------- IoU vs threshold
+def _trapezoid(y: np.ndarray, x: np.ndarray) -> float:
+    """Trapezoid rule (numpy renamed trapz to trapezoid in 2.0; this works with both)."""
+    return float(np.sum((y[1:] + y[:-1]) * np.diff(x)) / 2.0)
+
+
 def plot_iou_curves(
     curves: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str = "Graph IoU vs threshold"
 ) -> Figure:
@@ -228,7 +236,7 @@ def plot_iou_curves(
     for label, (thresholds, curve) in curves.items():
         thresholds, curve = np.asarray(thresholds), np.asarray(curve)
         best = int(np.nanargmax(curve)) if np.isfinite(curve).any() else 0
-        auc = float(np.trapezoid(curve, thresholds)) if hasattr(np, "trapezoid") else float(np.trapz(curve, thresholds))
+        auc = _trapezoid(curve, thresholds)
         (line,) = ax.plot(
             thresholds, curve, label=f"{label}: IoU*={curve[best]:.3f} @ {thresholds[best]:.2f}, AUC={auc:.3f}"
         )

@@ -182,12 +182,13 @@ def analyze_run(
                     lines += [f"![adjacency {name}]({save(fig, f'{label}_adjacency_{name}'.replace('/', '-'))})", ""]
             if attention_pair is not None and attention_source is not None:
                 graph_name, view_i, view_j = attention_pair
+                graph_index: int | None
                 try:
-                    index = predictions.graph_index(graph_name)
+                    graph_index = predictions.graph_index(graph_name)
                 except KeyError:
-                    index = None
-                if index is not None:
-                    maps, images = attention_source(predictions, index, view_i, view_j)
+                    graph_index = None
+                if graph_index is not None:
+                    maps, images = attention_source(predictions, graph_index, view_i, view_j)
                     fig = plots.plot_attention_maps(
                         maps,
                         images,
@@ -244,21 +245,23 @@ def _metrics_table(metrics: dict) -> list[str]:
     return lines
 
 
-def backbone_attention_source(backbone, data_root: str | os.PathLike | None = None, size: int = 518) -> AttentionSource:
+def backbone_attention_source(
+    backbone, data_root: str | os.PathLike | None = None, size: int = 518, layer: int = 17
+) -> AttentionSource:
     """An AttentionSource that loads the pair's images and asks the backbone for its attention.
 
     Uses ``covis_lightning.backbone.load_image`` / ``preprocess_image`` and
-    ``backbone.global_attention(images, layer)``; the layer is bound by the caller via
-    ``functools.partial``-style closure below.
+    ``backbone.global_attention(images, layer)`` (``layer`` 1-based).
     """
     from covis_lightning.backbone import load_image, preprocess_image  # imported late: optional at test time
 
-    def source(predictions: Predictions, graph: int, view_i: int, view_j: int, layer: int = 17):
+    def source(predictions: Predictions, graph: int, view_i: int, view_j: int) -> tuple[np.ndarray, list[np.ndarray]]:
         paths = predictions.view_paths_of(graph)
         if not paths:
             raise ValueError(f"{predictions.source}: no view_paths stored, cannot load images for attention maps")
         roots = ([Path(data_root)] if data_root else []) + [Path(predictions.source).parent]
-        tensors, images = [], []
+        tensors: list[torch.Tensor] = []
+        images: list[np.ndarray] = []
         for view in (view_i, view_j):
             raw = paths[view]
             candidates = [Path(raw)] if os.path.isabs(raw) else [root / raw for root in roots]

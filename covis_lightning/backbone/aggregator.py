@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator, Sequence
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -81,7 +82,7 @@ class Aggregator(nn.Module):
         self.patch_embed_name = patch_embed
 
         self.patch_embed = self._build_patch_embed(patch_embed, patch_embed_dims, num_register_tokens)
-        block_args = dict(
+        block_args: dict[str, Any] = dict(
             dim=embed_dim,
             num_heads=num_heads,
             mlp_ratio=mlp_ratio,
@@ -136,6 +137,7 @@ class Aggregator(nn.Module):
         if dtype != torch.float32 and any(p.requires_grad for p in self.parameters()):
             raise ValueError("bf16 backbone precision needs a frozen backbone (no trainable blocks)")
         blocks = [*self.frame_blocks, *self.global_blocks]
+        conv: nn.Module
         if isinstance(self.patch_embed, DinoV2):
             blocks += list(self.patch_embed.blocks)
             conv = self.patch_embed.patch_embed
@@ -304,7 +306,7 @@ class Aggregator(nn.Module):
         frame [camera, registers, patches]). Materialises the full matrix: small inputs.
         """
         (layer,) = parse_layers(int(layer), self.depth)
-        attn = self.global_blocks[layer - 1].attn
+        attn = cast(Block, self.global_blocks[layer - 1]).attn
         attn.capture_probs = True
         try:
             for _ in self.iter_layers(images, [layer]):
@@ -313,6 +315,8 @@ class Aggregator(nn.Module):
         finally:
             attn.capture_probs = False
             attn.captured_probs = None
+        if probs is None:
+            raise RuntimeError(f"global block {layer} did not run")
         return probs
 
     # ---------------------------------------------------------------- training

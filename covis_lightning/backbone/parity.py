@@ -141,14 +141,14 @@ def import_released_aggregator(vggt_src: str | None = None) -> type:
         module = importlib.import_module("vggt.models.aggregator")
     except Exception as exc:  # a missing dependency, or released code broken in this environment
         raise ParityError(f"cannot import vggt.models.aggregator from {where}: {type(exc).__name__}: {exc}") from None
-    if vggt_src is not None and src not in Path(module.__file__).resolve().parents:
+    if vggt_src is not None and src not in Path(module.__file__ or "").resolve().parents:
         raise ParityError(f"vggt was already imported from {module.__file__}, not from {src}")
     if not hasattr(module, "Aggregator"):
         raise ParityError(f"{module.__file__} defines no Aggregator")
     return module.Aggregator
 
 
-def released_kwargs(our_config: dict, released_cls: type) -> dict:
+def released_kwargs(our_config: dict, released_cls: Callable[..., nn.Module]) -> dict:
     """The released Aggregator's constructor arguments for one of our configs.
 
     The names are shared one to one (see SHARED_ARGS). A config the released code cannot

@@ -37,8 +37,8 @@ def cpu_has_native_bf16() -> bool:
     """True when this CPU has AMX-BF16 or AVX-512 BF16 (oneDNN then runs bf16 GEMMs natively).
 
     Uses torch's own cpuinfo probes; falls back to the flags of /proc/cpuinfo (Linux)."""
-    probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
-    probes = [probe for probe in probes if probe is not None]
+    found = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    probes = [probe for probe in found if callable(probe)]
     if probes:
         return any(bool(probe()) for probe in probes)
     try:

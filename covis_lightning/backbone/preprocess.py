@@ -133,9 +133,9 @@ def _pad_square_black(image: ImageLike) -> ImageLike:
         canvas = Image.new("RGB", (side, side), (0, 0, 0))
         canvas.paste(image, (left, top))
         return canvas
-    canvas = np.zeros((side, side, 3), dtype=np.float32)
-    canvas[top : top + height, left : left + width] = image
-    return canvas
+    array = np.zeros((side, side, 3), dtype=np.float32)
+    array[top : top + height, left : left + width] = image
+    return array
 
 
 def preprocess_image(image: ImageLike, mode: str = "square", size: int = 518, patch_size: int = 14) -> torch.Tensor:

@@ -110,7 +110,8 @@ def _read_safetensors(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Coun
     """Read only the tensors ``wanted(key)`` accepts (the heads are never materialised)."""
     from safetensors import SafetensorError, safe_open
 
-    tensors, skipped = {}, Counter()
+    tensors: dict[str, torch.Tensor] = {}
+    skipped: Counter[str] = Counter()
     try:
         with safe_open(os.fspath(path), framework="pt", device="cpu") as handle:
             keys = list(handle.keys())
@@ -153,7 +154,8 @@ def _read_torch(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
         logger.info("%s: every key starts with %r (saved from a DDP-wrapped model); stripped it", path, DDP_PREFIX)
     obj = {key[cut:]: value for key, value in obj.items()}
     use_prefix = any(key.startswith(PREFIX) for key in obj)
-    tensors, skipped = {}, Counter()
+    tensors: dict[str, torch.Tensor] = {}
+    skipped: Counter[str] = Counter()
     for key, value in obj.items():
         name = wanted(key, use_prefix)
         if name is None:
@@ -206,7 +208,8 @@ def load_aggregator_weights(module: nn.Module, source: str | os.PathLike) -> dic
         # Keep each parameter's dtype; assign=True turns the meta tensors into real ones.
         tensors = {k: v.to(expected[k].dtype) for k, v in tensors.items()}
     module.load_state_dict(tensors, strict=True, assign=on_meta)
-    if on_meta and hasattr(module, "reset_buffers"):
-        module.reset_buffers()
+    reset_buffers = getattr(module, "reset_buffers", None)
+    if on_meta and callable(reset_buffers):
+        reset_buffers()
     logger.info("%s: loaded %d aggregator tensors", path, len(tensors))
     return {"source": os.fspath(path), "loaded": len(tensors), "skipped": sum(skipped.values())}

@@ -198,7 +198,7 @@ class CoVisionDataModule(L.LightningDataModule):
             compute=compute_overlap, stride=overlap_stride, convention=pose_convention
         )
         self.graphs: dict[str, list[GraphRecord]] = {}
-        self.datasets: dict[str, object] = {}
+        self.datasets: dict[str, PairwiseDataset | MultiviewDataset | FolderDataset] = {}
 
     # ------------------------------------------------------------------ preparation
     def prepare_data(self) -> None:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 OverlapReduce = Literal["mean", "min", "max", "product", "geometric"]
 LABEL_PRODUCT_THRESHOLD = 0.01  # the Co-VisiON benchmark's rule: (o1/A)(o2/A) > 0.01
@@ -64,20 +65,20 @@ def yaw_rotation(yaw_rad: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def camera_to_world(pose: Sequence[float], convention: PoseConvention) -> tuple[np.ndarray, np.ndarray]:
+def camera_to_world(pose: ArrayLike, convention: PoseConvention) -> tuple[np.ndarray, np.ndarray]:
     """Pose row -> (R [3, 3], t [3]) with world = R @ camera + t."""
-    pose = np.asarray(pose, dtype=np.float64).reshape(-1)
-    t = pose[list(convention.position_indices)].copy()
+    row = np.asarray(pose, dtype=np.float64).reshape(-1)
+    t = row[list(convention.position_indices)].copy()
     t[1] += convention.camera_height
-    yaw = float(pose[convention.yaw_index]) * convention.yaw_sign
+    yaw = float(row[convention.yaw_index]) * convention.yaw_sign
     if convention.yaw_in_degrees:
         yaw = math.radians(yaw)
     return yaw_rotation(yaw), t
 
 
-def pose_row(position: Sequence[float], yaw_deg: float) -> np.ndarray:
+def pose_row(position: ArrayLike, yaw_deg: float) -> np.ndarray:
     """The default convention's pose row ``[x, y, z, 0, yaw_deg, 0]`` (used by the generator)."""
-    x, y, z = position
+    x, y, z = np.asarray(position, dtype=np.float64).reshape(3)
     return np.array([x, y, z, 0.0, yaw_deg, 0.0])
 
 
@@ -107,7 +108,9 @@ def backproject(
     return points, valid
 
 
-def _backproject_grid(depth, pose, convention, stride, normals):
+def _backproject_grid(
+    depth: np.ndarray, pose: ArrayLike, convention: PoseConvention, stride: int, normals: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Points [h*w, 3], validity [h*w] and (optionally) unit normals [h*w, 3] facing the camera.
 
     Normals come from finite differences of the FULL-resolution point grid, then are
@@ -136,7 +139,7 @@ def _backproject_grid(depth, pose, convention, stride, normals):
 
 
 def project(
-    points: np.ndarray, pose: Sequence[float], width: int, height: int, convention: PoseConvention
+    points: np.ndarray, pose: ArrayLike, width: int, height: int, convention: PoseConvention
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points [M, 3] -> (u [M], v [M] continuous pixel coords, z-depth [M]) in a camera."""
     rot, t = camera_to_world(pose, convention)
@@ -149,7 +152,14 @@ def project(
     return u, v, z
 
 
-def _visible_from(points, valid, normals, depth_dst, pose_dst, convention) -> float:
+def _visible_from(
+    points: np.ndarray,
+    valid: np.ndarray,
+    normals: np.ndarray | None,
+    depth_dst: np.ndarray,
+    pose_dst: ArrayLike,
+    convention: PoseConvention,
+) -> float:
     """Fraction of the given source points [M, 3] that a camera with depth_dst sees."""
     height, width = depth_dst.shape
     u, v, z = project(points, pose_dst, width, height, convention)

@@ -383,7 +383,7 @@ def read_graph(scene_dir: str, floor: str, obs: Path, settings: OverlapSettings)
         floor=floor,
         obs_dir=str(obs),
         views=views,
-        size=tuple(size),
+        size=size,
         pairs=pairs,
         labels=labels,
         strength=strength,

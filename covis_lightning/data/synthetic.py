@@ -413,7 +413,8 @@ def place_cameras(
     uniform. Pure random yaw gives too few positives (about 30%); the real views were
     selected for coverage and are about half positive.
     """
-    cams, rooms = [], []
+    cams: list[tuple[np.ndarray, float]] = []
+    rooms: list[int] = []
     for _ in range(count):
         if rooms and rng.uniform() < same_room_prob:
             room = rooms[rng.integers(0, len(rooms))]

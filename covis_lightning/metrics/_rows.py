@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor
-from torchmetrics import Metric
 from torchmetrics.utilities.data import dim_zero_cat
+
+from covis_lightning.metrics._sync import ListStateSync
 
 # Compact once this many row blocks are pending: amortises the unique/index_add cost.
 COMPACT_EVERY = 16
@@ -28,12 +29,11 @@ def compact_rows(rows: Tensor) -> Tensor:
     return torch.cat([ids.unsqueeze(1).to(rows.dtype), summed], dim=1)
 
 
-class RowStateMixin(Metric):
+class RowStateMixin(ListStateSync):
     """Metric with list states of per-graph rows; subclasses call ``_append_rows``.
 
-    ``_row_specs`` maps state name -> (row width, dtype). ``_sync_dist`` is extended because
-    torchmetrics replaces an *empty* list state on a rank that saw no data with a 1-D float
-    placeholder, which cannot be gathered against 2-D integer rows of the other ranks.
+    ``_row_specs`` maps state name -> (row width, dtype). Before a DDP sync each rank sends its
+    rows as one compacted, correctly typed block (zero rows on an idle rank; see metrics._sync).
     """
 
     _row_specs: dict[str, tuple[int, torch.dtype]] = {}
@@ -60,14 +60,5 @@ class RowStateMixin(Metric):
             return torch.zeros(0, width, dtype=dtype, device=self.device)
         return compact_rows(dim_zero_cat(state).reshape(-1, width).to(dtype))
 
-    def _sync_dist(self, dist_sync_fn=None, process_group=None) -> None:  # noqa: D401
-        for name, (_width, _dtype) in self._row_specs.items():
-            state = getattr(self, name)
-            if isinstance(state, list):
-                # one pre-compacted, correctly typed block (possibly with zero rows) per rank
-                rows = self._rows(name)
-                setattr(self, name, [rows])
-        kwargs = {"process_group": process_group}
-        if dist_sync_fn is not None:
-            kwargs["dist_sync_fn"] = dist_sync_fn
-        super()._sync_dist(**kwargs)
+    def _sync_blocks(self) -> dict[str, Tensor]:
+        return {name: self._rows(name) for name in self._row_specs if isinstance(getattr(self, name), list)}

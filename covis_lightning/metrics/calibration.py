@@ -22,41 +22,21 @@ from torchmetrics.classification import (
 )
 
 from covis_lightning.metrics import functional as F
+from covis_lightning.metrics._sync import ListStateSync
 from covis_lightning.metrics.graph_iou import DEFAULT_THRESHOLDS, check_inputs
 
 DEFAULT_CALIBRATION_BINS = 15
 
 
-class _EmptyRankSafe:
-    """Make torchmetrics' list-state metrics sync when a DDP rank received no data.
-
-    torchmetrics replaces an empty list state with a float placeholder before gathering; for an
-    int64 ``target`` state the other ranks send 8-byte elements and gloo/nccl abort on the size
-    mismatch. Seeding the empty state with a zero-length tensor of the right dtype fixes it.
-    """
-
-    _list_state_dtypes: dict[str, torch.dtype] = {}
-
-    def _sync_dist(self, dist_sync_fn=None, process_group=None) -> None:
-        for name, dtype in self._list_state_dtypes.items():
-            state = getattr(self, name)
-            if isinstance(state, list) and len(state) == 0:
-                setattr(self, name, [torch.zeros(0, dtype=dtype, device=self.device)])
-        kwargs = {"process_group": process_group}
-        if dist_sync_fn is not None:
-            kwargs["dist_sync_fn"] = dist_sync_fn
-        super()._sync_dist(**kwargs)
-
-
-class _CalibrationError(_EmptyRankSafe, BinaryCalibrationError):
+class _CalibrationError(ListStateSync, BinaryCalibrationError):
     _list_state_dtypes = {"confidences": torch.float32, "accuracies": torch.long}
 
 
-class _AUROC(_EmptyRankSafe, BinaryAUROC):
+class _AUROC(ListStateSync, BinaryAUROC):
     _list_state_dtypes = {"preds": torch.float32, "target": torch.long}
 
 
-class _AveragePrecision(_EmptyRankSafe, BinaryAveragePrecision):
+class _AveragePrecision(ListStateSync, BinaryAveragePrecision):
     _list_state_dtypes = {"preds": torch.float32, "target": torch.long}
 
 
@@ -65,6 +45,8 @@ class BrierScore(Metric):
 
     full_state_update = False
     higher_is_better = False
+    sum_sq: Tensor
+    count: Tensor
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -90,6 +72,9 @@ class ReliabilityDiagram(Metric):
     """
 
     full_state_update = False
+    count: Tensor
+    sum_conf: Tensor
+    sum_pos: Tensor
 
     def __init__(self, n_bins: int = DEFAULT_CALIBRATION_BINS, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -125,6 +110,9 @@ class ThresholdStats(Metric):
     """
 
     full_state_update = False
+    thresholds: Tensor
+    all_hist: Tensor
+    pos_hist: Tensor
 
     def __init__(self, thresholds: int | Sequence[float] = DEFAULT_THRESHOLDS, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -188,7 +176,7 @@ class CalibrationMetrics(torch.nn.Module):
         self.threshold_stats = ThresholdStats(thresholds)
 
     def _metrics(self) -> dict[str, Metric]:
-        return dict(self.named_children())
+        return {name: child for name, child in self.named_children() if isinstance(child, Metric)}
 
     def update(self, probs: Tensor, labels: Tensor) -> None:
         check_inputs(probs, labels)

@@ -55,6 +55,8 @@ class DifficultyIoU(RowStateMixin, Metric):
     """
 
     full_state_update = False
+    thresholds: Tensor
+    edge_unknown: Tensor
 
     def __init__(
         self,
@@ -74,7 +76,8 @@ class DifficultyIoU(RowStateMixin, Metric):
             if not low < high:
                 raise ValueError(f"{name} must be (low, high) with low < high, got {(low, high)}")
         self.eps = float(eps)
-        self.edge_bounds, self.graph_bounds = tuple(edge_bounds), tuple(graph_bounds)
+        self.edge_bounds = (float(edge_bounds[0]), float(edge_bounds[1]))
+        self.graph_bounds = (float(graph_bounds[0]), float(graph_bounds[1]))
         self.edge_protocol, self.graph_protocol = edge_protocol, graph_protocol
         self.register_buffer("thresholds", F.make_thresholds(thresholds), persistent=False)
         size = self.thresholds.numel() + 1

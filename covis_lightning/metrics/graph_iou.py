@@ -10,7 +10,7 @@ given up is evaluation at thresholds off the grid, which no protocol here needs.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import Tensor
@@ -63,6 +63,10 @@ class GraphIoU(RowStateMixin, Metric):
     scenario and averaged"; equal to iou_star for pooled, docs/metrics.md).
     """
 
+    thresholds: Tensor
+    all_hist: Tensor  # pooled protocol only
+    pos_hist: Tensor
+
     full_state_update = False
     higher_is_better = True
     is_differentiable = False
@@ -76,7 +80,7 @@ class GraphIoU(RowStateMixin, Metric):
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
-        settings = {"protocol": "per_graph", "thresholds": DEFAULT_THRESHOLDS, "eps": 0.0}
+        settings: dict[str, Any] = {"protocol": "per_graph", "thresholds": DEFAULT_THRESHOLDS, "eps": 0.0}
         if preset is not None:
             if preset not in PRESETS:
                 raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")

@@ -197,7 +197,9 @@ def select_pairs(scores: np.ndarray, policy: str = "topk_percent", value: float 
     if policy == "topk_percent":
         return select_topk_percent(scores, float(value))
     if policy == "topk_per_image":
-        return select_topk_per_image(scores, value)
+        if int(value) != value:
+            raise ValueError(f"topk_per_image needs an integer k >= 1, got {value!r}")
+        return select_topk_per_image(scores, int(value))
     if policy == "mst_budget":
         return select_mst_budget(scores, float(value))
     raise ValueError(f"unknown pair-selection policy {policy!r}; choose one of {POLICIES}")

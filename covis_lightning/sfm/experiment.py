@@ -206,11 +206,10 @@ def scene_features(scene: Scene, work: Path, config: ExperimentConfig) -> tuple[
     return database, seconds, digest(inputs)
 
 
-def _check_scores_found(scenes: list[Scene], config: ExperimentConfig, found: dict) -> None:
+def _check_scores_found(scenes: list[Scene], root: Path, found: dict) -> None:
     """--scores that matches no scene is a mistake (often one folder level off), not a warning."""
     if any(v is not None for v in found.values()):
         return
-    root = Path(config.scores)
     elsewhere = sorted(str(p.parent.relative_to(root)) for p in root.rglob("scores.npy")) if root.is_dir() else []
     raise ValueError(
         f"--scores {root}: no score matrix for any of the {len(scenes)} scene(s); expected "
@@ -243,10 +242,12 @@ def run_experiment(config: ExperimentConfig) -> list[dict]:
             log.warning("%s has %d image(s); skipped", scene.name, scene.n_images)
         else:
             scenes.append(scene)
-    summary = read_predict_summary(config.scores) if "covggt" in methods else {}
-    scores_of = {s.name: load_scene_scores(config.scores, s) for s in scenes} if "covggt" in methods else {}
-    if "covggt" in methods:
-        _check_scores_found(scenes, config, scores_of)
+    summary: dict = {}
+    scores_of: dict[str, np.ndarray | None] = {}
+    if "covggt" in methods and config.scores:  # (methods has no covggt without --scores, see above)
+        summary = read_predict_summary(config.scores)
+        scores_of = {s.name: load_scene_scores(config.scores, s) for s in scenes}
+        _check_scores_found(scenes, Path(config.scores), scores_of)
     out = Path(config.out)
     log.info(
         "SfM experiment: %d scenes x methods %s x policies %s, budget %.0f%%, retrieval descriptor %s",

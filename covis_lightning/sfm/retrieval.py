@@ -80,6 +80,8 @@ def backbone_descriptors(paths: Sequence[Path], config: RetrievalConfig) -> np.n
                 tokens = layer_tokens
                 if got_layer == layer:
                     break
+            if tokens is None:
+                raise RuntimeError(f"retrieval: backbone yielded no tokens for layer {layer}")
             rows.append(pool_tokens(tokens.float(), "mean")[0, 0].numpy())  # the zero-shot pooling: [2C]
     return _l2_normalise(np.stack(rows).astype(np.float64))
 

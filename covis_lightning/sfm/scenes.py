@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,7 +69,7 @@ def folder_scene(folder: Path, min_images: int = 2) -> Scene:
     return Scene(folder_graph_name(folder), folder, tuple(list_images(folder, min_images=min_images)))
 
 
-def discover_scenes(paths: list[str | Path]) -> list[Scene]:
+def discover_scenes(paths: Sequence[str | Path]) -> list[Scene]:
     """Scenes under ``paths``: Co-VisiON roots (any depth) or plain image folders.
 
     Raises FileNotFoundError for a missing path and ValueError (DataFormatError) for a path

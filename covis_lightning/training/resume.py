@@ -48,7 +48,9 @@ class ExactResume(Callback):
         import numpy as np
 
         # Plain tensors / ints only, so the checkpoint still loads with weights_only=True.
-        name, keys, pos, has_gauss, cached = np.random.get_state()
+        state = np.random.get_state(legacy=True)
+        assert isinstance(state, tuple)  # legacy=True: (name, keys, pos, has_gauss, cached)
+        name, keys, pos, has_gauss, cached = state
         return {
             "torch": torch.get_rng_state(),
             "python": random.getstate(),
@@ -80,7 +82,8 @@ class ExactResume(Callback):
     def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         if self._pending_rng is None or not trainer.fit_loop.restarted_mid_epoch:
             return
-        done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
+        # (Lightning declares ``current`` as the base tracker; a batch loop's is a _ProcessedTracker)
+        done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)  # type: ignore[attr-defined]
         loader = trainer.train_dataloader
         if done > 0 and getattr(loader, "resumed_at", None) is None:  # not a ResumableLoader, or an old checkpoint
             log.warning(
