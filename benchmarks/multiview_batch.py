@@ -38,7 +38,15 @@ def run(root: Path, split: Path, batch_size: int, accumulate: int, batches: int,
         cache_dir=str(cache),
         compute_overlap=False,  # not needed for training; keeps the benchmark about the step
     )
-    model = CoVisModel(mode="multiview", backbone="tiny", image_size=size, layers="all", save_predictions=False)
+    model = CoVisModel(  # the demo's head size: the comparison is about batching, not head width
+        mode="multiview",
+        backbone="tiny",
+        image_size=size,
+        layers="all",
+        proj_dim=64,
+        num_queries=4,
+        save_predictions=False,
+    )
     trainer = L.Trainer(
         accelerator="cpu",
         devices=1,
