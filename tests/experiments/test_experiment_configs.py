@@ -143,9 +143,9 @@ def test_reproduce_md_gives_every_row_its_command_and_paper_number():
 
     page = (EXPERIMENTS.parent / "docs" / "reproduce.md").read_text().splitlines()
     for config in CONFIGS:
-        if config.name == "demo.yaml":
-            continue
         rel = config.relative_to(EXPERIMENTS).as_posix()
+        if config.name == "demo.yaml" or rel.startswith("bank/"):  # a bank trains several rows listed here
+            continue
         first = config.read_text().splitlines()[0]
         iou, auc = re.search(r"IoU\* / AUC ([0-9]+\.[0-9]+) / ([0-9]+\.[0-9]+)", first).groups()
         lines = [line for line in page if f"-c experiments/{rel}`" in line or f"-c experiments/{rel} " in line]
