@@ -241,6 +241,13 @@ class CoVisCLI(LightningCLI):
                 f"--ckpt_path {ckpt_path}: not a readable checkpoint "
                 f"({str(err).split('. ')[0] if str(err) else type(err).__name__})"
             ) from None
+        wanted = ("state_dict", "pytorch-lightning_version")
+        missing = [key for key in wanted if key not in ckpt] if isinstance(ckpt, dict) else list(wanted)
+        if missing:
+            raise ConfigError(
+                f"--ckpt_path {ckpt_path}: not a Lightning checkpoint (no {' / '.join(repr(k) for k in missing)}); "
+                "a backbone weights file belongs in model.weights"
+            )
         saved = dict(ckpt.get("hyper_parameters") or {})
         for private in ("_instantiator", "_class_path"):
             saved.pop(private, None)

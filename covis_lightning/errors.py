@@ -40,6 +40,11 @@ class UnsafeCheckpointError(InputError):
     """A checkpoint / weights file holds pickled objects that could execute code; it was not loaded."""
 
 
+class CheckpointError(InputError):
+    """A checkpoint is damaged or does not fit this run (other shapes, other backbone weights or
+    image size than it was trained with)."""
+
+
 class PredictionsFormatError(InputError):
     """A predictions file (or the arrays given to its writer) does not follow the format."""
 
@@ -66,6 +71,7 @@ __all__ = [
     "ImageLoadError",
     "WeightLoadError",
     "UnsafeCheckpointError",
+    "CheckpointError",
     "PredictionsFormatError",
     "IncompleteOutputError",
     "OutputWriteError",

@@ -437,5 +437,5 @@ def build_aggregator(preset: str = "vggt-1b", weights=None, **overrides) -> Aggr
         raise TypeError(f"build_aggregator({preset!r}): {exc}") from None
     from .weights import load_aggregator_weights  # local import: weights.py is optional here
 
-    load_aggregator_weights(module, weights)
+    module.weights_report = load_aggregator_weights(module, weights)  # source and fingerprint of the file
     return module

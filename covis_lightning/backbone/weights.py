@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 from collections import Counter
@@ -176,6 +177,33 @@ def _wanted(key: str, use_prefix: bool):
     return key[len(PREFIX) :] if key.startswith(PREFIX) else None
 
 
+_FINGERPRINT_WHOLE = 64 << 20  # files up to 64 MiB are hashed whole
+_FINGERPRINT_SAMPLE = 1 << 20
+
+
+def weights_fingerprint(path: str | os.PathLike) -> str:
+    """Identity of a weights file, for checking that a head is used with the backbone it was trained on.
+
+    ``sha256:<hex>`` of the whole file up to 64 MiB; for larger files (VGGT-1B is 5 GB, hashing it
+    on every run would cost seconds) ``sha256s:<hex>`` of its size and five 1 MiB samples (start,
+    quarters, end): two different trainings or presets differ there, and a copy or a new mtime
+    does not change it.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        if size <= _FINGERPRINT_WHOLE:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+            return f"sha256:{digest.hexdigest()}"
+        digest.update(str(size).encode())
+        for offset in (0, size // 4, size // 2, 3 * size // 4, size - _FINGERPRINT_SAMPLE):
+            handle.seek(offset)
+            digest.update(handle.read(_FINGERPRINT_SAMPLE))
+    return f"sha256s:{digest.hexdigest()}"
+
+
 def load_aggregator_weights(module: nn.Module, source: str | os.PathLike) -> dict:
     """Strictly load aggregator weights into ``module``; returns a small report dict.
 
@@ -212,4 +240,9 @@ def load_aggregator_weights(module: nn.Module, source: str | os.PathLike) -> dic
     if on_meta and callable(reset_buffers):
         reset_buffers()
     logger.info("%s: loaded %d aggregator tensors", path, len(tensors))
-    return {"source": os.fspath(path), "loaded": len(tensors), "skipped": sum(skipped.values())}
+    return {
+        "source": os.fspath(path),
+        "loaded": len(tensors),
+        "skipped": sum(skipped.values()),
+        "fingerprint": weights_fingerprint(path),
+    }

@@ -24,9 +24,16 @@ from torch import nn
 from covis_lightning.backbone import PRESETS, PatchTokenCache, build_aggregator, parse_layers
 from covis_lightning.backbone.precision import check_precision, describe_choice, resolve_precision
 from covis_lightning.data.batch import Batch
+from covis_lightning.errors import CheckpointError
 from covis_lightning.metrics.collection import build_eval_metrics
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, resolve_bank
 from covis_lightning.model.bank_outputs import BankRecorder, Plateau
+from covis_lightning.model.checkpoint_fit import (
+    check_backbone_identity,
+    check_state_fits,
+    checked_state,
+    random_backbone_fingerprint,
+)
 from covis_lightning.model.head import CoVisOutput, Head
 from covis_lightning.model.predict_writer import PredictionCollector, PredictScoreWriter, pair_rows
 from covis_lightning.notices import silence_lightning_notices
@@ -84,6 +91,8 @@ class CoVisModel(L.LightningModule):
         predict_policy, predict_budget: pair selection for pairs.txt (covis_lightning.sfm).
         predict_dir: where predict writes; None = <logger dir>/predictions.
         save_predictions: write predictions.npz at the end of validate / test.
+        allow_backbone_mismatch: load a head checkpoint trained on other backbone weights or at
+            another image size (a WARNING instead of an error; covis_lightning.model.checkpoint_fit).
         bank: a head bank over one frozen backbone pass, ``{name: {layers: "14-24", ...}}`` (or a
             list of ``{name: ..., layers: ...}``); each head takes the head keys above (layers, head,
             pair_features, proj_dim, num_queries, summary_heads, drop_special_tokens,
@@ -120,6 +129,7 @@ class CoVisModel(L.LightningModule):
         predict_dir: str | None = None,
         save_predictions: bool = True,
         bank: dict[str, dict[str, Any] | None] | list[dict[str, Any]] | None = None,
+        allow_backbone_mismatch: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -153,6 +163,12 @@ class CoVisModel(L.LightningModule):
             )
 
         self.backbone = self._build_backbone(backbone, weights)
+        # what a head checkpoint records and is checked against (covis_lightning.model.checkpoint_fit)
+        self.weights_fingerprint = (
+            random_backbone_fingerprint(backbone, RANDOM_BACKBONE_SEED)
+            if weights is None
+            else getattr(self.backbone, "weights_report", {}).get("fingerprint")
+        )
         self.bank = HeadBank(
             specs,
             depth=self.backbone.depth,
@@ -600,6 +616,7 @@ class CoVisModel(L.LightningModule):
         checkpoint["covis_frozen_backbone"] = {
             "backbone": self.hparams.backbone,
             "weights": self.hparams.weights,
+            "weights_fingerprint": self.weights_fingerprint,
             "num_keys": len(frozen),
         }
         # Per-head random streams and schedulers: an exact resume continues each head's own.
@@ -638,33 +655,42 @@ class CoVisModel(L.LightningModule):
             # validate / test / predict restore the model only: the training callbacks' states would
             # just make ModelCheckpoint warn that its "dirpath has changed" (it saves nothing here)
             checkpoint.pop("callbacks", None)
+        source = f"checkpoint {getattr(self._trainer, 'ckpt_path', None) or ''}".rstrip()
+        check_backbone_identity(
+            checkpoint,
+            self.weights_fingerprint,
+            self.hparams.image_size,
+            bool(self.hparams.get("allow_backbone_mismatch")),
+            source,
+        )
         saved = checkpoint.get("hyper_parameters", {}) or {}
         for field in ARCHITECTURE_FIELDS:
             if field in saved and not self._same_setting(field, saved[field]):
-                raise ValueError(
+                raise CheckpointError(
                     f"checkpoint was trained with model.{field}={saved[field]!r} but the config says "
                     f"model.{field}={self.hparams.get(field)!r}; use the checkpoint's value or another checkpoint"
                 )
         if bool(saved.get("regression_weight", 0) > 0) != bool(self.hparams.regression_weight > 0):
-            raise ValueError(
+            raise CheckpointError(
                 f"checkpoint has model.regression_weight={saved.get('regression_weight')!r} and the config "
                 f"{self.hparams.regression_weight!r}: the regression branch must be on (or off) in both"
             )
         prefix = self._single_prefix()
-        state = checkpoint["state_dict"]
+        own = self.state_dict()
+        state = checked_state(checkpoint, own, source)
         if prefix:  # ordinary head checkpoint -> this model's keys (in place: Lightning loads it next)
             renamed = {(k if k.startswith("backbone.") else prefix + k): v for k, v in state.items()}
             state.clear()
             state.update(renamed)
-        own = self.state_dict()
         missing = [k for k in own if k not in state]
         not_backbone = [k[len(prefix) :] if prefix and k.startswith(prefix) else k for k in missing]
         not_backbone = [k for k in not_backbone if not k.startswith("backbone.")]
         if not_backbone:
-            raise ValueError(f"checkpoint lacks trained tensors {not_backbone[:5]} (of {len(not_backbone)})")
+            raise CheckpointError(f"{source} lacks trained tensors {not_backbone[:5]} (of {len(not_backbone)})")
         # Frozen backbone tensors were left out on save: take them from the rebuilt backbone.
         for key in missing:
             state[key] = own[key]
+        check_state_fits(own, state, source)
         if missing:
             log.info(
                 "checkpoint: %d frozen backbone tensors taken from %s (weights=%s)",

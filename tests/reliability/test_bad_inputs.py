@@ -135,6 +135,41 @@ def case_zero_byte_last_ckpt_with_ckpt_path_last(ctx):
     return fit_error(ctx.capsys, cfg, "--ckpt_path", "last")
 
 
+def _edited_checkpoint(ctx, name: str, edit) -> Path:
+    ckpt = torch.load(ctx.trained.ckpt, weights_only=True)
+    edit(ckpt)
+    path = ctx.tmp / name
+    torch.save(ckpt, path)
+    return path
+
+
+def _validate_error(ctx, ckpt: Path, *extra: str) -> str:
+    return cli_error(ctx.capsys, ["validate", "-c", str(ctx.trained.cfg), "--ckpt_path", str(ckpt), *extra])
+
+
+def case_checkpoint_without_lightning_metadata(ctx):
+    path = _edited_checkpoint(ctx, "bare.ckpt", lambda c: c.pop("pytorch-lightning_version"))
+    return _validate_error(ctx, path)
+
+
+def case_checkpoint_with_wrong_shapes(ctx):
+    def shrink(ckpt):
+        key = next(k for k in ckpt["state_dict"] if k.startswith("head.") and ckpt["state_dict"][k].ndim == 2)
+        ckpt["state_dict"][key] = ckpt["state_dict"][key][:, :3].clone()
+
+    return _validate_error(ctx, _edited_checkpoint(ctx, "shapes.ckpt", shrink))
+
+
+def case_checkpoint_of_other_backbone_weights(ctx):
+    weights = ctx.tmp / "tiny_other.pt"
+    torch.save(build_aggregator("tiny").state_dict(), weights)  # not the seeded random backbone it trained on
+    return _validate_error(ctx, ctx.trained.ckpt, f"--model.weights={weights}")
+
+
+def case_checkpoint_at_other_image_size(ctx):
+    return _validate_error(ctx, ctx.trained.ckpt, "--data.image_size=42")
+
+
 def case_weights_for_another_preset(ctx):
     source = build_aggregator("tiny-dinov2")
     path = ctx.tmp / "other.pt"
@@ -418,6 +453,22 @@ CASES = {
     "truncated checkpoint": (case_truncated_checkpoint, ["half.ckpt", "not a readable checkpoint"]),
     "checkpoint path that does not exist": (case_missing_checkpoint, ["none.ckpt", "no such"]),
     "weights of another preset": (case_weights_for_another_preset, ["other.pt", "do not fit"]),
+    "head checkpoint without Lightning metadata": (
+        case_checkpoint_without_lightning_metadata,
+        ["bare.ckpt", "not a Lightning checkpoint", "pytorch-lightning_version"],
+    ),
+    "head checkpoint with tensors of other shapes": (
+        case_checkpoint_with_wrong_shapes,
+        ["shapes.ckpt", "does not fit the model", "shape mismatches"],
+    ),
+    "head checkpoint on other backbone weights": (
+        case_checkpoint_of_other_backbone_weights,
+        ["last.ckpt", "random:tiny:seed0", "sha256:", "allow_backbone_mismatch"],
+    ),
+    "head checkpoint at another image_size": (
+        case_checkpoint_at_other_image_size,
+        ["last.ckpt", "image_size 28 (trained) vs 42", "allow_backbone_mismatch"],
+    ),
     "0-byte last.ckpt with --ckpt_path last": (
         case_zero_byte_last_ckpt_with_ckpt_path_last,
         ["last.ckpt", "not a readable checkpoint", "0 bytes", "drop --ckpt_path"],
@@ -529,3 +580,23 @@ def test_ground_truth_csv_with_byte_order_mark_is_read(synthetic_root, tmp_path)
     )
     dm.setup("fit")
     assert len(dm.datasets["train"]) == 6
+
+
+def test_head_checkpoint_saved_from_ddp_module_loads(trained_run, tmp_path, work):
+    """Every state-dict key prefixed "module.": stripped (logged), the validation runs."""
+    ckpt = torch.load(trained_run.ckpt, weights_only=True)
+    ckpt["state_dict"] = {f"module.{k}": v for k, v in ckpt["state_dict"].items()}
+    path = tmp_path / "ddp.ckpt"
+    torch.save(ckpt, path)
+    cli = main(["validate", "-c", str(trained_run.cfg), "--ckpt_path", str(path)])
+    assert "val/auc_per_graph" in cli.trainer.callback_metrics
+
+
+def test_allow_backbone_mismatch_evaluates_with_a_warning(trained_run, tmp_path, work, caplog):
+    with caplog.at_level("WARNING"):
+        cli = main(
+            ["validate", "-c", str(trained_run.cfg), "--ckpt_path", str(trained_run.ckpt), "--data.image_size=42"]
+            + ["--model.allow_backbone_mismatch=true"]
+        )
+    assert "val/auc_per_graph" in cli.trainer.callback_metrics
+    assert any("image_size 28 (trained) vs 42" in r.getMessage() for r in caplog.records)

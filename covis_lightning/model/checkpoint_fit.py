@@ -1,0 +1,81 @@
+"""Does a head checkpoint fit this model? One rule for every stage that loads one (fit resume,
+validate, test, predict), applied in ``CoVisModel.on_load_checkpoint``.
+
+A head is only meaningful on the backbone features it was trained on. The checkpoint records the
+backbone weights' fingerprint (``covis_frozen_backbone.weights_fingerprint``: the weights file's
+``weights_fingerprint``, or ``random:<preset>:seed<k>`` for a seeded random backbone) and the
+image size (hyper-parameter ``image_size``). A different fingerprint or image size is a
+``CheckpointError`` naming both values, unless ``model.allow_backbone_mismatch`` is set (then a
+WARNING). A checkpoint without a fingerprint (written before it was recorded) is checked for the
+image size only. Damage is named too: no state dict, every key prefixed "module." (saved from a
+DDP-wrapped model: stripped, logged), tensors of other shapes or unknown names.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+
+from covis_lightning.backbone.weights import state_dict_mismatches
+from covis_lightning.errors import CheckpointError
+
+log = logging.getLogger(__name__)
+
+DDP_PREFIX = "module."
+
+
+def random_backbone_fingerprint(preset: str, seed: int) -> str:
+    return f"random:{preset}:seed{seed}"
+
+
+def check_backbone_identity(
+    checkpoint: Mapping[str, Any], fingerprint: str | None, image_size: int | None, allow_mismatch: bool, source: str
+) -> None:
+    """Stop when the checkpoint was trained on other backbone weights or at another image size."""
+    saved_fingerprint = (checkpoint.get("covis_frozen_backbone") or {}).get("weights_fingerprint")
+    saved_size = (checkpoint.get("hyper_parameters") or {}).get("image_size")
+    problems = []
+    if saved_fingerprint and fingerprint and saved_fingerprint != fingerprint:
+        problems.append(f"backbone weights {saved_fingerprint} (trained) vs {fingerprint} (this run's model.weights)")
+    if saved_size and image_size and int(saved_size) != int(image_size):
+        problems.append(f"image_size {saved_size} (trained) vs {image_size} (this run's data.image_size)")
+    if not problems:
+        return
+    text = f"{source} does not fit this run: " + "; ".join(problems)
+    if allow_mismatch:
+        log.warning(
+            "%s (allowed by model.allow_backbone_mismatch=true: metrics are not those of the trained head)", text
+        )
+        return
+    raise CheckpointError(
+        text + "; use the backbone and image size it was trained with, or set model.allow_backbone_mismatch=true"
+    )
+
+
+def checked_state(checkpoint: dict, own: Mapping[str, torch.Tensor], source: str) -> dict:
+    """The checkpoint's state dict, with a DDP "module." prefix stripped in place (logged);
+    `CheckpointError` when there is none."""
+    state = checkpoint.get("state_dict")
+    if not isinstance(state, dict) or not state:
+        raise CheckpointError(
+            f"{source}: no 'state_dict' (not a Lightning checkpoint of this suite; a backbone weights file "
+            "belongs in model.weights)"
+        )
+    if all(key.startswith(DDP_PREFIX) for key in state) and not any(key.startswith(DDP_PREFIX) for key in own):
+        log.info("%s: every key starts with %r (saved from a DDP-wrapped model); stripped it", source, DDP_PREFIX)
+        for key in list(state):
+            state[key[len(DDP_PREFIX) :]] = state.pop(key)
+    return state
+
+
+def check_state_fits(own: Mapping[str, torch.Tensor], state: Mapping[str, torch.Tensor], source: str) -> None:
+    """Unknown tensor names or other shapes: one `CheckpointError` listing them (not torch's traceback)."""
+    problems = state_dict_mismatches(own, state, source_name="checkpoint", target_name="model")
+    if problems:
+        raise CheckpointError(f"{source} does not fit the model: " + "; ".join(line.strip() for line in problems))
+
+
+__all__ = ["check_backbone_identity", "check_state_fits", "checked_state", "random_backbone_fingerprint"]
