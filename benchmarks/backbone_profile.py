@@ -20,6 +20,7 @@ from backbone import InterleavedMatmul  # same directory: run as `python benchma
 from torch.profiler import ProfilerActivity, profile
 
 from covis_lightning.backbone.blocks import Block
+from covis_lightning.backbone.cost import attention_flops, block_linear_flops
 from covis_lightning.backbone.rope import Rope, token_positions
 
 GROUPS = {"aten::addmm": "GEMM", "aten::mm": "GEMM", "aten::_scaled_dot_product_flash_attention_for_cpu": "attention"}
@@ -57,7 +58,7 @@ def main() -> None:
     with torch.inference_mode():
         for name, (x, table, seq) in cases.items():
             block(x, table)  # warm-up
-            flops = {"GEMM": 2 * tokens * dim * dim * 12, "attention": 4 * tokens * seq * dim, "rest": 0}
+            flops = {"GEMM": block_linear_flops(tokens, dim), "attention": attention_flops(tokens, seq, dim), "rest": 0}
             before = probe.sample()  # the reference, sampled around the profiled rounds
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 for _ in range(args.rounds):

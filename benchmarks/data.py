@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 import tempfile
@@ -22,7 +21,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from covis_lightning.data import CoVisionDataModule
 from covis_lightning.data import synthetic as syn
@@ -30,25 +28,13 @@ from covis_lightning.data.reader import OverlapSettings, fingerprint, load_index
 
 
 def _write_graphs(root: Path, graphs: int, views: int, width: int, height: int, labels: bool) -> None:
-    """Render graphs; exact labels (slow at 512 px) only when `labels`, else label 0."""
+    """Render graphs with the package's generator; exact labels (slow at 512 px) only when `labels`."""
     config = syn.SyntheticConfig(width=width, height=height, min_views=views, max_views=views)
     for g in range(graphs):
         scene = syn.make_floor(np.random.default_rng(g))
         rel = f"./temp/More_vis/Bench{g:03d}-1/0/saved_obs"
-        if labels:
-            syn.write_graph(root / rel, rel, syn.render_graph(scene, np.random.default_rng(1000 + g), config))
-            continue
-        obs = root / rel
-        obs.mkdir(parents=True)
-        cams = syn.place_cameras(scene, np.random.default_rng(g), views, 0.7, 0.7)
-        for k, (pos, yaw) in enumerate(cams):
-            Image.fromarray(syn.render_view(scene, pos, yaw, width, height)[0]).save(obs / f"best_color_{k}.png")
-        with open(obs / "GroundTruth.csv", "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["image_1", "image_2", "label"])
-            for i in range(views):
-                for j in range(i + 1, views):
-                    w.writerow([f"{rel}/best_color_{i}.png", f"{rel}/best_color_{j}.png", (i + j) % 2])
+        graph = syn.render_graph(scene, np.random.default_rng(1000 + g), config, exact_labels=labels)
+        syn.write_graph(root / rel, rel, graph)
 
 
 def _timed(fn, repeat: int = 1) -> float:

@@ -3,9 +3,10 @@
     python benchmarks/train_step.py                     # tiny (56 px) and vggt-1b (224 px)
     python benchmarks/train_step.py --presets tiny --pairs 32 --repeats 5
 
-One pairwise training step = backbone forward (no grad, all selected layers) + ViewEmbedder,
-pair features, MoE head, BCE, backward and AdamW step. Backbone weights are random (speed does
-not depend on their values); nothing is downloaded. Prints a table; ratios come from one run.
+One pairwise training step = ``CoVisModel.forward`` (backbone without grad, all selected layers,
+ViewEmbedder, pair features, MoE head), BCE, backward and AdamW step; the backbone alone is timed
+through ``backbone.iter_layers`` and the head is the difference (public API only). Backbone
+weights are random (speed does not depend on their values); nothing is downloaded. Prints a table; ratios come from one run.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ import torch
 import torch.nn.functional as F
 
 from covis_lightning.model.module import CoVisModel
-from covis_lightning.model.pair_features import gather_pair_features
 
 SIZES = {"tiny": 56, "tiny-dinov2": 56, "vggt-1b": 224}
 
@@ -45,26 +45,27 @@ def bench(preset: str, n_pairs: int, repeats: int, layers: str) -> dict:
         with torch.no_grad():
             return [t for _, t in model.backbone.iter_layers(images, model.layers)]
 
-    t_backbone, tokens = _timed(backbone_only, repeats)
+    t_backbone, _ = _timed(backbone_only, repeats)
 
-    def head_step():
-        # the module's path: embed each layer once, pair features, head, loss, backward
-        f = torch.stack([gather_pair_features(model._embed(t), pairs, "full") for t in tokens])
-        out = model.head(f)
+    def train_step():
+        # the module's public forward (frozen backbone under no_grad, embedder, pair features,
+        # MoE head), then BCE, backward and the AdamW step
+        out = model(images, pairs)
         loss = F.binary_cross_entropy_with_logits(out.logit, labels)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
         return loss
 
-    t_head, _ = _timed(head_step, repeats)
+    t_step, _ = _timed(train_step, repeats)
     return {
         "preset": preset,
         "px": size,
         "layers": len(model.layers),
         "pairs": n_pairs,
         "backbone_s": t_backbone,
-        "head_s": t_head,
+        # the head's share: the whole step minus the backbone pass it contains
+        "head_s": max(t_step - t_backbone, 0.0),
     }
 
 

@@ -9,11 +9,19 @@ from __future__ import annotations
 from .dinov2 import DinoV2
 
 
+def block_linear_flops(tokens: int, dim: int, mlp_ratio: float = 4.0) -> float:
+    """The GEMMs of one block (qkv, proj, MLP) on ``tokens`` tokens."""
+    return 2 * tokens * dim * dim * (4 + 2 * mlp_ratio)
+
+
+def attention_flops(tokens: int, seq: int, dim: int) -> float:
+    """The two attention products (QK^T and AV) of ``tokens`` tokens in sequences of length ``seq``."""
+    return 4 * tokens * seq * dim
+
+
 def block_flops(tokens: int, seq: int, dim: int, mlp_ratio: float = 4.0) -> float:
     """One pre-norm block on ``tokens`` tokens split into sequences of length ``seq``."""
-    linear = 2 * tokens * dim * dim * (4 + 2 * mlp_ratio)
-    attention = 4 * tokens * seq * dim  # QK^T and AV
-    return linear + attention
+    return block_linear_flops(tokens, dim, mlp_ratio) + attention_flops(tokens, seq, dim)
 
 
 def patch_stage_flops(model, frames: int, height: int, width: int) -> float:
@@ -37,4 +45,4 @@ def aggregator_flops(model, frames: int, height: int, width: int, deepest: int, 
     return total + deepest * per_layer
 
 
-__all__ = ["aggregator_flops", "block_flops", "patch_stage_flops"]
+__all__ = ["aggregator_flops", "attention_flops", "block_flops", "block_linear_flops", "patch_stage_flops"]

@@ -456,7 +456,15 @@ class GraphData:
     rel_mat: np.ndarray  # [N, N] float64
 
 
-def render_graph(scene: FloorScene, rng: np.random.Generator, config: SyntheticConfig) -> GraphData:
+def render_graph(
+    scene: FloorScene, rng: np.random.Generator, config: SyntheticConfig, exact_labels: bool = True
+) -> GraphData:
+    """Place cameras, render every view and (``exact_labels``) compute the exact co-visibility.
+
+    ``exact_labels=False`` skips the exact fractions (ray casting, slow at large image sizes), for
+    loader speed measurements: fractions are nan, labels alternate 0/1 by (i + j) and rel_mat is
+    zero. Views, depth and poses are the same as with exact labels.
+    """
     count = int(rng.integers(config.min_views, config.max_views + 1))
     cams = place_cameras(scene, rng, count, config.same_room_prob, config.aim_prob)
     rgbs, depths, points, poses = [], [], [], []
@@ -467,6 +475,15 @@ def render_graph(scene: FloorScene, rng: np.random.Generator, config: SyntheticC
         points.append(pts)
         poses.append(ov.pose_row(position, yaw))
     pairs = [(i, j) for i in range(count) for j in range(i + 1, count)]
+    if not exact_labels:
+        return GraphData(
+            rgb=np.stack(rgbs),
+            depth=np.stack(depths),
+            poses=np.stack(poses),
+            fractions=np.full((len(pairs), 2), np.nan),
+            labels=np.array([(i + j) % 2 for i, j in pairs], dtype=np.int64),
+            rel_mat=np.zeros((count, count)),
+        )
     fractions = np.array(
         [
             (

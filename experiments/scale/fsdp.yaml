@@ -3,9 +3,10 @@
 # (activation checkpointing). Compose after a fine-tuning experiment:
 #   python -m covis_lightning fit -c experiments/supplement/finetune_multiview_1.2b_moe.yaml \
 #          -c experiments/scale/fsdp.yaml
-# Checkpoints are written sharded (a folder per checkpoint); --ckpt_path last resumes from one.
-# FSDP needs CUDA (NCCL) for real runs; on CPU Lightning runs it over gloo, which is only useful as
-# a smoke test (tests/reliability/test_scale_configs.py).
+# Checkpoints are written sharded (a folder per checkpoint, no gather on rank 0). The CLI's
+# --ckpt_path (and --ckpt_path last) reads single-file checkpoints only and refuses a folder: for a
+# run you may need to resume, set state_dict_type: full (one file, gathered on rank 0).
+# FSDP needs CUDA (NCCL): on CPU the CLI stops with one clear error (tests/reliability/test_scale_configs.py).
 trainer:
   accelerator: gpu
   devices: -1

@@ -108,3 +108,13 @@ def test_cli(tmp_path, capsys):
         ), line
         assert len(index) == 1 and len(labels) == 3  # 1 scene x 1 floor x 3 views -> 3 pairs
     assert any(row.startswith("splits:") for row in out.splitlines()) and (tmp_path / "splits").is_dir()
+
+
+def test_render_graph_without_exact_labels_renders_the_same_views():
+    config = SyntheticConfig(min_views=3, max_views=3, width=24, height=24)
+    scene = synthetic.make_floor(np.random.default_rng(0))
+    exact = synthetic.render_graph(scene, np.random.default_rng(1), config)
+    quick = synthetic.render_graph(scene, np.random.default_rng(1), config, exact_labels=False)
+    assert np.array_equal(exact.rgb, quick.rgb) and np.array_equal(exact.poses, quick.poses)
+    assert np.isnan(quick.fractions).all() and quick.fractions.shape == exact.fractions.shape
+    assert quick.labels.tolist() == [1, 0, 1]  # placeholder (i + j) % 2 over (0,1), (0,2), (1,2)
