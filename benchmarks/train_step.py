@@ -6,7 +6,8 @@
 One pairwise training step = ``CoVisModel.forward`` (backbone without grad, all selected layers,
 ViewEmbedder, pair features, MoE head), BCE, backward and AdamW step; the backbone alone is timed
 through ``backbone.iter_layers`` and the head is the difference (public API only). Backbone
-weights are random (speed does not depend on their values); nothing is downloaded. Prints a table; ratios come from one run.
+weights are random (speed does not depend on their values); nothing is downloaded. Prints a table;
+ratios come from one run.
 """
 
 from __future__ import annotations
