@@ -47,13 +47,27 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--workdir", type=Path, default=None, help="scratch folder (default: a temporary one)")
+    parser.add_argument(
+        "--limit-train-batches", type=int, default=None, help="train batches per epoch (a shorter fit on a busy host)"
+    )
     args = parser.parse_args()
     root = args.workdir or Path(tempfile.mkdtemp(prefix="bf16_demo_"))
     root.mkdir(parents=True, exist_ok=True)
     shutil.copy(DEMO, root / "demo.yaml")
     os.chdir(root)
     print(f"scratch folder {root}; load average {os.getloadavg()[0]:.1f}")
-    cli(["fit", "-c", "demo.yaml", f"--trainer.max_epochs={args.epochs}", "--model.backbone_precision=fp32", *QUIET])
+    limit = [] if args.limit_train_batches is None else [f"--trainer.limit_train_batches={args.limit_train_batches}"]
+    cli(
+        [
+            "fit",
+            "-c",
+            "demo.yaml",
+            f"--trainer.max_epochs={args.epochs}",
+            "--model.backbone_precision=fp32",
+            *limit,
+            *QUIET,
+        ]
+    )
     ckpts = sorted((_last_run(root) / "checkpoints").glob("best-*.ckpt"))
     if not ckpts:
         print("no best checkpoint written", file=sys.stderr)

@@ -35,16 +35,17 @@ log = logging.getLogger(__name__)
 FORWARD_EFFICIENCY = {torch.float32: 0.7, torch.bfloat16: 0.4}
 
 
-def matmul_rate(dtype: torch.dtype, n: int = 1024, repeats: int = 3) -> float:
-    """FLOP/s of an n^3 matmul in ``dtype`` on this CPU (best of ``repeats``; ~10 ms)."""
+def matmul_rate(dtype: torch.dtype, n: int = 2048, repeats: int = 3) -> float:
+    """FLOP/s of an n^3 matmul in ``dtype`` on this CPU: the median of ``repeats`` (0.1-1 s in
+    all). Not the best: a short bf16 burst on AMX reads several times the sustained rate."""
     a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
     torch.matmul(a, b)  # warm-up
-    best = math.inf
+    seconds = []
     for _ in range(repeats):
         start = time.perf_counter()
         torch.matmul(a, b)
-        best = min(best, time.perf_counter() - start)
-    return 2 * n**3 / best
+        seconds.append(time.perf_counter() - start)
+    return 2 * n**3 / sorted(seconds)[len(seconds) // 2]
 
 
 def _format_seconds(seconds: float) -> str:
