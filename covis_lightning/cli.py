@@ -36,6 +36,7 @@ from covis_lightning.analysis.callback import AnalysisReport
 from covis_lightning.checkpoints import resolve_last_checkpoint, safe_torch_load
 from covis_lightning.errors import USER_ERRORS, ConfigError, InputError, UnsafeCheckpointError
 from covis_lightning.io import atomic_write_text
+from covis_lightning.model.checkpoint_fit import check_backbone_identity
 from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
 from covis_lightning.model.predict_progress import PredictProgress
 from covis_lightning.training import CovisCheckpoint, ExactResume, SaveOnSignal, WandbResume, continue_wandb_run
@@ -252,6 +253,12 @@ class CoVisCLI(LightningCLI):
         for private in ("_instantiator", "_class_path"):
             saved.pop(private, None)
         model_cfg = self.config[subcommand].model
+        # The image-size half of the checkpoint-fit rule (model.checkpoint_fit), applied now: before the
+        # model is built, so a mismatch costs no backbone weights download (the fingerprint needs them).
+        if not model_cfg.get("allow_backbone_mismatch"):  # allowed: the load-time check logs the warning
+            check_backbone_identity(
+                ckpt, None, self.config[subcommand].data.get("image_size"), False, f"--ckpt_path {ckpt_path}"
+            )
         defaults = self._subcommand_parsers[subcommand].get_defaults().model
         backbone = saved.get("backbone", model_cfg.backbone)
         for field, value in saved.items():
@@ -264,6 +271,14 @@ class CoVisCLI(LightningCLI):
                     raise ConfigError(
                         f"--ckpt_path {ckpt_path} was trained with model.{field}={value!r}, but the config "
                         f"sets model.{field}={current!r}; drop it from the config or use a matching checkpoint"
+                    )
+                if not same_hparam(field, current, value, backbone):
+                    log.warning(
+                        "--ckpt_path %s: model.%s=%r from the checkpoint (the config's default was %r)",
+                        ckpt_path,
+                        field,
+                        value,
+                        current,
                     )
                 model_cfg[field] = value
             elif not explicit:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from PIL import Image
 
 from covis_lightning.analysis import load_predictions
 from covis_lightning.cli import expand_config_file, main
@@ -427,3 +428,21 @@ def test_ddp_two_processes_match_one_process(trained, cli_dir):
         results[devices] = read_metrics(only_version(cli_dir / "runs"))[-1]
     for key in ("val/auc_per_graph", "val/iou_star_per_graph", "val/auc_pooled", "val/bce", "val/gate_pos/L04"):
         assert float(results[2][key]) == pytest.approx(float(results[1][key]), abs=1e-6), key
+
+
+def test_predict_with_another_experiments_config_names_both_image_sizes(trained, cli_dir, capsys):
+    """The issue's case: a tiny head trained at 28 px, predicted with experiments/pairwise_gibson.yaml
+    (518 px). One error naming both sizes, before any weights are fetched or anything is written."""
+    _, ckpt, _ = trained
+    photos = cli_dir / "photos"
+    photos.mkdir()
+    for k in range(2):
+        Image.new("RGB", (40, 30), (60 * k, 10, 10)).save(photos / f"{k}.png")
+    gibson = Path(__file__).parents[2] / "experiments" / "pairwise_gibson.yaml"
+    out = cli_dir / "out"
+    args = ["predict", "-c", str(gibson), "--ckpt_path", str(ckpt), f"--data.predict_folder={photos}"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, f"--model.predict_dir={out}"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "image_size 28 (trained) vs 518 (this run's data.image_size)" in err
+    assert str(ckpt) in err and "Hugging Face" not in err and not out.exists()
