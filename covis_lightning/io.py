@@ -55,6 +55,11 @@ def _current_umask() -> int:
     return mask
 
 
+def umask_file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` gives a new file: 0666 minus the umask."""
+    return 0o666 & ~_current_umask()
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file beside ``path``; on a clean exit fsync and rename it onto ``path``."""

@@ -31,7 +31,7 @@ from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.trainer.states import TrainerFn
 
-from covis_lightning.io import storage_error
+from covis_lightning.io import storage_error, umask_file_mode
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +68,7 @@ def atomic_save_checkpoint(trainer: Trainer, path: str | os.PathLike, weights_on
                 os.rename(temporary, path)
                 _remove(old)
             else:
+                os.chmod(temporary, umask_file_mode())  # Lightning's temp copy is 0600 (mkstemp)
                 _fsync(temporary)
                 os.replace(temporary, path)
             _fsync(path.parent)

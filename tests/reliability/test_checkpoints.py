@@ -26,6 +26,12 @@ def _fit(synthetic_root, tmp: Path, *extra: str) -> Path:
     return run_dirs(tmp / "runs", "ck")[-1] / "checkpoints"
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _load(path: Path) -> dict:
     return torch.load(path, weights_only=True, map_location="cpu")
 
@@ -34,6 +40,7 @@ def test_last_ckpt_is_the_final_state_when_the_last_epoch_is_not_a_new_best(synt
     # monitor "step" with mode min: the first validation is the best forever, no later one enters top-1
     folder = _fit(synthetic_root, tmp_path, "--checkpoint.monitor=step", "--checkpoint.mode=min")
     assert _load(folder / "last.ckpt")["global_step"] == STEPS  # Lightning 2.6 alone leaves step 7 here
+    assert (folder / "last.ckpt").stat().st_mode & 0o777 == 0o666 & ~_umask()  # not mkstemp's private 0600
     [best] = sorted(folder.glob("best-*.ckpt"))
     assert _load(best)["global_step"] == 7
 
