@@ -68,7 +68,7 @@ def atomic_save_checkpoint(trainer: Trainer, path: str | os.PathLike, weights_on
                 os.rename(temporary, path)
                 _remove(old)
             else:
-                os.chmod(temporary, umask_file_mode())  # Lightning's temp copy is 0600 (mkstemp)
+                os.chmod(temporary, umask_file_mode())  # as a plain open() would: never a private temp mode
                 _fsync(temporary)
                 os.replace(temporary, path)
             _fsync(path.parent)
