@@ -372,7 +372,7 @@ class CoVisionDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------ loaders
     def _loader(self, dataset, batch_size: int, shuffle: bool) -> DataLoader:
-        common = dict(
+        common: dict[str, Any] = dict(
             batch_size=batch_size,
             shuffle=False,
             collate_fn=collate_graphs,
@@ -397,7 +397,8 @@ class CoVisionDataModule(L.LightningDataModule):
         trainer = self.trainer
         if trainer is None:
             return 0, 0
-        done = trainer.fit_loop.epoch_loop.batch_progress.current.processed
+        progress: Any = trainer.fit_loop.epoch_loop.batch_progress.current  # a _ProcessedTracker in fit
+        done = progress.processed
         per_epoch = trainer.num_training_batches
         return int(done), int(per_epoch) if per_epoch != float("inf") else 0
 

@@ -4,7 +4,7 @@ un-padded split of evaluation data over DDP ranks."""
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -72,7 +72,8 @@ class _DeferredIterator:
     """The DataLoader iterator, created at the first ``next()`` rather than at ``iter()``."""
 
     def __init__(self, start: Callable[[], Any]) -> None:
-        self._start, self._iterator = start, None
+        self._start = start
+        self._iterator: Iterator[Any] | None = None
 
     def __iter__(self) -> _DeferredIterator:
         return self
@@ -121,7 +122,7 @@ class ResumableLoader(DataLoader):
         self.resumed_at = 0
         if not 0 < done < per_epoch:  # saved at an epoch boundary: the next epoch starts at batch 0
             return
-        batch_sampler = self.batch_sampler
+        batch_sampler: Any = self.batch_sampler  # a BatchSampler (its sampler is replaceable) or a custom one
         if batch_sampler is None or not getattr(batch_sampler, "batch_size", None):
             log.warning("mid-epoch resume: the train loader has no batch sampler; its epoch restarts at batch 0")
             return

@@ -119,7 +119,8 @@ class CovisCheckpoint(ModelCheckpoint):
     @staticmethod
     def _off(trainer: Trainer) -> bool:
         """No checkpoints in smoke runs, outside fit and in the sanity check (as Lightning)."""
-        return bool(trainer.fast_dev_run) or trainer.state.fn != TrainerFn.FITTING or trainer.sanity_checking
+        smoke = bool(getattr(trainer, "fast_dev_run", False))
+        return smoke or trainer.state.fn != TrainerFn.FITTING or trainer.sanity_checking
 
     # ---------------------------------------------------------------- hooks
     def on_train_batch_end(
