@@ -97,6 +97,9 @@ def test_agent_command_runs(path, synthetic_root, tmp_path, monkeypatch, index_c
     row = REPO / point["config"]
     cli = main(command[4:] + smoke_overrides(row, synthetic_root, tmp_path, index_cache))
     assert "val/auc_per_graph" in cli.trainer.callback_metrics
+    logger = cli.config[command[4]]["trainer"]["logger"]
+    assert logger["class_path"].endswith("WandbLogger") and logger["init_args"]["project"] == "co-vggt"
+    assert logger["init_args"]["name"] is None  # W&B names the sweep run; no leftover CSV-logger name
     for key, value in point.items():
         if key != "config":
             group, field = key.split(".", 1)
