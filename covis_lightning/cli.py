@@ -15,7 +15,9 @@ A LightningCLI over ``CoVisModel`` and ``CoVisionDataModule`` (no subclass mode)
   pushed into the W&B run config when a WandbLogger is used;
 - ``--ckpt_path``: head checkpoints hold no frozen backbone; the architecture fields of the
   checkpoint's hparams are merged into the config, and an explicit config value that
-  disagrees with the checkpoint is one clear error naming the field.
+  disagrees with the checkpoint is one clear error naming the field (public LightningCLI hooks
+  only: ``parse_arguments`` and ``before_instantiate_classes``);
+- ``data.patch_size`` follows ``model.backbone`` (linked), so images are cut to the backbone's patch.
 """
 
 from __future__ import annotations
@@ -33,17 +35,19 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveCon
 from lightning.pytorch.loggers import CSVLogger
 
 from covis_lightning.analysis.callback import AnalysisReport
-from covis_lightning.checkpoints import resolve_last_checkpoint, safe_torch_load
+from covis_lightning.backbone import PRESETS
+from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.errors import USER_ERRORS, ConfigError, InputError, UnsafeCheckpointError
+from covis_lightning.identity import ARCHITECTURE_FIELDS, resolve_last_checkpoint, same_value
 from covis_lightning.io import atomic_write_text
+from covis_lightning.metrics.collection import MONITOR
 from covis_lightning.model.checkpoint_fit import check_backbone_identity
-from covis_lightning.model.module import ARCHITECTURE_FIELDS, CoVisModel, same_hparam
+from covis_lightning.model.module import CoVisModel
 from covis_lightning.model.predict_progress import PredictProgress
 from covis_lightning.training import CovisCheckpoint, ExactResume, SaveOnSignal, WandbResume, continue_wandb_run
 
 log = logging.getLogger(__name__)
 
-MONITOR = "val/auc_per_graph"
 LINKED_FROM_DATA = ("mode", "image_size")  # model fields the data decides, even with --ckpt_path
 DEFAULT_SEED = 2026
 
@@ -176,6 +180,7 @@ class CoVisCLI(LightningCLI):
         )
         parser.link_arguments("data.mode", "model.mode")
         parser.link_arguments("data.image_size", "model.image_size")
+        parser.link_arguments("model.backbone", "data.patch_size", compute_fn=backbone_patch_size)
         parser.add_lightning_class_args(CovisCheckpoint, "checkpoint")
         parser.set_defaults(
             {
@@ -211,28 +216,36 @@ class CoVisCLI(LightningCLI):
         # main() always hands over the extends-expanded argv on purpose; Lightning's warning
         # about ``args`` next to a non-empty sys.argv would otherwise print on every command.
         self.config = parser.parse_args(args)
+        self._ckpt_path = self._merge_checkpoint()
 
-    def _parse_ckpt_path(self) -> None:
-        """Merge a checkpoint's hparams into the config (replaces Lightning's merge).
+    def _merge_checkpoint(self) -> str | None:
+        """Resolve ``--ckpt_path`` (``last`` = an earlier run of this experiment) and merge the
+        checkpoint's hparams into the config; returns the checkpoint file, if any.
 
         Architecture fields come from the checkpoint; an explicit config value that disagrees is
-        an error naming the field. Run-time fields (lr, predict_*, weights path, ...) keep an
-        explicit config value. ``mode`` always follows ``data.mode`` (a multiview-trained head
-        can be evaluated pairwise).
+        an error naming the field (``identity.same_value``: "all" == "1-24" on a 24-layer backbone).
+        Run-time fields (lr, predict_*, weights path, ...) keep an explicit config value. ``mode``
+        always follows ``data.mode`` (a multiview-trained head can be evaluated pairwise).
+
+        LightningCLI merges a checkpoint file's hparams itself right after ``parse_arguments``, with
+        the checkpoint winning on EVERY field (run-time ones included). So the file is taken out of
+        the config here and put back in ``before_instantiate_classes``, public hooks both: Lightning
+        sees no file to merge, and the Trainer still resumes from it.
         """
         subcommand = self.config.get("subcommand")
         if not subcommand:
-            return
-        ckpt_path = self.config[subcommand].get("ckpt_path")
+            return None
+        cfg = self.config[subcommand]
+        ckpt_path = cfg.get("ckpt_path")
         if ckpt_path == "last":  # find the previous run's last.ckpt (Lightning looks in the new, empty run dir)
-            found = resolve_last_checkpoint(self.config[subcommand])
-            ckpt_path = self.config[subcommand]["ckpt_path"] = str(found) if found else None
+            found = resolve_last_checkpoint(cfg)
+            ckpt_path = cfg["ckpt_path"] = str(found) if found else None
         if ckpt_path and not Path(ckpt_path).is_file() and _is_local_path(ckpt_path):
             raise ConfigError(f"--ckpt_path {ckpt_path}: no such checkpoint file")
         if not ckpt_path or not Path(ckpt_path).is_file():
-            return
+            return None  # none, or a value Lightning resolves itself ("best", "hpc", a registry / URL)
         if subcommand == "fit":
-            continue_wandb_run(self.config[subcommand], ckpt_path)
+            continue_wandb_run(cfg, ckpt_path)
         try:
             ckpt = safe_torch_load(ckpt_path, what="--ckpt_path")
         except UnsafeCheckpointError as err:
@@ -252,27 +265,25 @@ class CoVisCLI(LightningCLI):
         saved = dict(ckpt.get("hyper_parameters") or {})
         for private in ("_instantiator", "_class_path"):
             saved.pop(private, None)
-        model_cfg = self.config[subcommand].model
+        model_cfg = cfg.model
         # The image-size half of the checkpoint-fit rule (model.checkpoint_fit), applied now: before the
         # model is built, so a mismatch costs no backbone weights download (the fingerprint needs them).
         if not model_cfg.get("allow_backbone_mismatch"):  # allowed: the load-time check logs the warning
-            check_backbone_identity(
-                ckpt, None, self.config[subcommand].data.get("image_size"), False, f"--ckpt_path {ckpt_path}"
-            )
+            check_backbone_identity(ckpt, None, cfg.data.get("image_size"), False, f"--ckpt_path {ckpt_path}")
         defaults = self._subcommand_parsers[subcommand].get_defaults().model
         backbone = saved.get("backbone", model_cfg.backbone)
         for field, value in saved.items():
             if field in LINKED_FROM_DATA or field not in model_cfg:
                 continue
             current, default = model_cfg[field], defaults[field]
-            explicit = not same_hparam(field, current, default, backbone)
+            explicit = not same_value(field, current, default, backbone)
             if field in ARCHITECTURE_FIELDS or field == "regression_weight":
-                if explicit and not same_hparam(field, current, value, backbone):
+                if explicit and not same_value(field, current, value, backbone):
                     raise ConfigError(
                         f"--ckpt_path {ckpt_path} was trained with model.{field}={value!r}, but the config "
                         f"sets model.{field}={current!r}; drop it from the config or use a matching checkpoint"
                     )
-                if not same_hparam(field, current, value, backbone):
+                if not same_value(field, current, value, backbone):
                     log.warning(
                         "--ckpt_path %s: model.%s=%r from the checkpoint (the config's default was %r)",
                         ckpt_path,
@@ -285,6 +296,8 @@ class CoVisCLI(LightningCLI):
                 model_cfg[field] = value
         if saved.get("mode") and saved["mode"] != model_cfg.mode:
             log.info("checkpoint trained in %s mode, evaluated in %s mode", saved["mode"], model_cfg.mode)
+        cfg["ckpt_path"] = None  # hidden from Lightning's own merge; restored in before_instantiate_classes
+        return str(ckpt_path)
 
     def instantiate_classes(self) -> None:
         # A model / data argument the constructors reject is a config error: report the constructor's
@@ -301,6 +314,8 @@ class CoVisCLI(LightningCLI):
         if subcommand is None:
             return
         cfg = self.config[subcommand]
+        if self._ckpt_path is not None:
+            cfg["ckpt_path"] = self._ckpt_path  # the Trainer resumes from it (see _merge_checkpoint)
         bank = cfg.model.get("bank")
         if bank is None and subcommand == "fit" and cfg.model.head == "zero_shot":
             raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
@@ -404,6 +419,12 @@ def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
         from covis_lightning.model.predict_writer import check_predict_dir
 
         check_predict_dir(Path(predict_dir))  # a file, or a user folder predict would replace
+
+
+def backbone_patch_size(preset: str) -> int:
+    """The patch size of a backbone preset (data.patch_size is linked to it). An unknown preset gets
+    VGGT's 14 here: the model then refuses the preset with its own one-line error."""
+    return int(PRESETS.get(preset, {}).get("patch_size", 14))
 
 
 def _is_local_path(ckpt_path: str) -> bool:

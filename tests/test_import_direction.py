@@ -22,6 +22,7 @@ RANK = {
     "backbone": 3,
     "metrics": 3,
     "data": 4,
+    "identity": 4,  # which experiment a config / checkpoint is (needs backbone presets for layer specs)
     "analysis": 4,  # reads prediction files
     "model": 5,
     "sfm": 5,  # reads prediction files; same rank as model, so neither imports the other

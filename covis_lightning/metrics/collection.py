@@ -25,6 +25,10 @@ from covis_lightning.metrics.difficulty import BIN_NAMES, DifficultyIoU
 from covis_lightning.metrics.graph_iou import DEFAULT_THRESHOLDS, GraphIoU
 
 GRAPH_KEYS = ("iou_star", "tau_star", "auc")
+# The one definition of what selects a checkpoint (paper: best validation AUC; per-graph protocol):
+# ModelCheckpoint, EarlyStopping and the LR plateau of every head read it (max is better).
+MONITORED_METRIC = "auc_per_graph"
+MONITOR = f"val/{MONITORED_METRIC}"
 GRAPH_AVG_KEY = "iou_star_avg_of_graphs"
 CALIBRATION_KEYS = (
     "ece",

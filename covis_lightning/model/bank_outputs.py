@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from covis_lightning.io import atomic_open, atomic_write_text
+from covis_lightning.metrics.collection import MONITORED_METRIC
 
 if TYPE_CHECKING:
     from covis_lightning.model.bank import HeadBank
@@ -104,9 +105,9 @@ class BankRecorder:
             epoch = int(model.current_epoch)
             improved = []
             for name, values in short.items():
-                value = values.get("auc_per_graph", math.nan)
+                value = values.get(MONITORED_METRIC, math.nan)
                 best = self.best.get(name)
-                if math.isfinite(value) and (best is None or value > best["metrics"]["auc_per_graph"]):
+                if math.isfinite(value) and (best is None or value > best["metrics"][MONITORED_METRIC]):
                     self.best[name] = {"epoch": epoch, "metrics": values}
                     improved.append(name)
             self._export(model, improved)

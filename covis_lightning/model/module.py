@@ -21,11 +21,12 @@ import torch
 from lightning.pytorch.trainer.states import TrainerFn
 from torch import nn
 
-from covis_lightning.backbone import PRESETS, PatchTokenCache, build_aggregator, parse_layers
+from covis_lightning.backbone import PatchTokenCache, build_aggregator
 from covis_lightning.backbone.precision import check_precision, describe_choice, resolve_precision
 from covis_lightning.data.batch import Batch
 from covis_lightning.errors import CheckpointError
-from covis_lightning.metrics.collection import build_eval_metrics
+from covis_lightning.identity import ARCHITECTURE_FIELDS, same_value
+from covis_lightning.metrics.collection import MONITORED_METRIC, build_eval_metrics
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, resolve_bank
 from covis_lightning.model.bank_outputs import BankRecorder, Plateau
 from covis_lightning.model.checkpoint_fit import (
@@ -42,24 +43,9 @@ log = logging.getLogger(__name__)
 
 silence_lightning_notices()  # e.g. "modules in eval mode" about the frozen backbone
 
-# Hyper-parameters that define the trained tensors: a checkpoint must agree on them.
-ARCHITECTURE_FIELDS = (
-    "backbone",
-    "layers",
-    "head",
-    "pair_features",
-    "proj_dim",
-    "num_queries",
-    "summary_heads",
-    "drop_special_tokens",
-    "zero_shot_pooling",
-    "finetune_blocks",
-    "bank",
-)
 # A random backbone (weights=None) is drawn from this seed, independent of the global seed,
 # so a head checkpoint reloads against exactly the backbone it was trained on.
 RANDOM_BACKBONE_SEED = 0
-MONITORED = "auc_per_graph"  # a head's best epoch: its own val/<head>/auc_per_graph (max)
 
 
 class CoVisModel(L.LightningModule):
@@ -437,7 +423,7 @@ class CoVisModel(L.LightningModule):
         if optimizer is None:
             return
         for name, values in metrics.items():
-            value = values.get(f"{self._prefix('val', name)}/{MONITORED}")
+            value = values.get(f"{self._prefix('val', name)}/{MONITORED_METRIC}")
             if value is None or not math.isfinite(value) or self.bank[name].zero_shot:
                 continue
             # The single-head config lowers every group (head and any fine-tuned backbone).
@@ -648,7 +634,7 @@ class CoVisModel(L.LightningModule):
         return ckpt
 
     def _same_setting(self, field: str, saved: Any) -> bool:
-        return same_hparam(field, saved, self.hparams.get(field), self.hparams.backbone)
+        return same_value(field, saved, self.hparams.get(field), self.hparams.backbone)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if self._trainer is not None and self.trainer.state.fn != "fit":
@@ -706,31 +692,4 @@ class CoVisModel(L.LightningModule):
             self.recorder.load_state_dict(checkpoint["covis_bank_record"])
 
 
-def same_hparam(field: str, a: Any, b: Any, backbone: str) -> bool:
-    """Whether two values of hyper-parameter ``field`` mean the same model.
-
-    Layer specs compare as layer lists ("all" == "1-4" on a depth-4 backbone), numbers and
-    digit strings alike (finetune_blocks 2 == "2").
-    """
-    if _normalise(a) == _normalise(b):
-        return True
-    if field == "layers":
-        depth = PRESETS.get(backbone, {}).get("depth")
-        if depth is not None:
-            try:
-                return parse_layers(a, depth) == parse_layers(b, depth)
-            except ValueError:
-                return False
-    return False
-
-
-def _normalise(value: Any) -> Any:
-    """Compare hparams the way a config author means them ("1-24" == "1-24", 0 == "0")."""
-    if isinstance(value, str) and value.isdigit():
-        return int(value)
-    if isinstance(value, (list, tuple)):
-        return [_normalise(v) for v in value]
-    return value
-
-
-__all__ = ["CoVisModel", "CoVisOutput", "ARCHITECTURE_FIELDS", "same_hparam"]
+__all__ = ["CoVisModel", "CoVisOutput", "ARCHITECTURE_FIELDS"]

@@ -15,7 +15,8 @@ import yaml
 from PIL import Image
 
 from covis_lightning.analysis import load_predictions
-from covis_lightning.cli import expand_config_file, main
+from covis_lightning.backbone import PRESETS
+from covis_lightning.cli import build_cli, expand_config_file, main
 from covis_lightning.metrics import GraphIoU
 
 
@@ -195,6 +196,28 @@ def test_checkpoint_that_disagrees_with_config_names_the_field(trained, capsys):
     with pytest.raises(SystemExit):
         main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--model.pair_features=simple"])
     assert "model.pair_features" in capsys.readouterr().err
+
+
+def test_checkpoint_merge_keeps_explicit_run_time_fields_and_reads_layer_specs_by_meaning(trained, cli_dir):
+    """The checkpoint trained with layers="all" on the 4-layer tiny backbone: "1-4" is the same
+    model (no error); an explicit lr is a run-time choice and stays (LightningCLI's own merge would
+    let the checkpoint's lr win); the Trainer still resumes from the file."""
+    cfg, ckpt, _ = trained
+    saved = torch.load(ckpt, weights_only=True)["hyper_parameters"]
+    assert saved["layers"] == "all" and saved["lr"] != 0.123
+    cli = main(
+        ["validate", "-c", str(cfg), "--ckpt_path", str(ckpt), "--model.layers=1-4", "--model.lr=0.123", *FAST[1:2]]
+    )
+    assert cli.model.hparams.lr == 0.123 and cli.model.hparams.layers == "all"
+    assert cli.trainer.ckpt_path == str(ckpt) and cli.config["validate"]["ckpt_path"] == str(ckpt)
+
+
+def test_data_patch_size_follows_the_backbone(trained):
+    cfg, _, _ = trained
+    cli = build_cli(["-c", str(cfg)], run=False)
+    assert cli.config.data.patch_size == PRESETS["tiny"]["patch_size"] == cli.model.backbone.patch_size
+    with pytest.raises(SystemExit):  # a link target: set the backbone, not the patch size
+        build_cli(["-c", str(cfg), "--data.patch_size=16"], run=False)
 
 
 def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root, cli_dir, index_cache):

@@ -22,8 +22,8 @@ from reliability_helpers import (
     write_yaml,
 )
 
-from covis_lightning.checkpoints import resolve_last_checkpoint
 from covis_lightning.cli import main
+from covis_lightning.identity import resolve_last_checkpoint
 
 # 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
 # kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and

@@ -1,0 +1,151 @@
+"""Which experiment a config or a checkpoint is: the ONE rule, and finding an earlier run's last.ckpt.
+
+Two runs are the same experiment when every field that shapes the trained tensors
+(``ARCHITECTURE_FIELDS``) and, for resuming, every field that picks the data (``DATA_FIELDS``)
+mean the same thing. Values are compared after normalising them the way a config author means
+them: a layer spec as its layer list on the backbone's depth ("all" == "1-24" == "1-24" on a
+24-layer backbone), a digit string as its number (finetune_blocks "2" == 2), lists and dicts
+element by element (a head bank's specs included). The same rule serves the three places that
+ask: a checkpoint loaded into the model (``CoVisModel.on_load_checkpoint``), a checkpoint's
+hparams merged into the CLI config (``--ckpt_path``), and ``--ckpt_path last`` choosing among
+the runs of a shared logger folder.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from covis_lightning.backbone import PRESETS, parse_layers
+from covis_lightning.checkpoints import config_value, safe_torch_load
+from covis_lightning.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+# Hyper-parameters that define the trained tensors: a checkpoint must agree on them.
+ARCHITECTURE_FIELDS = (
+    "backbone",
+    "layers",
+    "head",
+    "pair_features",
+    "proj_dim",
+    "num_queries",
+    "summary_heads",
+    "drop_special_tokens",
+    "zero_shot_pooling",
+    "finetune_blocks",
+    "bank",
+)
+# Data fields that make a run another experiment (resume looks for a run of the same data).
+DATA_FIELDS = ("mode", "train_roots", "val_roots", "test_roots", "split_file", "protocol")
+
+
+def normalised(field: str, value: Any, backbone: str | None = None) -> Any:
+    """``value`` of hyper-parameter ``field`` in a canonical form (see module doc)."""
+    if field == "layers" and value is not None:
+        depth = PRESETS.get(str(backbone), {}).get("depth")
+        if depth is not None:
+            try:
+                return tuple(parse_layers(value, depth))
+            except ValueError:
+                pass  # not a valid spec for this backbone: compare as written
+    if isinstance(value, str) and value.isdigit():
+        return int(value)
+    if isinstance(value, (list, tuple)):
+        return [normalised(field, v, backbone) for v in value]
+    if isinstance(value, Mapping):  # e.g. one head spec of a bank: its own layers, pair_features...
+        return {str(k): normalised(str(k), v, backbone) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    return value
+
+
+def same_value(field: str, a: Any, b: Any, backbone: str | None = None) -> bool:
+    """Whether two values of ``field`` mean the same experiment."""
+    return normalised(field, a, backbone) == normalised(field, b, backbone)
+
+
+def mismatch(saved: Mapping[str, Any], current: Any, fields: tuple[str, ...], backbone: str | None) -> str | None:
+    """The first of ``fields`` on which ``current`` (a dict or namespace) differs from ``saved``, as
+    "field=saved there, current here"; None when they agree. A field absent on either side is skipped."""
+    for field in fields:
+        if field not in saved:
+            continue
+        value = config_value(current, field, saved[field])
+        if not same_value(field, saved[field], value, backbone):
+            return f"{field}={saved[field]!r} there, {value!r} here"
+    return None
+
+
+# --------------------------------------------------------------------------- --ckpt_path last
+def resolve_last_checkpoint(config: Any) -> Path | None:
+    """The newest ``last.ckpt`` a previous run of this experiment wrote, or None.
+
+    Lightning resolves ``--ckpt_path last`` inside the NEW run's checkpoint folder, which for an
+    auto-versioned logger (CSV ``version_N``, a fresh W&B id) is always empty, so a requeued job
+    would silently start from scratch. This looks where earlier runs of the same config put theirs:
+    ``checkpoint.dirpath`` when set, else ``<save_dir>/<name or project>/*/checkpoints/``.
+    """
+    dirpath = config_value(config_value(config, "checkpoint"), "dirpath")
+    if dirpath:
+        candidates = [Path(dirpath) / "last.ckpt"]
+    else:
+        trainer = config_value(config, "trainer")
+        logger = config_value(trainer, "logger")
+        loggers = logger if isinstance(logger, list) else [logger]
+        roots = []
+        for item in loggers:
+            args = config_value(item, "init_args")
+            if args is None:
+                continue
+            save_dir = config_value(args, "save_dir") or config_value(trainer, "default_root_dir") or "."
+            name = (
+                config_value(args, "name")
+                if "wandb" not in str(config_value(item, "class_path", "")).lower()
+                else config_value(args, "project")
+            )
+            roots.append(Path(save_dir) / (name or "lightning_logs"))
+        if not roots:
+            roots.append(Path(config_value(trainer, "default_root_dir") or ".") / "lightning_logs")
+        candidates = [p for root in roots for p in root.glob("*/checkpoints/last.ckpt")]
+        candidates += [Path(config_value(trainer, "default_root_dir") or ".") / "checkpoints" / "last.ckpt"]
+    found = sorted((p for p in candidates if p.is_file()), key=lambda p: p.stat().st_mtime, reverse=True)
+    # Several experiments may share one logger folder (the default is runs/covis): resume only a
+    # run of THIS experiment (same data and architecture), never the newest run of another one.
+    for path in found:
+        reason = _other_experiment(path, config)
+        if reason is None:
+            log.info("--ckpt_path last -> %s", path)
+            return path
+        log.info("--ckpt_path last: skipping %s (%s)", path, reason)
+    log.warning("--ckpt_path last: no last.ckpt from an earlier run of this config found; starting from scratch")
+    return None
+
+
+def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
+    """Why the checkpoint belongs to another experiment than ``config`` (None = same one)."""
+    try:
+        ckpt = safe_torch_load(ckpt_path, what="checkpoint", mmap=True)
+    except Exception as err:
+        # Unreadable (a save killed mid-write by an older version, a full disk, a copy cut short):
+        # it may well be THIS run's newest state, so neither resume an older one nor start from
+        # scratch without a word; the user decides.
+        reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]
+        raise ConfigError(
+            f"--ckpt_path last: {ckpt_path} is not a readable checkpoint ({reason}; "
+            f"{ckpt_path.stat().st_size} bytes). Move it away to resume from an older checkpoint, "
+            "or drop --ckpt_path to start from scratch"
+        ) from None
+    saved_model = ckpt.get("hyper_parameters") or {}
+    backbone = saved_model.get("backbone")
+    for section, saved, fields in (
+        ("data", ckpt.get("datamodule_hyper_parameters") or {}, DATA_FIELDS),
+        ("model", saved_model, ARCHITECTURE_FIELDS),
+    ):
+        reason = mismatch(saved, config_value(config, section), fields, backbone)
+        if reason is not None:
+            return f"{section}.{reason}"
+    return None
+
+
+__all__ = ["ARCHITECTURE_FIELDS", "DATA_FIELDS", "mismatch", "normalised", "resolve_last_checkpoint", "same_value"]
