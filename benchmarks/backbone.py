@@ -39,8 +39,9 @@ import torch
 import torch.nn.functional as F
 
 from covis_lightning.backbone import blocks, build_aggregator
-from covis_lightning.backbone.cost import aggregator_flops  # the one cost model (predict's estimate too)
-from covis_lightning.backbone.dinov2 import DinoV2
+
+# the one cost model (predict's estimate uses it too)
+from covis_lightning.backbone.cost import aggregator_attention_flops, aggregator_flops
 
 
 # ----------------------------------------------------------------------- memory
@@ -204,19 +205,6 @@ def _row(table, name, model, frames, size, layers, deepest, repeats, matmul=None
 
 
 # ------------------------------------------------------------- bf16 vs fp32
-def attention_flops(model, frames: int, size: int, deepest: int | None = None) -> float:
-    """The QK^T and AV FLOPs inside one forward (DINOv2 + frame + global blocks)."""
-    c, p = model.embed_dim, model.patch_size
-    n_patch = (size // p) ** 2
-    deepest = model.depth if deepest is None else deepest
-    total = 0.0
-    if isinstance(model.patch_embed, DinoV2):
-        seq = 1 + model.num_register_tokens + n_patch
-        total += len(model.patch_embed.blocks) * 4 * frames * seq * seq * c
-    seq = model.num_special_tokens + n_patch
-    return total + deepest * (4 * frames * seq * seq * c + 4 * frames * seq * frames * seq * c)
-
-
 # Attention kernels measured inside the real forward (they replace blocks.attend, which
 # takes and returns [B, H, N, D] views of [B, N, H, D] tensors).
 def _sdpa_views(q, k, v):
@@ -344,7 +332,7 @@ def precision_rows(model32, model16, sizes, repeats, frames=2):
                 if name not in best or result.seconds < best[name].seconds:
                     best[name] = result
         flops = aggregator_flops(model32, frames, size, size, model32.depth)
-        attn_flops = attention_flops(model32, frames, size)
+        attn_flops = aggregator_attention_flops(model32, frames, size, size, model32.depth)
         ratios[size] = best["bf16"].seconds / best["fp32"].seconds
         for name in ("fp32", "bf16"):
             r = best[name]
@@ -379,7 +367,7 @@ def attention_variant_rows(model32, model16, size, rounds, error_size=224, frame
             result = timed_forward(model16, images, torch.bfloat16, kernel)
             if name not in best or result.seconds < best[name].seconds:
                 best[name] = result
-    attn_flops = attention_flops(model32, frames, size)
+    attn_flops = aggregator_attention_flops(model32, frames, size, size, model32.depth)
     rows = []
     base = best[next(iter(ATTENTION_VARIANTS))].seconds
     for name, kernel in ATTENTION_VARIANTS.items():

@@ -45,4 +45,23 @@ def aggregator_flops(model, frames: int, height: int, width: int, deepest: int, 
     return total + deepest * per_layer
 
 
-__all__ = ["aggregator_flops", "attention_flops", "block_flops", "block_linear_flops", "patch_stage_flops"]
+def aggregator_attention_flops(model, frames: int, height: int, width: int, deepest: int) -> float:
+    """The attention part of :func:`aggregator_flops` (DINOv2, frame and global blocks)."""
+    c, p = model.embed_dim, model.patch_size
+    n_patch = (height // p) * (width // p)
+    total = 0.0
+    if isinstance(model.patch_embed, DinoV2):
+        seq = 1 + model.num_register_tokens + n_patch
+        total += len(model.patch_embed.blocks) * attention_flops(frames * seq, seq, c)
+    seq = model.num_special_tokens + n_patch
+    return total + deepest * (attention_flops(frames * seq, seq, c) + attention_flops(frames * seq, frames * seq, c))
+
+
+__all__ = [
+    "aggregator_attention_flops",
+    "aggregator_flops",
+    "attention_flops",
+    "block_flops",
+    "block_linear_flops",
+    "patch_stage_flops",
+]
