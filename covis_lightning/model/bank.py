@@ -29,6 +29,8 @@ from covis_lightning.model.head import HEAD_FIELDS, CoVisOutput, Head, HeadSpec,
 
 SINGLE_HEAD = "main"  # the name of the single-head config's one head
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+# A bank head writes RUN_DIR/<head>/<stage>/ and logs <stage>/<head>/...: these would collide.
+RESERVED = ("train", "val", "test", "predict", "checkpoints", "analysis", "predictions")
 
 
 def resolve_bank(bank: Mapping[str, Any] | list[Any] | None, defaults: Mapping[str, Any]) -> dict[str, HeadSpec]:
@@ -61,6 +63,8 @@ def resolve_bank(bank: Mapping[str, Any] | list[Any] | None, defaults: Mapping[s
             raise ValueError(
                 f"{where}: a head name must be letters, digits, '_' or '-' (it names log keys and files), got {name!r}"
             )
+        if name.lower() in RESERVED:
+            raise ValueError(f"{where}: {name!r} names a run folder or stage; pick another head name")
         # Names equal up to case would share a checkpoint folder on a case-insensitive file system.
         if name.lower() in seen:
             raise ValueError(f"{where}: head name {name!r} appears twice in model.bank (as {seen[name.lower()]!r})")
@@ -128,7 +132,7 @@ class HeadBank(nn.Module):
 
     def forward(
         self,
-        backbone: nn.Module,
+        backbone: Any,
         images: torch.Tensor | None,
         pairs: torch.Tensor,
         patch_tokens: torch.Tensor | None = None,
@@ -136,6 +140,9 @@ class HeadBank(nn.Module):
         checkpointing: bool = False,
     ) -> dict[str, CoVisOutput]:
         """One backbone pass -> {head name: CoVisOutput over the P pairs}.
+
+        ``backbone``: the aggregator (anything with ``iter_layers(images, layers, drop_special_tokens,
+        patch_tokens=...)`` yielding ``(layer, tokens)`` in layer order).
 
         ``backbone_grad``: record the backbone's graph (fine-tuning; a bank of one only).
         ``checkpointing``: recompute each embedder in backward (saves memory).

@@ -170,7 +170,7 @@ class Head(nn.Module):
         if self.embedder is None:
             value = pair_cosine(pool_tokens(tokens, self.spec.zero_shot_pooling), pairs)
         else:
-            tokens = tokens.to(self.embedder.projector[0].weight.dtype)
+            tokens = tokens.to(self.embedder.queries.dtype)  # bf16 backbone tokens -> the head's fp32
             if checkpointing and self.training and torch.is_grad_enabled():
                 embeddings = checkpoint(self.embedder, tokens, use_reentrant=False)
             else:

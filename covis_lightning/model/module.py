@@ -362,6 +362,8 @@ class CoVisModel(L.LightningModule):
             losses = self._losses(out, batch, name)
             if not self.bank[name].zero_shot:
                 total = losses["loss"] if total is None else total + losses["loss"]
+            elif stage == "train":
+                continue  # a zero-shot head in a fit bank is scored in validation only
             for key, value in losses.items():
                 self.log(
                     f"{self._prefix(stage, name)}/{key}",
