@@ -142,9 +142,9 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
         ("data", ckpt.get("datamodule_hyper_parameters") or {}, DATA_FIELDS),
         ("model", saved_model, ARCHITECTURE_FIELDS),
     ):
-        reason = mismatch(saved, config_value(config, section), fields, backbone)
-        if reason is not None:
-            return f"{section}.{reason}"
+        differs = mismatch(saved, config_value(config, section), fields, backbone)
+        if differs is not None:
+            return f"{section}.{differs}"
     return None
 
 

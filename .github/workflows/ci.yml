@@ -20,6 +20,11 @@ jobs:
           python -m pip install --upgrade pip
           pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
           pip install -e ".[dev]"
+      - name: Lint, format and type checks
+        run: |
+          ruff check .
+          ruff format --check .
+          mypy covis_lightning
       - name: Tests (the README's test command)
         run: python -m pytest
       - name: Slow tests

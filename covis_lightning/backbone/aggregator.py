@@ -38,6 +38,8 @@ class Aggregator(nn.Module):
     see :meth:`set_precision`; built fp32).
     """
 
+    weights_report: dict[str, Any]  # set by build_aggregator(weights=...): source and fingerprint of the file
+
     def __init__(
         self,
         img_size: int = 518,

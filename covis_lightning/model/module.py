@@ -14,19 +14,20 @@ import logging
 import math
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import lightning as L
 import torch
+from lightning.fabric.utilities.data import AttributeDict
 from lightning.pytorch.trainer.states import TrainerFn
 from torch import nn
 
-from covis_lightning.backbone import PatchTokenCache, build_aggregator
+from covis_lightning.backbone import Aggregator, PatchTokenCache, build_aggregator
 from covis_lightning.backbone.precision import check_precision, describe_choice, resolve_precision
 from covis_lightning.data.batch import Batch
 from covis_lightning.errors import CheckpointError
 from covis_lightning.identity import ARCHITECTURE_FIELDS, same_value
-from covis_lightning.metrics.collection import MONITORED_METRIC, build_eval_metrics
+from covis_lightning.metrics.collection import MONITORED_METRIC, EvalMetrics, build_eval_metrics
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, resolve_bank
 from covis_lightning.model.bank_outputs import BankRecorder, Plateau
 from covis_lightning.model.checkpoint_fit import (
@@ -199,13 +200,18 @@ class CoVisModel(L.LightningModule):
         return self._single().embedder
 
     @property
+    def hparams(self) -> AttributeDict:
+        """The saved hyper-parameters (``save_hyperparameters`` stores an AttributeDict: ``hparams.lr``)."""
+        return cast(AttributeDict, super().hparams)
+
+    @property
     def head(self):
         """The CoVisHead of the one head (None for zero-shot)."""
         return self._single().head
 
     # ----------------------------------------------------------------- construction
     @staticmethod
-    def _build_backbone(preset: str, weights: str | None) -> nn.Module:
+    def _build_backbone(preset: str, weights: str | None) -> Aggregator:
         # The backbone is always built at its preset size (the released pos_embed shape) and
         # interpolates to other inputs; image_size only checks what the data delivers.
         if weights is None:
@@ -463,7 +469,7 @@ class CoVisModel(L.LightningModule):
             self._start_eval()
         label = batch.label.float()
         for name, out in outs.items():
-            metrics[name].update(out.prob.detach().float(), label, batch.graph, batch.overlap)
+            _eval_metrics(metrics, name).update(out.prob.detach().float(), label, batch.graph, batch.overlap)
             stats = self._gate_stats[name]
             for row, selected in enumerate((label > 0.5, label < 0.5)):  # row 0 positives, 1 negatives
                 if selected.any():
@@ -482,16 +488,16 @@ class CoVisModel(L.LightningModule):
         computed: dict[str, dict[str, float]] = {}
         for name in self.bank.names():
             # compute() is already synced across ranks (torchmetrics states), so no sync_dist here.
-            values = metrics[name].compute()
+            values = _eval_metrics(metrics, name).compute()
             computed[name] = values
             for key, value in values.items():
                 if math.isfinite(value):
                     self.log(
                         key, value, prog_bar=not self.is_bank and key.endswith(("auc_per_graph", "iou_star_per_graph"))
                     )
-            metrics[name].reset()
+            _eval_metrics(metrics, name).reset()
             self._log_gate_stats(stage, name)
-        if self.hparams.save_predictions and self.trainer.fast_dev_run:
+        if self.hparams.save_predictions and _fast_dev_run(self.trainer):
             log.info("fast_dev_run: %s predictions not written (fast_dev_run writes no outputs)", stage)
         if self._keeps_eval_predictions():
             for name in self.bank.names():
@@ -524,7 +530,7 @@ class CoVisModel(L.LightningModule):
         Lightning's logs and checkpoints, a smoke run writes nothing (its run folder would
         be the working directory)."""
         trainer = self.trainer
-        return bool(self.hparams.save_predictions) and not trainer.sanity_checking and not trainer.fast_dev_run
+        return bool(self.hparams.save_predictions) and not trainer.sanity_checking and not _fast_dev_run(trainer)
 
     def _log_gate_stats(self, stage: str, name: str) -> None:
         """Mean gate weight per layer for positive and negative pairs (summed over ranks)."""
@@ -692,6 +698,14 @@ class CoVisModel(L.LightningModule):
                 self.plateaus[name].load_state_dict(extra.get("plateau") or {})
         if self.is_bank and checkpoint.get("covis_bank_record"):
             self.recorder.load_state_dict(checkpoint["covis_bank_record"])
+
+
+def _eval_metrics(metrics: nn.ModuleDict, name: str) -> EvalMetrics:
+    return cast(EvalMetrics, metrics[name])
+
+
+def _fast_dev_run(trainer: L.Trainer) -> bool:
+    return bool(getattr(trainer, "fast_dev_run", False))  # set by Trainer.__init__, not declared on the class
 
 
 __all__ = ["CoVisModel", "CoVisOutput", "ARCHITECTURE_FIELDS"]
