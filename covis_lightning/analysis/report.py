@@ -219,6 +219,9 @@ def _metrics_table(metrics: dict) -> list[str]:
             for name, m in (("per_graph", per_graph), ("pooled", pooled))
         ),
         "",
+        f"IoU* with each graph at its own best threshold, averaged over graphs (`iou_star_avg_of_graphs`, "
+        f"docs/metrics.md): {float(per_graph['iou_star_avg_of_graphs']):.4f}.",
+        "",
         "| ECE | MCE | Brier | accuracy@0.5 | F1@0.5 | ROC-AUC | PR-AUC |",
         "|---|---|---|---|---|---|---|",
         "| "
