@@ -175,11 +175,15 @@ def test_no_in_place_writes_in_the_package():
         rel = path.relative_to(REPO).as_posix()
         if rel in IN_PLACE_OK:
             continue
-        for number, line in enumerate(path.read_text().splitlines(), 1):
+        lines = path.read_text().splitlines()
+        for number, line in enumerate(lines, 1):
             if WRITE_CALL.search(line) and "atomic_open" not in line and not line.strip().startswith("#"):
+                # a write into the handle an atomic_open on the line before yields is atomic
+                # (torch.save(obj, handle), fig.savefig(handle, ...)); anything else is in place
+                into_handle = re.search(r"\(\s*(\w+\s*,\s*)?handle\b", line) is not None
+                if into_handle and number >= 2 and "with atomic_open(" in lines[number - 2]:
+                    continue
                 offenders.append(f"{rel}:{number}: {line.strip()}")
-    # savefig into an atomic_open handle is atomic: accept it when the previous line opens one
-    offenders = [o for o in offenders if "savefig(handle" not in o]
     assert not offenders, "\n".join(offenders)
 
 
