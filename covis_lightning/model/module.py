@@ -74,7 +74,8 @@ class CoVisModel(L.LightningModule):
             AVX-512 BF16, else fp32; applied when the trainer sets up, logged once). Heads,
             their weights and the loss stay fp32 either way.
         lr, weight_decay: AdamW settings (paper: 1e-4 / 1e-4; fine-tuning: 1e-5 / 1e-5).
-        scheduler: "none" | "plateau" (ReduceLROnPlateau on val/auc_per_graph).
+        scheduler: "none" | "plateau" (the ReduceLROnPlateau rule on val/auc_per_graph; in a bank each
+            head on its own val/<head>/auc_per_graph, lowering only its own lr).
         predict_policy, predict_budget: pair selection for pairs.txt (covis_lightning.sfm).
         predict_dir: where predict writes; None = <logger dir>/predictions.
         save_predictions: write predictions.npz at the end of validate / test.
