@@ -14,6 +14,7 @@ import argparse
 import csv
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -22,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from covis_lightning.analysis import load_predictions
-from covis_lightning.cli import main as cli
 
 DEMO = Path(__file__).resolve().parents[1] / "experiments" / "demo.yaml"
 QUIET = ["--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false"]
@@ -33,9 +33,15 @@ def _last_run(root: Path) -> Path:
     return sorted((root / "runs" / "demo").glob("version_*"), key=lambda p: int(p.name.split("_")[1]))[-1]
 
 
+def _cli(args: list[str]) -> None:
+    """One CLI command in its own process (a second LightningCLI in one process after a fit
+    failed building its parser: jsonargparse state carried over)."""
+    subprocess.run([sys.executable, "-m", "covis_lightning", *args], check=True)
+
+
 def _validate(precision: str, ckpt: Path, root: Path) -> tuple[dict, object, float]:
     start = time.perf_counter()
-    cli(["validate", "-c", "demo.yaml", "--ckpt_path", str(ckpt), f"--model.backbone_precision={precision}", *QUIET])
+    _cli(["validate", "-c", "demo.yaml", "--ckpt_path", str(ckpt), f"--model.backbone_precision={precision}", *QUIET])
     seconds = time.perf_counter() - start
     run = _last_run(root)
     with open(run / "metrics.csv") as handle:
@@ -47,6 +53,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--workdir", type=Path, default=None, help="scratch folder (default: a temporary one)")
+    parser.add_argument("--ckpt", type=Path, default=None, help="skip the fit: validate this demo head checkpoint")
     parser.add_argument(
         "--limit-train-batches", type=int, default=None, help="train batches per epoch (a shorter fit on a busy host)"
     )
@@ -56,23 +63,28 @@ def main() -> int:
     shutil.copy(DEMO, root / "demo.yaml")
     os.chdir(root)
     print(f"scratch folder {root}; load average {os.getloadavg()[0]:.1f}")
-    limit = [] if args.limit_train_batches is None else [f"--trainer.limit_train_batches={args.limit_train_batches}"]
-    cli(
-        [
-            "fit",
-            "-c",
-            "demo.yaml",
-            f"--trainer.max_epochs={args.epochs}",
-            "--model.backbone_precision=fp32",
-            *limit,
-            *QUIET,
-        ]
-    )
-    ckpts = sorted((_last_run(root) / "checkpoints").glob("best-*.ckpt"))
-    if not ckpts:
-        print("no best checkpoint written", file=sys.stderr)
-        return 1
-    ckpt = ckpts[-1]
+    if args.ckpt is None:
+        limit = (
+            [] if args.limit_train_batches is None else [f"--trainer.limit_train_batches={args.limit_train_batches}"]
+        )
+        _cli(
+            [
+                "fit",
+                "-c",
+                "demo.yaml",
+                f"--trainer.max_epochs={args.epochs}",
+                "--model.backbone_precision=fp32",
+                *limit,
+                *QUIET,
+            ]
+        )
+        ckpts = sorted((_last_run(root) / "checkpoints").glob("best-*.ckpt"))
+        if not ckpts:
+            print("no best checkpoint written", file=sys.stderr)
+            return 1
+        ckpt = ckpts[-1]
+    else:
+        ckpt = args.ckpt.resolve()
     fp32, pred32, t32 = _validate("fp32", ckpt, root)
     bf16, pred16, t16 = _validate("bf16", ckpt, root)
     order32 = np.lexsort((pred32.view_j, pred32.view_i, pred32.graph))
