@@ -44,9 +44,28 @@ def _pairs_for(images: Path, names: list[str], pairs_path: Path | None) -> list[
     if pairs_path is None:
         log.info("no --pairs: matching all %d pairs of %d images", len(all_pairs(len(names))), len(names))
         return [(names[i], names[j]) for i, j in all_pairs(len(names))]
+    if not pairs_path.is_file():
+        raise FileNotFoundError(f"pairs file not found: {pairs_path}")
     pairs = read_pairs(pairs_path)
     if not pairs:
         raise ValueError(f"pairs file {pairs_path} lists no pairs")
+    # checked here, before any feature extraction, and named after the user's file (not the
+    # copy under OUT/work that COLMAP is given)
+    selfs = sorted({a for a, b in pairs if a == b})
+    if selfs:
+        raise ValueError(f"pairs file {pairs_path} pairs {len(selfs)} image(s) with itself: {', '.join(selfs[:10])}")
+    first: dict[frozenset[str], tuple[str, str]] = {}
+    for pair in pairs:
+        first.setdefault(frozenset(pair), pair)  # the first of (a, b) / (b, a) is kept, in file order
+    unique = list(first.values())
+    if len(unique) < len(pairs):
+        log.warning(
+            "pairs file %s: %d duplicate pair(s) ((a, b) twice or (b, a) after (a, b)) dropped, %d left",
+            pairs_path,
+            len(pairs) - len(unique),
+            len(unique),
+        )
+        pairs = unique
     known = set(names)
     unknown = sorted({n for pair in pairs for n in pair if n not in known})
     if unknown:

@@ -21,7 +21,7 @@ from _photos import LISTED, make_photo_folder  # noqa: E402
 from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.sfm.__main__ import main  # noqa: E402
 from covis_lightning.sfm.colmap import ColmapOptions, import_pycolmap  # noqa: E402
-from covis_lightning.sfm.reconstruct import reconstruct  # noqa: E402
+from covis_lightning.sfm.reconstruct import _pairs_for, reconstruct  # noqa: E402
 
 pycolmap = import_pycolmap()
 pycolmap.logging.minloglevel = 2
@@ -101,6 +101,28 @@ def test_pairs_file_naming_other_images_fails_before_extraction(photos, tmp_path
     )
     assert code == 2 and "b.jpg" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_self_pair_in_the_users_pairs_file_fails_before_extraction(photos, tmp_path, capsys):
+    pairs = tmp_path / "my_pairs.txt"
+    pairs.write_text("a.jpg B.jpg\nc.png c.png\n")  # written by hand: write_pairs would refuse it
+    code = main(["reconstruct", "--images", str(photos), "--pairs", str(pairs), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and str(pairs) in err and "c.png" in err and "with itself" in err
+    assert not (tmp_path / "r").exists()  # no features were extracted first
+    code = main(
+        ["reconstruct", "--images", str(photos), "--pairs", str(tmp_path / "nope.txt"), "--out", str(tmp_path / "r")]
+    )
+    assert code == 2 and "pairs file not found" in capsys.readouterr().err
+
+
+def test_duplicate_pairs_are_dropped_with_a_warning_keeping_file_order(photos, tmp_path, caplog):
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text("a.jpg B.jpg\nc.png d.JPG\nB.jpg a.jpg\na.jpg B.jpg\ne.jpg f.jpg\n")
+    with caplog.at_level(logging.WARNING, logger="covis_lightning.sfm.reconstruct"):
+        chosen = _pairs_for(photos, LISTED, pairs)
+    assert chosen == [("a.jpg", "B.jpg"), ("c.png", "d.JPG"), ("e.jpg", "f.jpg")]
+    assert "2 duplicate pair(s)" in caplog.text and str(pairs) in caplog.text
 
 
 def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
