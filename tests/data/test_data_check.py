@@ -76,3 +76,19 @@ def test_module_entry_point(synthetic_root, tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert "graphs checked: 3" in done.stdout
+
+
+def test_verdict_needs_both_the_pooled_and_the_median_agreement():
+    """One big agreeing graph must not hide most graphs disagreeing, nor the reverse."""
+    from covis_lightning.data.check import CheckResult, GraphCheck
+
+    def result(*graphs):
+        checks = [GraphCheck(f"g{k}", pairs, agree, 0, 0) for k, (pairs, agree) in enumerate(graphs)]
+        return CheckResult(PoseConvention(), checks, [], 0.9)
+
+    assert result((100, 99), (10, 10), (10, 9)).passed
+    big_good_small_bad = result((1000, 1000), (10, 5), (10, 5))  # pooled 99 %, median 50 %
+    assert big_good_small_bad.pooled_agreement > 0.9 and not big_good_small_bad.passed
+    small_good_big_bad = result((10, 10), (10, 10), (1000, 0))  # median 100 %, pooled 2 %
+    assert small_good_big_bad.median_agreement == 1.0 and not small_good_big_bad.passed
+    assert not result().passed  # nothing checked is no PASS

@@ -85,6 +85,21 @@ def test_changed_budget_or_policy_under_resume_changes_the_rows(scene, caplog):
     assert [(r["policy"], r["n_pairs"]) for r in _rows(tmp)] == [("mst_budget", "8")]
 
 
+def test_new_scores_under_resume_recompute_the_row(scene, caplog):
+    """Same policy and budget, but predict was run again (another head): the row must follow the
+    new scores, not reuse the pairs matched for the old ones."""
+    caplog.set_level(logging.INFO)
+    tmp, covis = scene
+    assert _run(tmp, "--methods", "covggt", "--budget", "0.2") == 0
+    pairs_file = tmp / "out" / "work" / "Alpha-1_0" / "covggt-topk_percent" / "pairs.txt"
+    before = read_pairs(pairs_file)
+    np.save(tmp / "scores" / "Alpha-1" / "0" / "scores.npy", 1.0 - covis)  # the opposite choice
+    assert _run(tmp, "--methods", "covggt", "--budget", "0.2", "--resume") == 0
+    assert "covggt-topk_percent: recomputing, changed since" in caplog.text
+    after = read_pairs(pairs_file)
+    assert len(after) == len(before) == 3 and set(after) != set(before)
+
+
 def test_predict_pairs_file_is_used_when_it_matches_the_row(scene, caplog):
     caplog.set_level(logging.INFO)
     tmp, _ = scene

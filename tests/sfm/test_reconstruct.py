@@ -4,6 +4,7 @@ mode; wrong camera modes, bad pair files and --resume are checked against what r
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import shutil
@@ -20,8 +21,9 @@ from _photos import LISTED, make_photo_folder  # noqa: E402
 
 from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.sfm.__main__ import main  # noqa: E402
-from covis_lightning.sfm.colmap import ColmapOptions, import_pycolmap  # noqa: E402
+from covis_lightning.sfm.colmap import ColmapOptions, feature_inputs, image_facts, import_pycolmap  # noqa: E402
 from covis_lightning.sfm.reconstruct import _pairs_for, reconstruct  # noqa: E402
+from covis_lightning.sfm.stages import digest  # noqa: E402
 
 pycolmap = import_pycolmap()
 pycolmap.logging.minloglevel = 2
@@ -123,6 +125,21 @@ def test_duplicate_pairs_are_dropped_with_a_warning_keeping_file_order(photos, t
         chosen = _pairs_for(photos, LISTED, pairs)
     assert chosen == [("a.jpg", "B.jpg"), ("c.png", "d.JPG"), ("e.jpg", "f.jpg")]
     assert "2 duplicate pair(s)" in caplog.text and str(pairs) in caplog.text
+
+
+def test_feature_key_changes_with_every_option_the_database_depends_on(photos):
+    """--resume must not reuse a database built with another camera mode/model, fov or SIFT setting."""
+    facts = image_facts(photos, LISTED)
+    base = digest(feature_inputs(facts, OPTIONS))
+    for change in (
+        {"camera_mode": "per_folder"},
+        {"camera_model": "PINHOLE"},
+        {"hfov_deg": 90.0},
+        {"max_image_size": 1600},
+        {"max_num_features": 2048},
+    ):
+        assert digest(feature_inputs(facts, dataclasses.replace(OPTIONS, **change))) != base, change
+    assert digest(feature_inputs(facts, dataclasses.replace(OPTIONS, num_threads=1))) == base  # no effect on output
 
 
 def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
