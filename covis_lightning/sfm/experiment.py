@@ -49,7 +49,7 @@ from covis_lightning.sfm.colmap import (
 )
 from covis_lightning.sfm.retrieval import RetrievalConfig, describe, retrieval_scores
 from covis_lightning.sfm.scenes import Scene, discover_scenes, load_scene_scores, scene_scores_folder
-from covis_lightning.sfm.stages import digest, reusable, save_record
+from covis_lightning.sfm.stages import digest, forget, reusable, save_record
 
 log = logging.getLogger(__name__)
 
@@ -201,6 +201,7 @@ def scene_features(scene: Scene, work: Path, config: ExperimentConfig) -> tuple[
         record = reusable(record_path, inputs, f"{scene.name} features")
         if record is not None:
             return database, float(record["time_extract_s"]), digest(inputs)
+    forget(record_path)  # before the database is rewritten: a kill mid-way leaves no stale record
     seconds = extract_features(scene.image_root, scene.image_names, database, config.colmap, facts=facts)
     save_record(record_path, inputs, {"time_extract_s": seconds, "n_images": scene.n_images})
     return database, seconds, digest(inputs)
@@ -332,6 +333,7 @@ def _run_row(
         if record is not None:
             return record["row"]
     log.info("  %s (%s): %d pairs", label, choice.selection, len(choice.pairs))
+    forget(method_dir / "stats.json")
     stats: SfMStats = match_and_map(
         features_db, scene.image_root, scene.image_names, name_pairs, method_dir, config.colmap, time_extract
     )

@@ -34,7 +34,7 @@ from covis_lightning.sfm.colmap import (
     match_and_map,
     resolve_camera_mode,
 )
-from covis_lightning.sfm.stages import digest, reusable, save_record
+from covis_lightning.sfm.stages import digest, forget, reusable, save_record
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +108,7 @@ def reconstruct(
         time_extract = float(record["time_extract_s"])
     else:
         log.info("extracting SIFT features of %d images in %s", len(names), images)
+        forget(features_record)
         time_extract = extract_features(images, names, database, options, facts=facts)
         save_record(features_record, inputs, {"time_extract_s": time_extract, "n_images": len(names)})
 
@@ -127,6 +128,7 @@ def reconstruct(
         stats = record["stats"]
     else:
         log.info("matching %d pairs and mapping", len(name_pairs))
+        forget(work / "stats.json")
         stats = match_and_map(database, images, names, name_pairs, work, options, time_extract).to_dict()
         save_record(work / "stats.json", stage_inputs, {"stats": stats})
 

@@ -51,6 +51,14 @@ def reusable(record_path: Path, inputs: dict, what: str) -> dict | None:
     return None
 
 
+def forget(record_path: Path) -> None:
+    """Remove a stage's record BEFORE the stage starts rewriting its outputs. A kill mid-stage
+    (SIGKILL, OOM, power) then leaves no record beside half-written outputs, and the next
+    --resume recomputes the stage instead of reusing, e.g., an empty features.db under the
+    previous run's record."""
+    record_path.unlink(missing_ok=True)
+
+
 def save_record(record_path: Path, inputs: dict, results: dict) -> dict:
     """Write the stage record (atomically) and return it."""
     record = {"inputs": canonical(inputs), **canonical(results)}

@@ -100,6 +100,28 @@ def test_new_scores_under_resume_recompute_the_row(scene, caplog):
     assert len(after) == len(before) == 3 and set(after) != set(before)
 
 
+def test_resume_after_a_kill_mid_extraction_recomputes_the_features(scene, monkeypatch, caplog):
+    import covis_lightning.sfm.experiment as experiment
+
+    caplog.set_level(logging.INFO)
+    tmp, _ = scene
+    assert _run(tmp, "--methods", "covggt", "--budget", "0.5") == 0
+    real = experiment.extract_features
+
+    def killed(image_root, names, database, options, facts=None):
+        Path(database).write_bytes(b"")  # the new database COLMAP had just begun
+        raise KeyboardInterrupt  # stands in for SIGKILL: nothing after this point runs
+
+    monkeypatch.setattr(experiment, "extract_features", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp, "--methods", "covggt", "--budget", "0.5", "--max-num-features", "1024", "--resume")
+    monkeypatch.setattr(experiment, "extract_features", real)
+    caplog.clear()
+    assert _run(tmp, "--methods", "covggt", "--budget", "0.8", "--resume") == 0  # new pairs: matches again
+    assert "features: reused" not in caplog.text
+    assert int(_rows(tmp)[0]["registered_images"]) >= 3
+
+
 def test_predict_pairs_file_is_used_when_it_matches_the_row(scene, caplog):
     caplog.set_level(logging.INFO)
     tmp, _ = scene

@@ -142,6 +142,48 @@ def test_feature_key_changes_with_every_option_the_database_depends_on(photos):
     assert digest(feature_inputs(facts, dataclasses.replace(OPTIONS, num_threads=1))) == base  # no effect on output
 
 
+class _Killed(BaseException):
+    """Stands in for SIGKILL: nothing after the raise point runs, no except clause catches it."""
+
+
+def test_resume_after_a_kill_mid_stage_never_reuses_half_written_outputs(photos, tmp_path, monkeypatch, caplog):
+    import covis_lightning.sfm.reconstruct as module
+
+    out, pairs = tmp_path / "r", tmp_path / "pairs.txt"
+    write_pairs(pairs, [(LISTED[k], LISTED[k + 1]) for k in range(7)])
+    first = reconstruct(photos, out, pairs, OPTIONS)
+    real_extract, real_match = module.extract_features, module.match_and_map
+
+    def killed_extraction(image_root, names, database, options, facts=None):
+        Path(database).unlink()
+        Path(database).write_bytes(b"")  # COLMAP had just created the new database
+        raise _Killed
+
+    monkeypatch.setattr(module, "extract_features", killed_extraction)
+    with pytest.raises(_Killed):  # another feature setting, killed mid-extraction
+        reconstruct(photos, out, pairs, dataclasses.replace(OPTIONS, max_num_features=1024), resume=True)
+    monkeypatch.setattr(module, "extract_features", real_extract)
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm"):
+        again = reconstruct(photos, out, pairs, OPTIONS, resume=True)  # the first run's settings
+    assert "features: reused" not in caplog.text and again["registered_images"] == first["registered_images"]
+
+    def killed_mapping(database, image_root, names, name_pairs, work, options, time_extract):
+        shutil.rmtree(Path(work) / "sparse")  # mid-way through rewriting the models
+        raise _Killed
+
+    monkeypatch.setattr(module, "match_and_map", killed_mapping)
+    write_pairs(pairs, [(LISTED[k], LISTED[k + 1]) for k in range(6)])
+    with pytest.raises(_Killed):
+        reconstruct(photos, out, pairs, OPTIONS, resume=True)
+    monkeypatch.setattr(module, "match_and_map", real_match)
+    write_pairs(pairs, [(LISTED[k], LISTED[k + 1]) for k in range(7)])  # back to the recorded pairs
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm"):
+        again = reconstruct(photos, out, pairs, OPTIONS, resume=True)
+    assert "matching + mapping: reused" not in caplog.text
+    assert again["registered_images"] == first["registered_images"] and (out / "model" / "images.bin").is_file()
+
+
 def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
     out = tmp_path / "r"
     pairs = tmp_path / "pairs.txt"
