@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import logging
 import os
 import shutil
@@ -232,6 +233,14 @@ def predict_root(pl_module: Any) -> Path:
     return Path(pl_module.trainer.log_dir or pl_module.trainer.default_root_dir) / "predictions"
 
 
+def _earlier_graphs(root: Path) -> list[str]:
+    """Graph names of the predict output already in ``root`` (none when unreadable or absent)."""
+    try:
+        return list(json.loads((root / PREDICT_SUMMARY).read_text(encoding="utf-8")).get("graphs", {}))
+    except (OSError, ValueError, AttributeError):
+        return []
+
+
 def check_predict_dir(root: Path) -> None:
     """Refuse a folder that ``staged_dir`` would replace but that no predict wrote."""
     if root.exists() and not root.is_dir():
@@ -290,10 +299,20 @@ class PredictScoreWriter(BasePredictionWriter):
                 **{k: hp.get(k) for k in ("backbone", "weights", "head", "layers", "mode", "image_size")},
             },
         }
+        earlier = _earlier_graphs(root)
         with staged_dir(root, metadata={"kind": "predict scores", "model": summary["model"]}) as staging:
             summary["graphs"] = self.collector.write(staging, hp.predict_policy, hp.predict_budget)
             atomic_write_json(staging / PREDICT_SUMMARY, summary)
         graphs = summary["graphs"]
+        dropped = sorted(set(earlier) - set(graphs))
+        if dropped:  # documented (docs/sfm.md), but a user predicting folder B after A must hear it
+            log.warning(
+                "predict: replaced the earlier predict in %s; %d graph(s) it held are not in this run and are "
+                "gone: %s (give each run its own model.predict_dir to keep both)",
+                root,
+                len(dropped),
+                ", ".join(dropped[:10]) + (", ..." if len(dropped) > 10 else ""),
+            )
         scored = sum(g["pairs_scored"] for g in graphs.values())
         selected = sum(g["pairs_selected"] or 0 for g in graphs.values())
         log.info(

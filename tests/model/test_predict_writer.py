@@ -4,6 +4,7 @@ file of an earlier predict, a summary (predict.json) and a refusal to replace a 
 from __future__ import annotations
 
 import json
+import logging
 from types import SimpleNamespace
 
 import numpy as np
@@ -68,13 +69,20 @@ def test_outputs_summary_and_manifest(tmp_path):
     }
 
 
-def test_no_file_of_an_earlier_predict_survives(tmp_path):
+def test_no_file_of_an_earlier_predict_survives(tmp_path, caplog):
     root = tmp_path / "pred"
     _run(root, {"old_folder": THREE, "photos": THREE})
-    _run(root, {"photos": THREE}, policy="mst_budget", budget=0.3)
+    with caplog.at_level(logging.WARNING, logger=pw.__name__):
+        _run(root, {"photos": THREE}, policy="mst_budget", budget=0.3)
     assert not (root / "old_folder").exists()
+    # a user who predicts folder B into the folder that held A is told that A's scores are gone
+    assert "1 graph(s) it held are not in this run" in caplog.text and "old_folder" in caplog.text
     assert json.loads((root / "predict.json").read_text())["policy"] == "mst_budget"
     check_manifest(root)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger=pw.__name__):
+        _run(root, {"photos": THREE})  # the same graphs again: nothing lost, nothing to say
+    assert "not in this run" not in caplog.text
 
 
 def test_a_failed_write_keeps_the_previous_complete_folder(tmp_path, monkeypatch):
