@@ -85,6 +85,23 @@ def _pairs_for(images: Path, names: list[str], pairs_path: Path | None) -> list[
     return pairs
 
 
+# Files only a reconstruct writes: an --out holding one of them is an earlier run's output.
+OUTPUT_MARKERS = ("features.db", "features.json", "summary.json")
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an --out that holds files no reconstruct wrote: the run replaces OUT/model/ and
+    OUT/work/ whole, so ``--out .`` in a project with its own ``model/`` would delete it."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not any((out / m).exists() for m in OUTPUT_MARKERS):
+        raise ValueError(
+            f"--out {out} holds files that no reconstruct wrote (none of {', '.join(OUTPUT_MARKERS)}); "
+            "reconstruct replaces its model/ and work/ folders, so give a new or empty folder "
+            "(or an earlier reconstruct's output)"
+        )
+
+
 def reconstruct(
     images: str | Path,
     out: str | Path,
@@ -96,6 +113,7 @@ def reconstruct(
     start = time.perf_counter()
     images, out = Path(images), Path(out)
     options = options or ColmapOptions()
+    check_out_dir(out)
     names = list_images(images)
     name_pairs = _pairs_for(images, names, Path(pairs) if pairs is not None else None)
     facts = image_facts(images, names)

@@ -22,7 +22,7 @@ from _photos import LISTED, make_photo_folder  # noqa: E402
 from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.sfm.__main__ import main  # noqa: E402
 from covis_lightning.sfm.colmap import ColmapOptions, feature_inputs, image_facts, import_pycolmap  # noqa: E402
-from covis_lightning.sfm.reconstruct import _pairs_for, reconstruct  # noqa: E402
+from covis_lightning.sfm.reconstruct import _pairs_for, check_out_dir, reconstruct  # noqa: E402
 from covis_lightning.sfm.stages import digest  # noqa: E402
 
 pycolmap = import_pycolmap()
@@ -182,6 +182,19 @@ def test_resume_after_a_kill_mid_stage_never_reuses_half_written_outputs(photos,
         again = reconstruct(photos, out, pairs, OPTIONS, resume=True)
     assert "matching + mapping: reused" not in caplog.text
     assert again["registered_images"] == first["registered_images"] and (out / "model" / "images.bin").is_file()
+
+
+def test_an_out_folder_holding_the_users_files_is_refused_and_untouched(photos, tmp_path, capsys):
+    project = tmp_path / "project"  # e.g. `reconstruct --images photos --out .` in a project folder
+    (project / "model").mkdir(parents=True)
+    (project / "model" / "my_weights.txt").write_text("precious")
+    code = main(["reconstruct", "--images", str(photos), "--out", str(project)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"--out {project} holds files that no reconstruct wrote" in err
+    assert (project / "model" / "my_weights.txt").read_text() == "precious"
+    assert sorted(p.name for p in project.iterdir()) == ["model"]
+    (project / "model" / "my_weights.txt").unlink()  # an empty folder is fine: checked, not run here
+    check_out_dir(project / "model")
 
 
 def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
