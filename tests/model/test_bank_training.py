@@ -131,6 +131,7 @@ def test_bank_last_checkpoint_resumes_each_heads_stream_and_record(tmp_path, syn
         limit_train_batches=3,
         limit_val_batches=2,
         max_epochs=2,
+        default_root_dir=str(tmp_path / "resumed"),  # never the cwd: the bank writes its summary there
     )
     # weights_only=False: this test's own file (the DataModule hparams hold a PoseConvention object)
     trainer.fit(
