@@ -117,9 +117,12 @@ def write_index_pairs(path: str | os.PathLike, pairs: Iterable[tuple[int, int]],
 
 
 def read_pairs(path: str | os.PathLike) -> list[NamePair]:
-    """Read a two-column pairs file. Raises ValueError naming the file and line on bad rows."""
+    """Read a two-column pairs file. Raises ValueError naming the file and line on bad rows.
+
+    A UTF-8 byte-order mark (Windows editors write one) and CRLF line ends are accepted: the
+    mark would otherwise become part of the first image name."""
     pairs: list[NamePair] = []
-    with open(path, encoding="utf-8") as handle:
+    with open(path, encoding="utf-8-sig") as handle:
         for lineno, raw in enumerate(handle, start=1):
             line = raw.strip()
             if not line or line.startswith("#"):

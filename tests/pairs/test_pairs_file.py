@@ -42,3 +42,9 @@ def test_read_rejects_malformed_rows_with_file_and_line(tmp_path):
     path.write_text("# comment\n\na.png b.png\nonly_one.png\n")
     with pytest.raises(ValueError, match=r"pairs.txt:4: expected two image names"):
         read_pairs(path)
+
+
+def test_read_accepts_a_byte_order_mark_and_crlf(tmp_path):
+    path = tmp_path / "pairs.txt"
+    path.write_bytes("a.jpg B.jpg\r\nc.png d.JPG\r\n".encode("utf-8-sig"))  # as Notepad saves it
+    assert read_pairs(path) == [("a.jpg", "B.jpg"), ("c.png", "d.JPG")]
