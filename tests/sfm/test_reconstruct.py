@@ -87,6 +87,18 @@ def test_photo_folder_predict_then_reconstruct_with_the_default_camera_mode(phot
         assert line in printed
 
 
+def test_a_truncated_photo_is_refused_as_predict_refuses_it(photos, tmp_path, capsys):
+    """COLMAP alone would import a truncated JPEG (grey remainder) and register it."""
+    folder = tmp_path / "photos"
+    shutil.copytree(photos, folder)
+    data = (folder / "e.jpg").read_bytes()
+    (folder / "e.jpg").write_bytes(data[: len(data) // 3])  # a copy cut short
+    code = main(["reconstruct", "--images", str(folder), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "1 image(s)" in err and "e.jpg (image file is truncated" in err
+    assert not (tmp_path / "r" / "features.db").exists()
+
+
 def test_single_camera_on_mixed_sizes_is_an_error_naming_the_images(photos, tmp_path):
     with pytest.raises(ValueError) as err:
         reconstruct(photos, tmp_path / "r", None, ColmapOptions(camera_mode="single", num_threads=2))
