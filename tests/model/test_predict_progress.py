@@ -56,7 +56,10 @@ def test_a_fast_cpu_keeps_the_configured_batch_and_an_explicit_one_is_untouched(
 def test_estimate_before_the_first_batch_then_progress_and_eta_per_batch(tmp_path, monkeypatch, caplog):
     with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_progress"):
         progress, data, model = _run(tmp_path, monkeypatch, rate=1e9, eval_batch_size=3, n=5)
-    messages = [r.message for r in caplog.records if r.message.startswith("predict:")]
+    # this callback's own lines only: once a CLI run has set the package logger to INFO, the
+    # prediction writer's "predict: wrote ..." summary reaches caplog too
+    own = [r for r in caplog.records if r.name == "covis_lightning.model.predict_progress"]
+    messages = [r.message for r in own if r.message.startswith("predict:")]
     assert messages[0].startswith("predict: 10 pairs, estimated ")
     assert messages[1].startswith("predict: first batch: 3/10 pairs in ")
     assert [m.split(" pairs")[0].split()[-1] for m in messages[1:]] == ["3/10", "6/10", "9/10", "10/10"]
