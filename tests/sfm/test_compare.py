@@ -144,6 +144,21 @@ def test_predict_pairs_file_is_used_when_it_matches_the_row(scene, caplog):
     assert "re-selects from scores.npy" in caplog.text
 
 
+def test_predict_pairs_file_of_another_budget_is_not_used(scene, caplog):
+    """predict chose its pairs.txt at budget 0.5: a 0.2 row using it would get more pairs than
+    the other methods, so the row re-selects from scores.npy."""
+    caplog.set_level(logging.INFO)
+    tmp, _ = scene
+    folder = tmp / "scores" / "Alpha-1" / "0"
+    write_pairs(folder / "pairs.txt", [(f"best_color_{i}.png", f"best_color_{j}.png") for i, j in ((0, 5), (1, 4))])
+    summary = {"policy": "topk_percent", "budget": 0.5, "time_s": 6.0, "graphs": {"Alpha-1/0": {"pairs_scored": 15}}}
+    (tmp / "scores" / "predict.json").write_text(json.dumps(summary))
+    assert _run(tmp, "--methods", "covggt", "--budget", "0.2", "--policy", "topk_percent") == 0
+    (row,) = _rows(tmp)
+    assert row["selection"] == "predict scores.npy, topk_percent" and row["n_pairs"] == "3"
+    assert "made with policy topk_percent, budget 0.5" in caplog.text
+
+
 def test_scores_folder_matching_no_scene_is_an_error_before_colmap(scene, capsys):
     tmp, _ = scene
     deeper = tmp / "scores_parent"
