@@ -43,15 +43,19 @@ def main(argv: list[str] | None = None) -> int:
         if args.backbone_weights:
             load_aggregator_weights(backbone, args.backbone_weights)
         source = backbone_attention_source(backbone, args.data_root, layer=args.layer)
-    report = analyze_run(
-        args.run_dir,
-        data_root=args.data_root,
-        graphs=args.graph,
-        num_graphs=args.num_graphs,
-        attention_pair=args.attention,
-        attention_layer=args.layer,
-        attention_source=source,
-    )
+    try:
+        report = analyze_run(
+            args.run_dir,
+            data_root=args.data_root,
+            graphs=args.graph,
+            num_graphs=args.num_graphs,
+            attention_pair=args.attention,
+            attention_layer=args.layer,
+            attention_source=source,
+        )
+    except (FileNotFoundError, ValueError) as err:  # bad input (InputError is a ValueError): one line, no traceback
+        print(f"{parser.prog}: error: {err}", file=sys.stderr)
+        return 2
     print(f"wrote {report.page} and {len(report.figures)} figures")
     return 0
 

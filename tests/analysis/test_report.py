@@ -106,3 +106,11 @@ def test_callback_runs_on_test_end_and_logs_to_wandb(tiny_run):
     callback.last_report = None
     callback.on_test_end(FakeTrainer(), None)
     assert callback.last_report is None
+
+
+def test_cli_on_a_folder_without_predictions_is_one_error(tmp_path, capsys):
+    """e.g. a predict_dir (scores.npy, no predictions.npz): exit 2 and one line, no traceback."""
+    (tmp_path / "pred" / "photos").mkdir(parents=True)
+    assert main([str(tmp_path / "pred")]) == 2
+    err = capsys.readouterr().err
+    assert "no predictions.npz found" in err and str(tmp_path / "pred") in err and "Traceback" not in err
