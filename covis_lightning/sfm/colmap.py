@@ -194,6 +194,14 @@ def feature_inputs(facts: Sequence[dict], options: ColmapOptions) -> dict:
     }
 
 
+def remove_database(path: str | os.PathLike) -> None:
+    """Delete a COLMAP (SQLite) database with its -wal / -shm / -journal side files. A run killed
+    mid-write leaves them; beside a NEW database of the same name SQLite would treat a stale
+    -wal as the new file's unfinished transactions and replay the killed run's pages into it."""
+    for suffix in ("", "-wal", "-shm", "-journal"):
+        Path(f"{os.fspath(path)}{suffix}").unlink(missing_ok=True)
+
+
 def check_images_decode(image_root: Path, image_names: Sequence[str]) -> None:
     """Decode every image fully; one ValueError naming each truncated or corrupt one.
 
@@ -234,8 +242,7 @@ def extract_features(
     mode, why = resolve_camera_mode(options.camera_mode, facts)
     log.info("camera mode %s (%s)", mode, why)
     check_images_decode(image_root, image_names)
-    if database_path.exists():
-        database_path.unlink()  # a stale database would mix in an earlier run's features
+    remove_database(database_path)  # a stale database would mix in an earlier run's features
     database_path.parent.mkdir(parents=True, exist_ok=True)
 
     reader = pycolmap.ImageReaderOptions()
@@ -268,7 +275,7 @@ def extract_features(
     imported = database_image_names(database_path)
     missing = [f for f in facts if f["name"] not in imported]
     if missing:
-        database_path.unlink()
+        remove_database(database_path)
         listed = ", ".join(f"{f['name']} ({f['width']}x{f['height']})" for f in missing[:10])
         more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
         hint = (
@@ -385,6 +392,7 @@ def match_and_map(
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     database = work_dir / "database.db"
+    remove_database(database)  # with a killed run's -wal beside it, SQLite would replay old matches
     shutil.copyfile(features_database, database)
     pairs_path = work_dir / "pairs.txt"
     n_pairs = write_pairs(pairs_path, pairs)

@@ -209,6 +209,34 @@ def test_an_out_folder_holding_the_users_files_is_refused_and_untouched(photos, 
     check_out_dir(project / "model")
 
 
+def test_a_killed_runs_sqlite_side_files_never_meet_a_new_database(photos, tmp_path, monkeypatch):
+    """SIGKILL leaves features.db-wal / work/database.db-wal; SQLite would replay them into the
+    next run's fresh database of the same name."""
+    import covis_lightning.sfm.colmap as colmap
+
+    out, pairs = tmp_path / "r", tmp_path / "pairs.txt"
+    write_pairs(pairs, [(LISTED[k], LISTED[k + 1]) for k in range(7)])
+    for stale in (out / "features.db", out / "features.db-wal", out / "work" / "database.db-wal", out / "work" / "database.db-shm"):
+        stale.parent.mkdir(parents=True, exist_ok=True)
+        stale.write_bytes(b"left by a killed run")
+    seen = {}
+    real_extract, real_match = pycolmap.extract_features, colmap.match_pairs
+
+    def extract(database_path, *args, **kwargs):
+        seen["features"] = sorted(p.name for p in Path(database_path).parent.glob("features.db*"))
+        return real_extract(database_path, *args, **kwargs)
+
+    def match(database, *args, **kwargs):
+        seen["work"] = sorted(p.name for p in Path(database).parent.glob("database.db*"))
+        return real_match(database, *args, **kwargs)
+
+    monkeypatch.setattr(pycolmap, "extract_features", extract)
+    monkeypatch.setattr(colmap, "match_pairs", match)
+    summary = reconstruct(photos, out, pairs, OPTIONS)
+    assert seen == {"features": [], "work": ["database.db"]}
+    assert summary["model"] is not None and summary["registered_images"] >= 3
+
+
 def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
     out = tmp_path / "r"
     pairs = tmp_path / "pairs.txt"
