@@ -216,7 +216,12 @@ def test_a_killed_runs_sqlite_side_files_never_meet_a_new_database(photos, tmp_p
 
     out, pairs = tmp_path / "r", tmp_path / "pairs.txt"
     write_pairs(pairs, [(LISTED[k], LISTED[k + 1]) for k in range(7)])
-    for stale in (out / "features.db", out / "features.db-wal", out / "work" / "database.db-wal", out / "work" / "database.db-shm"):
+    for stale in (
+        out / "features.db",
+        out / "features.db-wal",
+        out / "work" / "database.db-wal",
+        out / "work" / "database.db-shm",
+    ):
         stale.parent.mkdir(parents=True, exist_ok=True)
         stale.write_bytes(b"left by a killed run")
     seen = {}
