@@ -461,6 +461,9 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[224, 518])
     parser.add_argument("--skip-early-exit", action="store_true", help="skip the fp32 layers 1-12 row")
     parser.add_argument("--skip-attention", action="store_true", help="skip the bf16 attention-kernel sweep")
+    parser.add_argument(
+        "--skip-precision", action="store_true", help="skip the fp32 vs bf16 rows and their per-layer errors"
+    )
     parser.add_argument("--attention-rounds", type=int, default=1, help="interleaved rounds of the kernel sweep")
     parser.add_argument("--skip-reuse", action="store_true", help="skip the reuse-vs-naive sweep")
     parser.add_argument("--reuse-views", type=int, nargs="+", default=[4, 8, 16])
@@ -505,38 +508,39 @@ def main() -> None:
     print(f"vggt-1b built with random weights (realistic LayerScale) in {time.perf_counter() - start:.1f} s")
     if not args.skip_1b:
         model16 = copy.deepcopy(model).set_precision("bf16")
-        prec_rows, ratios = precision_rows(model, model16, args.sizes, args.repeats)
-        _print_table(
-            "vggt-1b fp32 vs bf16 (B = 1, random weights; alternated in this run)",
-            (
-                "model",
-                "precision",
-                "px",
-                "frames",
-                "seconds",
-                "peak MB",
-                "GFLOP",
-                "GFLOP/s",
-                "same-dtype matmul GFLOP/s",
-                "of matmul",
-                "attention share of time",
-                "time vs fp32",
-            ),
-            prec_rows,
-        )
         big = max(args.sizes)
-        print(f"\nbf16 / fp32 time at {big} px: {ratios[big]:.2f}x (target <= 0.25x)")
-        for size in args.sizes:
-            errors = layer_errors(model, model16, torch.rand(1, 2, 3, size, size))
-            print(
-                f"per-layer rel err bf16 vs fp32 at {size} px: max {max(errors):.2e} (layer "
-                f"{errors.index(max(errors)) + 1}), min {min(errors):.2e}; all: "
-                + " ".join(f"{e:.1e}" for e in errors)
-                + f" -> {'PASS' if max(errors) <= 1e-2 else 'FAIL'} (<= 1e-2)"
+        if not args.skip_precision:
+            prec_rows, ratios = precision_rows(model, model16, args.sizes, args.repeats)
+            _print_table(
+                "vggt-1b fp32 vs bf16 (B = 1, random weights; alternated in this run)",
+                (
+                    "model",
+                    "precision",
+                    "px",
+                    "frames",
+                    "seconds",
+                    "peak MB",
+                    "GFLOP",
+                    "GFLOP/s",
+                    "same-dtype matmul GFLOP/s",
+                    "of matmul",
+                    "attention share of time",
+                    "time vs fp32",
+                ),
+                prec_rows,
             )
-        weights32 = sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20
-        weights16 = sum(p.numel() * p.element_size() for p in model16.parameters()) / 2**20
-        print(f"weights: fp32 {weights32:.0f} MB, bf16 backbone {weights16:.0f} MB")
+            print(f"\nbf16 / fp32 time at {big} px: {ratios[big]:.2f}x (target <= 0.25x)")
+            for size in args.sizes:
+                errors = layer_errors(model, model16, torch.rand(1, 2, 3, size, size))
+                print(
+                    f"per-layer rel err bf16 vs fp32 at {size} px: max {max(errors):.2e} (layer "
+                    f"{errors.index(max(errors)) + 1}), min {min(errors):.2e}; all: "
+                    + " ".join(f"{e:.1e}" for e in errors)
+                    + f" -> {'PASS' if max(errors) <= 1e-2 else 'FAIL'} (<= 1e-2)"
+                )
+            weights32 = sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20
+            weights16 = sum(p.numel() * p.element_size() for p in model16.parameters()) / 2**20
+            print(f"weights: fp32 {weights32:.0f} MB, bf16 backbone {weights16:.0f} MB")
         if not args.skip_attention:
             variant_rows = attention_variant_rows(model, model16, big, args.attention_rounds)
             _print_table(
