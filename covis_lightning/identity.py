@@ -112,13 +112,20 @@ def resolve_last_checkpoint(config: Any) -> Path | None:
     found = sorted((p for p in candidates if p.is_file()), key=lambda p: p.stat().st_mtime, reverse=True)
     # Several experiments may share one logger folder (the default is runs/covis): resume only a
     # run of THIS experiment (same data and architecture), never the newest run of another one.
+    skipped = []
     for path in found:
         reason = _other_experiment(path, config)
         if reason is None:
             log.info("--ckpt_path last -> %s", path)
             return path
         log.info("--ckpt_path last: skipping %s (%s)", path, reason)
-    log.warning("--ckpt_path last: no last.ckpt from an earlier run of this config found; starting from scratch")
+        skipped.append(f"{path} ({reason})")
+    # Name what was passed over: a requeue with an edited config would otherwise start from scratch
+    # while its own last.ckpt sits right there, with only "none found" to say why.
+    others = f"; skipped {len(skipped)} of another experiment: {skipped[0]}" if skipped else ""
+    log.warning(
+        "--ckpt_path last: no last.ckpt from an earlier run of this config found%s; starting from scratch", others
+    )
     return None
 
 
@@ -131,6 +138,8 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
         # it may well be THIS run's newest state, so neither resume an older one nor start from
         # scratch without a word; the user decides.
         reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]
+        if ckpt_path.stat().st_size == 0:
+            reason = "empty file"  # torch's own message for it is about mmap and the zip format
         raise ConfigError(
             f"--ckpt_path last: {ckpt_path} is not a readable checkpoint ({reason}; "
             f"{ckpt_path.stat().st_size} bytes). Move it away to resume from an older checkpoint, "

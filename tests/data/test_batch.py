@@ -59,6 +59,11 @@ def test_every_field_is_required():
         ("pairs", torch.zeros(1, 2, dtype=torch.int64), r"pairs must be \[P, 3\]"),
         ("pairs", torch.zeros(1, 3, dtype=torch.int32), "pairs must be torch.int64"),
         ("label", torch.zeros(2), r"label must be \[P\] = \[1\]"),
+        # every per-pair / per-view field is checked, not only the first of its group
+        ("strength", torch.zeros(2), r"strength must be \[P\] = \[1\]"),
+        ("overlap", torch.zeros(2), r"overlap must be \[P\] = \[1\]"),
+        ("graph", torch.zeros(2, dtype=torch.int64), r"graph must be \[P\] = \[1\]"),
+        ("view_index", torch.zeros(1, 3, dtype=torch.int64), r"view_index must be \[B, S\] = \[1, 2\]"),
         ("overlap", torch.zeros(1, dtype=torch.float64), "overlap must be torch.float32"),
         ("view_valid", torch.ones(1, 3, dtype=torch.bool), r"view_valid must be \[B, S\] = \[1, 2\]"),
         ("view_index", [0, 1], "view_index must be a tensor"),

@@ -169,6 +169,7 @@ def test_single_head_config_is_a_bank_of_one_with_the_model_keys():
         ({"a": {"layer": "1-3"}}, r"model.bank.a: unknown key\(s\) \['layer'\]"),
         ({"a.b": {}}, "model.bank.a.b: a head name must be"),
         ({"ok": {}, "checkpoints": {}}, "model.bank.checkpoints: 'checkpoints' names a run folder"),
+        ({"Val": {}}, "model.bank.Val: 'Val' names a run folder"),  # the same folder on a case-insensitive disk
         ({"a": "1-24"}, "model.bank.a must be a mapping"),
         ([{"layers": "1"}], r"model.bank\[0\]: a list entry must be a mapping with a 'name'"),
     ],

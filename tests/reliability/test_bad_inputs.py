@@ -471,7 +471,7 @@ CASES = {
     ),
     "0-byte last.ckpt with --ckpt_path last": (
         case_zero_byte_last_ckpt_with_ckpt_path_last,
-        ["last.ckpt", "not a readable checkpoint", "0 bytes", "drop --ckpt_path"],
+        ["last.ckpt", "not a readable checkpoint (empty file", "0 bytes", "drop --ckpt_path"],
     ),
     "empty val split": (case_empty_val_split, ["val", "empty"]),
     "split naming a graph not in the root": (case_split_names_unknown_graph, ["Nowhere-1/0", "split.json"]),

@@ -3,6 +3,8 @@ exactly the metrics and weights of an uninterrupted run; SIGTERM saves a checkpo
 
 from __future__ import annotations
 
+import logging
+import shutil
 import signal
 import subprocess
 import sys
@@ -129,7 +131,7 @@ def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
     assert state["global_step"] == 4 and state["epoch"] == 0  # step 3 finished, mid-epoch
 
 
-def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_path):
+def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_path, caplog):
     """Two experiments share one logger folder: 'last' picks the run of the SAME data/architecture."""
     ours = tiny_config(
         synthetic_root,
@@ -149,6 +151,16 @@ def test_ckpt_path_last_never_resumes_another_experiment(synthetic_root, tmp_pat
     ours_run = run_dirs(tmp_path / "runs", "shared")[-1]
     main(["fit", "-c", str(write_yaml(tmp_path / "other.yaml", other))])  # newer, but another experiment
     assert resolve_last_checkpoint(ours) == ours_run / "checkpoints" / "last.ckpt"
+    # Only the other experiment's run left: a fresh start, and the warning names what it passed over and why.
+    shutil.rmtree(ours_run)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="covis_lightning.identity"):
+        assert resolve_last_checkpoint(ours) is None
+    [warning] = [
+        r.getMessage() for r in caplog.records if r.levelno == logging.WARNING and r.name == "covis_lightning.identity"
+    ]
+    assert "skipped 1 of another experiment" in warning and "model.pair_features=" in warning
+    assert str(run_dirs(tmp_path / "runs", "shared")[-1] / "checkpoints" / "last.ckpt") in warning
 
 
 def test_sigterm_during_validation_saves_the_trained_epoch(synthetic_root, tmp_path):
