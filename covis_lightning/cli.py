@@ -251,10 +251,10 @@ class CoVisCLI(LightningCLI):
         except UnsafeCheckpointError as err:
             raise ConfigError(str(err)) from None
         except Exception as err:  # truncated / not a torch file: name it instead of a deep zip-reader error
-            raise ConfigError(
-                f"--ckpt_path {ckpt_path}: not a readable checkpoint "
-                f"({str(err).split('. ')[0] if str(err) else type(err).__name__})"
-            ) from None
+            reason = str(err).split(". ")[0] if str(err) else type(err).__name__
+            if Path(ckpt_path).stat().st_size == 0:
+                reason = "empty file"  # torch's own message for it is about mmap and the zip format
+            raise ConfigError(f"--ckpt_path {ckpt_path}: not a readable checkpoint ({reason})") from None
         wanted = ("state_dict", "pytorch-lightning_version")
         missing = [key for key in wanted if key not in ckpt] if isinstance(ckpt, dict) else list(wanted)
         if missing:

@@ -121,6 +121,12 @@ def case_truncated_checkpoint(ctx):
     return cli_error(ctx.capsys, ["validate", "-c", str(run.cfg), "--ckpt_path", str(broken)])
 
 
+def case_empty_checkpoint(ctx):
+    run = ctx.trained
+    (ctx.tmp / "empty.ckpt").write_bytes(b"")
+    return cli_error(ctx.capsys, ["validate", "-c", str(run.cfg), "--ckpt_path", str(ctx.tmp / "empty.ckpt")])
+
+
 def case_missing_checkpoint(ctx):
     run = ctx.trained
     return cli_error(ctx.capsys, ["validate", "-c", str(run.cfg), "--ckpt_path", str(ctx.tmp / "none.ckpt")])
@@ -452,6 +458,7 @@ CASES = {
     "checkpoint of another head type": (case_checkpoint_of_another_head, ["model.head", "moe", "standard"]),
     "truncated checkpoint": (case_truncated_checkpoint, ["half.ckpt", "not a readable checkpoint"]),
     "checkpoint path that does not exist": (case_missing_checkpoint, ["none.ckpt", "no such"]),
+    "0-byte checkpoint file": (case_empty_checkpoint, ["empty.ckpt", "not a readable checkpoint (empty file)"]),
     "weights of another preset": (case_weights_for_another_preset, ["other.pt", "do not fit"]),
     "head checkpoint without Lightning metadata": (
         case_checkpoint_without_lightning_metadata,
