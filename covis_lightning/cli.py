@@ -22,6 +22,7 @@ A LightningCLI over ``CoVisModel`` and ``CoVisionDataModule`` (no subclass mode)
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import sys
@@ -484,6 +485,16 @@ def main(args: list[str] | None = None) -> CoVisCLI:
             raise
         print(f"covis_lightning: error: {one_message(err)}", file=sys.stderr)
         raise SystemExit(2) from None
+    except OSError as err:
+        # A path Lightning itself creates (the logger's run folder, a checkpoint dirpath) that is
+        # not writable or has a FILE where a folder belongs: the environment's fault, one line naming it.
+        if os.environ.get("COVIS_DEBUG") or err.errno not in _PATH_ERRNOS or not err.filename:
+            raise
+        print(f"covis_lightning: error: cannot use {err.filename}: {os.strerror(err.errno)}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+_PATH_ERRNOS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.ENOTDIR, errno.EISDIR}
 
 
 def one_message(err: BaseException) -> str:

@@ -141,6 +141,13 @@ def case_zero_byte_last_ckpt_with_ckpt_path_last(ctx):
     return fit_error(ctx.capsys, cfg, "--ckpt_path", "last")
 
 
+def case_run_folder_blocked_by_a_file(ctx):
+    """A FILE where the logger's run folder goes (or a read-only one): one line naming the path."""
+    cfg = mini_config(ctx.root, ctx.tmp)
+    (ctx.tmp / "runs").write_text("not a folder")
+    return fit_error(ctx.capsys, cfg)
+
+
 def _edited_checkpoint(ctx, name: str, edit) -> Path:
     ckpt = torch.load(ctx.trained.ckpt, weights_only=True)
     edit(ckpt)
@@ -458,6 +465,7 @@ CASES = {
     "checkpoint of another head type": (case_checkpoint_of_another_head, ["model.head", "moe", "standard"]),
     "truncated checkpoint": (case_truncated_checkpoint, ["half.ckpt", "not a readable checkpoint"]),
     "checkpoint path that does not exist": (case_missing_checkpoint, ["none.ckpt", "no such"]),
+    "a file where the run folder goes": (case_run_folder_blocked_by_a_file, ["cannot use", "runs", "Not a directory"]),
     "0-byte checkpoint file": (case_empty_checkpoint, ["empty.ckpt", "not a readable checkpoint (empty file)"]),
     "weights of another preset": (case_weights_for_another_preset, ["other.pt", "do not fit"]),
     "head checkpoint without Lightning metadata": (
