@@ -72,6 +72,11 @@ def test_bank_of_one_equals_single_head_run(single_run, synthetic_root, tmp_path
     exported = safe_torch_load(run_dir(tmp_path) / "checkpoints" / "heads" / "main" / "last.ckpt", what="test")
     assert exported["global_step"] == 6  # the last epoch's weights (2 epochs x 3 steps)
     assert_same_head(exported["state_dict"], single_run["state"])
+    # the bank's own checkpoint (for --ckpt_path last) is the final state, and no bank-level "best"
+    # file exists: there is no one score to rank a bank by
+    folder = run_dir(tmp_path) / "checkpoints"
+    assert safe_torch_load(folder / "last.ckpt", what="test")["global_step"] == 6
+    assert not list(folder.glob("best-*.ckpt"))
     bank_val = val_rows(tmp_path, "val/main")
     assert len(bank_val) == len(single_run["val"]) == 2
     for ours, theirs in zip(bank_val, single_run["val"]):

@@ -203,3 +203,18 @@ class SignalInValidation(Callback):
             import signal
 
             os.kill(os.getpid(), getattr(signal, self.signal_name))
+
+
+class LastCkptProbe(Callback):
+    """Test-only callback: at the start of every epoch after the first, append the global_step that
+    last.ckpt holds then (i.e. what a kill at that moment would resume from) to the JSON list ``out``."""
+
+    def __init__(self, out: str):
+        self.out = Path(out)
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        if trainer.current_epoch >= 1:
+            last = Path(trainer.checkpoint_callback.dirpath) / "last.ckpt"
+            steps = json.loads(self.out.read_text()) if self.out.is_file() else []
+            steps.append(torch.load(last, weights_only=True, map_location="cpu")["global_step"])
+            self.out.write_text(json.dumps(steps))

@@ -5,6 +5,7 @@ checkpoint's own folder, and a full disk names the path."""
 from __future__ import annotations
 
 import errno
+import json
 import os
 from pathlib import Path
 from types import SimpleNamespace
@@ -43,6 +44,24 @@ def test_last_ckpt_is_the_final_state_when_the_last_epoch_is_not_a_new_best(synt
     assert (folder / "last.ckpt").stat().st_mode & 0o777 == 0o666 & ~_umask()  # not mkstemp's private 0600
     [best] = sorted(folder.glob("best-*.ckpt"))
     assert _load(best)["global_step"] == 7
+
+
+def test_last_ckpt_is_refreshed_at_every_validation_not_only_at_train_end(synthetic_root, tmp_path, work):
+    # A kill during epoch k resumes from last.ckpt as it is then: it must hold epoch k-1's final step
+    # even when that epoch was not a new best (monitor "step", mode min: only the first one is).
+    probe = tmp_path / "probe.json"
+    callback = {"class_path": "reliability_helpers.LastCkptProbe", "init_args": {"out": str(probe)}}
+    config = tiny_config(synthetic_root, tmp_path, name="ck", trainer={"max_epochs": 3, "callbacks": [callback]})
+    main(
+        [
+            "fit",
+            "-c",
+            str(write_yaml(tmp_path / "cfg.yaml", config)),
+            "--checkpoint.monitor=step",
+            "--checkpoint.mode=min",
+        ]
+    )
+    assert json.loads(probe.read_text()) == [7, 14]  # at the starts of epochs 1 and 2
 
 
 def test_step_saves_refresh_last_and_best_files_hold_their_own_weights(synthetic_root, tmp_path, work):
