@@ -108,6 +108,14 @@ class CovisCheckpoint(ModelCheckpoint):
                 logger.after_save_checkpoint(self)
 
     def _save_last_checkpoint(self, trainer: Trainer, monitor_candidates: dict) -> None:
+        if self.save_last and not self.last_model_path:
+            # A fresh fit into a folder that already holds an earlier run's last.ckpt (a fixed logger
+            # version, a W&B id, checkpoint.dirpath): Lightning would write last-v1.ckpt beside it and
+            # `--ckpt_path last` would then resume the OLD state. last.ckpt is the newest state: replace it.
+            name = self.format_checkpoint_name(monitor_candidates, self.CHECKPOINT_NAME_LAST)
+            if self.file_exists(name, trainer):
+                log.warning("%s is an earlier run's last.ckpt; this fit replaces it with its own state", name)
+            self.last_model_path = name
         super()._save_last_checkpoint(trainer, monitor_candidates)
         if self.save_last:
             self._last_saved_step = trainer.global_step

@@ -64,6 +64,20 @@ def test_last_ckpt_is_refreshed_at_every_validation_not_only_at_train_end(synthe
     assert json.loads(probe.read_text()) == [7, 14]  # at the starts of epochs 1 and 2
 
 
+def test_a_second_fit_into_the_same_folder_replaces_last_ckpt(synthetic_root, tmp_path, work, caplog):
+    # a fixed logger version (or W&B id, or checkpoint.dirpath): Lightning alone writes last-v1.ckpt
+    # beside the first run's last.ckpt, and --ckpt_path last would resume the first run
+    config = tiny_config(synthetic_root, tmp_path, name="ck", trainer={"max_epochs": 1, "limit_train_batches": 2})
+    config["trainer"]["logger"]["init_args"]["version"] = "fixed"
+    cfg = write_yaml(tmp_path / "cfg.yaml", config)
+    main(["fit", "-c", str(cfg)])
+    main(["fit", "-c", str(cfg), "--trainer.limit_train_batches=3"])
+    folder = tmp_path / "runs" / "ck" / "fixed" / "checkpoints"
+    assert not list(folder.glob("last-v*.ckpt"))
+    assert _load(folder / "last.ckpt")["global_step"] == 3  # the second run's state
+    assert any("earlier run's last.ckpt" in r.getMessage() for r in caplog.records)
+
+
 def test_step_saves_refresh_last_and_best_files_hold_their_own_weights(synthetic_root, tmp_path, work):
     folder = _fit(synthetic_root, tmp_path, "--checkpoint.every_n_train_steps=5", "--checkpoint.save_top_k=2")
     assert _load(folder / "last.ckpt")["global_step"] == STEPS  # Lightning alone: step 10
