@@ -478,8 +478,11 @@ def configure_logging() -> None:
 def main(args: list[str] | None = None) -> CoVisCLI:
     """Run the CLI; a configuration problem exits with status 2 and one ``error:`` line."""
     configure_logging()
+    failed = True
     try:
-        return build_cli(args)
+        cli = build_cli(args)
+        failed = False
+        return cli
     except USER_ERRORS as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)
         if os.environ.get("COVIS_DEBUG"):
             raise
@@ -492,6 +495,17 @@ def main(args: list[str] | None = None) -> CoVisCLI:
             raise
         print(f"covis_lightning: error: cannot use {err.filename}: {os.strerror(err.errno)}", file=sys.stderr)
         raise SystemExit(2) from None
+    finally:
+        finish_wandb_run(failed)
+
+
+def finish_wandb_run(failed: bool) -> None:
+    """End this command's W&B run. Lightning's WandbLogger leaves it open until the process
+    exits, so a second ``main()`` in one process (a notebook, an in-process sweep agent, a
+    resume) would silently log into the first command's run instead of its own."""
+    wandb = sys.modules.get("wandb")
+    if wandb is not None and getattr(wandb, "run", None) is not None:
+        wandb.finish(exit_code=1 if failed else 0)
 
 
 _PATH_ERRNOS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.ENOTDIR, errno.EISDIR}

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import wandb
 from reliability_helpers import tiny_config, write_yaml
 
 from covis_lightning.cli import main
@@ -28,6 +29,9 @@ def test_resumed_fit_continues_the_wandb_run(synthetic_root, tmp_path, monkeypat
 
     first = main(["fit", "-c", str(cfg)])
     run_id = first.trainer.logger.version
+    # main() closed its run: the second command continues it by its stored id, not by reusing a
+    # run still open in this process (which would also pass the assertions below)
+    assert wandb.run is None
     folder = tmp_path / "runs" / "p" / run_id / "checkpoints"
     assert (folder / WANDB_ID_FILE).read_text().strip() == run_id and (folder / "last.ckpt").is_file()
 
