@@ -9,7 +9,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 # Built from pieces so that this file does not match itself. An absolute path starts a token
-# (after a space, quote, bracket or "="); "OUT/work/" in a docstring is a relative folder.
+# (after a space, quote, bracket or "="); a relative folder such as OUT/work is not one.
 FORBIDDEN = re.compile(r"(?:^|[\s\"'(=\[])(/" + "work/|\\.\\./" + "shared/)", re.MULTILINE)
 
 

@@ -10,7 +10,7 @@ binary ``cameras.bin``, ``images.bin``, ``points3D.bin``). ``OUT/summary.json`` 
 figures of the printed summary. Every stage is reused by ``--resume`` only when its inputs
 are unchanged (:mod:`covis_lightning.sfm.stages`).
 
-Output layout: ``OUT/features.db`` (+ ``features.json``), ``OUT/work/`` (the pairs file
+Output layout: ``OUT/features.db`` (+ ``features.json``), ``OUT/work`` (the pairs file
 COLMAP got, the matched database, every model under ``sparse/``, ``stats.json``),
 ``OUT/model/``, ``OUT/summary.json``.
 """
@@ -91,7 +91,7 @@ OUTPUT_MARKERS = ("features.db", "features.json", "summary.json")
 
 def check_out_dir(out: Path) -> None:
     """Refuse an --out that holds files no reconstruct wrote: the run replaces OUT/model/ and
-    OUT/work/ whole, so ``--out .`` in a project with its own ``model/`` would delete it."""
+    OUT/work whole, so ``--out .`` in a project with its own ``model/`` would delete it."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not any((out / m).exists() for m in OUTPUT_MARKERS):
