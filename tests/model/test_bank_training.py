@@ -35,12 +35,10 @@ def datamodule(root, cache) -> CoVisionDataModule:
     )
 
 
-def fit(tmp_path, root, bank, logger=False, **trainer_kwargs):
-    L.seed_everything(2026)
-    model = CoVisModel(
-        **SMALL, image_size=28, bank=bank, save_predictions=False, lr=1e-2, **trainer_kwargs.pop("model", {})
-    )
-    trainer = L.Trainer(
+def small_trainer(root_dir, logger=False, **trainer_kwargs) -> L.Trainer:
+    """3 train / 2 val batches for 2 epochs, writing only under root_dir (never the cwd: the bank
+    writes its summary into the trainer's root)."""
+    return L.Trainer(
         accelerator="cpu",
         devices=1,
         logger=logger,
@@ -51,9 +49,17 @@ def fit(tmp_path, root, bank, logger=False, **trainer_kwargs):
         limit_train_batches=3,
         limit_val_batches=2,
         max_epochs=2,
-        default_root_dir=str(tmp_path),
+        default_root_dir=str(root_dir),
         **trainer_kwargs,
     )
+
+
+def fit(tmp_path, root, bank, logger=False, **trainer_kwargs):
+    L.seed_everything(2026)
+    model = CoVisModel(
+        **SMALL, image_size=28, bank=bank, save_predictions=False, lr=1e-2, **trainer_kwargs.pop("model", {})
+    )
+    trainer = small_trainer(tmp_path, logger=logger, **trainer_kwargs)
     trainer.fit(model, datamodule=datamodule(root, tmp_path / "cache"))
     return model, trainer
 
@@ -121,18 +127,7 @@ def test_bank_last_checkpoint_resumes_each_heads_stream_and_record(tmp_path, syn
     assert set(torch.load(ckpt, weights_only=False)["covis_heads"]) == {"t"}
     L.seed_everything(2026)
     resumed = CoVisModel(**SMALL, image_size=28, bank={"t": TARGET}, save_predictions=False, lr=1e-2)
-    trainer = L.Trainer(
-        accelerator="cpu",
-        logger=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        enable_checkpointing=False,
-        num_sanity_val_steps=0,
-        limit_train_batches=3,
-        limit_val_batches=2,
-        max_epochs=2,
-        default_root_dir=str(tmp_path / "resumed"),  # never the cwd: the bank writes its summary there
-    )
+    trainer = small_trainer(tmp_path / "resumed")
     # weights_only=False: this test's own file (the DataModule hparams hold a PoseConvention object)
     trainer.fit(
         resumed, datamodule=datamodule(synthetic_root, tmp_path / "cache"), ckpt_path=str(ckpt), weights_only=False
