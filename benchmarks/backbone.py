@@ -272,6 +272,26 @@ class AttentionTimer:
             blocks.attend = original
 
 
+def _unfused_linear(x, weight, bias, gelu=False, inplace=False):
+    """The bf16 projections before the oneDNN post-op fusion: addmm (bias copied into the
+    output first), then GELU as its own pass (in place where the caller allows)."""
+    out = F.linear(x, weight, bias)
+    if not gelu:
+        return out
+    return torch.ops.aten.gelu_(out) if inplace else F.gelu(out)
+
+
+@contextlib.contextmanager
+def linear_kernel(kernel):
+    """``blocks.linear`` replaced by ``kernel`` (None: the library's own) for the duration."""
+    original = blocks.linear
+    blocks.linear = kernel or original
+    try:
+        yield
+    finally:
+        blocks.linear = original
+
+
 def realistic_scales(model, seed: int = 0):
     """Released-like scales on random weights: LayerScale 0.05..1 (the random init's 0.01
     makes every aggregator block nearly an identity, so the error would be the patch
@@ -304,37 +324,46 @@ class Timed:
     peak: float  # MB of resident-set growth over the call
 
 
-def timed_forward(model, images, dtype, kernel=None) -> Timed:
+def timed_forward(model, images, dtype, kernel=None, linear=None) -> Timed:
     probe = InterleavedMatmul(2048, every_s=1.0, dtype=dtype)
     probe.sample()  # warm the probe's own kernel
     timer = AttentionTimer(kernel)
     _trim_heap()
     base = _rss_mb("VmRSS")
     can_reset = _reset_peak_rss()
-    with timer.installed():
+    with timer.installed(), linear_kernel(linear):
         seconds, matmul = probe.time_forward(model, images, "all")
     peak = _rss_mb("VmHWM") - base if can_reset else float("nan")
     return Timed(seconds, matmul, timer.seconds, peak)
 
 
+UNFUSED = "bf16, unfused linears"
+
+
 def precision_rows(model32, model16, sizes, repeats, frames=2):
-    """fp32 and bf16 forwards of the same weights, alternated (fp32, bf16, fp32, ...) so the
-    machine's drift hits both alike; best of ``repeats`` each."""
+    """fp32 and bf16 forwards of the same weights, alternated (fp32, bf16, bf16 without the
+    oneDNN bias/GELU post-ops, fp32, ...) so the machine's drift hits all alike; best of
+    ``repeats`` each."""
     rows, ratios = [], {}
+    variants = (
+        ("fp32", model32, torch.float32, None),
+        ("bf16", model16, torch.bfloat16, None),
+        (UNFUSED, model16, torch.bfloat16, _unfused_linear),
+    )
     for size in sizes:
         images = torch.rand(1, frames, 3, size, size)
         for model in (model32, model16):  # warm-up (allocator, oneDNN kernel selection)
             _forward(model, images, "1")
         best: dict[str, Timed] = {}
         for _ in range(repeats):
-            for name, model, dtype in (("fp32", model32, torch.float32), ("bf16", model16, torch.bfloat16)):
-                result = timed_forward(model, images, dtype)
+            for name, model, dtype, linear in variants:
+                result = timed_forward(model, images, dtype, linear=linear)
                 if name not in best or result.seconds < best[name].seconds:
                     best[name] = result
         flops = aggregator_flops(model32, frames, size, size, model32.depth)
         attn_flops = aggregator_attention_flops(model32, frames, size, size, model32.depth)
         ratios[size] = best["bf16"].seconds / best["fp32"].seconds
-        for name in ("fp32", "bf16"):
+        for name, *_ in variants:
             r = best[name]
             rate = flops / r.seconds / 1e9
             rows.append(

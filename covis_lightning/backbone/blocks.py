@@ -32,6 +32,49 @@ def records_graph(module: nn.Module, x: torch.Tensor) -> bool:
     return x.requires_grad or any(p.requires_grad for p in module.parameters())
 
 
+def _onednn_linear_op():
+    """oneDNN's linear with post-ops (``torch.ops.mkldnn._linear_pointwise``), or None where
+    this torch build has no oneDNN."""
+    if not torch.backends.mkldnn.is_available():
+        return None
+    try:
+        return torch.ops.mkldnn._linear_pointwise
+    except (AttributeError, RuntimeError):
+        return None
+
+
+_ONEDNN_LINEAR = _onednn_linear_op()
+
+
+def linear(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, gelu: bool = False, inplace: bool = False
+) -> torch.Tensor:
+    """``F.linear(x, weight, bias)``, then exact GELU if ``gelu``: the one way every block projects.
+
+    A frozen bf16 backbone on a CPU takes oneDNN's linear with the bias add and the GELU
+    as post-ops of the GEMM: one pass over the output instead of three (PyTorch's CPU
+    addmm first copies the broadcast bias into the output; GELU is another sweep), and
+    GELU of the fp32 accumulator before the one rounding to bf16. fp32, CUDA and any call
+    that records an autograd graph (the op has no backward) take ``F.linear`` and
+    ``F.gelu``: the released maths, kernel for kernel. ``inplace`` runs that GELU in place
+    (no-autograd path only: GELU's backward needs its input).
+    """
+    if (
+        _ONEDNN_LINEAR is not None
+        and weight.dtype == torch.bfloat16
+        and x.dtype == torch.bfloat16
+        and x.device.type == "cpu"
+        and not torch.compiler.is_compiling()  # inductor cannot lower the op; it fuses by itself
+        and not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
+    ):
+        # algorithm "none" = erf GELU (F.gelu's default); "" for no post-op
+        return _ONEDNN_LINEAR(x, weight, bias, "gelu" if gelu else "none", [], "none" if gelu else "")
+    out = F.linear(x, weight, bias)
+    if not gelu:
+        return out
+    return torch.ops.aten.gelu_(out) if inplace else F.gelu(out)
+
+
 class Mlp(nn.Module):
     """fc1 -> exact GELU -> fc2."""
 
@@ -43,9 +86,8 @@ class Mlp(nn.Module):
     def forward(self, x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
         """``inplace`` applies GELU over fc1's output in place (no-autograd path only:
         GELU's backward needs its input)."""
-        hidden = self.fc1(x)
-        hidden = torch.ops.aten.gelu_(hidden) if inplace else F.gelu(hidden)
-        return self.fc2(hidden)
+        hidden = linear(x, self.fc1.weight, self.fc1.bias, gelu=True, inplace=inplace)
+        return linear(hidden, self.fc2.weight, self.fc2.bias)
 
 
 def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -98,7 +140,7 @@ class Attention(nn.Module):
         B, N, C = x.shape
         weights = self.qkv.weight.chunk(3)
         biases = self.qkv.bias.chunk(3) if self.qkv.bias is not None else (None,) * 3
-        q, k, v = (F.linear(x, w, b).view(B, N, self.num_heads, self.head_dim) for w, b in zip(weights, biases))
+        q, k, v = (linear(x, w, b).view(B, N, self.num_heads, self.head_dim) for w, b in zip(weights, biases))
         q, k = self.q_norm(q), self.k_norm(k)
         if rope is not None:
             q, k = rope.apply_(q), rope.apply_(k)
@@ -111,7 +153,7 @@ class Attention(nn.Module):
             scores = (q.float() @ k.float().transpose(-2, -1)) * (self.head_dim**-0.5)
             self.captured_probs = scores.softmax(dim=-1).mean(dim=1)
         out = attend(q, k, v)
-        return self.proj(out.transpose(1, 2).reshape(B, N, C))
+        return linear(out.transpose(1, 2).reshape(B, N, C), self.proj.weight, self.proj.bias)
 
 
 class Block(nn.Module):

@@ -7,8 +7,9 @@ import logging
 
 import pytest
 import torch
+import torch.nn.functional as F
 
-from covis_lightning.backbone import PatchTokenCache, build_aggregator, precision
+from covis_lightning.backbone import PatchTokenCache, blocks, build_aggregator, precision
 from covis_lightning.backbone.precision import describe_choice, resolve_precision
 from covis_lightning.backbone.rope import Rope, token_positions
 
@@ -111,6 +112,65 @@ def test_bf16_rope_tables_are_computed_in_fp32_then_rounded():
     # rounding an accurate table: <= half a bf16 ulp (2^-9 relative); bf16 angles would be ~0.1 off
     assert (cos16.float() - cos32).abs().max() <= 2**-8
     assert (sin16.float() - sin32).abs().max() <= 2**-8
+
+
+# ------------------------------------------------------------------ fused projections
+def _count_fused_calls(monkeypatch):
+    calls = []
+    fused = blocks._ONEDNN_LINEAR
+    assert fused is not None, "this torch build has oneDNN on x86: the fused path must be available"
+
+    def counting(*args):
+        calls.append(args[3])  # the post-op: "gelu" or "none"
+        return fused(*args)
+
+    monkeypatch.setattr(blocks, "_ONEDNN_LINEAR", counting)
+    return calls
+
+
+def test_a_frozen_bf16_backbone_on_cpu_projects_through_the_fused_onednn_linear(monkeypatch):
+    calls = _count_fused_calls(monkeypatch)
+    model = build_aggregator("tiny-dinov2").freeze().set_precision("bf16")
+    with torch.inference_mode():
+        model(torch.rand(1, 2, 3, 28, 28))
+    n_blocks = len(model.frame_blocks) + len(model.global_blocks) + len(model.patch_embed.blocks)
+    # q, k, v, proj, fc2 without a post-op; fc1 with its GELU fused
+    assert calls.count("gelu") == n_blocks and calls.count("none") == 5 * n_blocks
+
+
+def test_fp32_and_autograd_calls_keep_f_linear(monkeypatch):
+    calls = _count_fused_calls(monkeypatch)
+    model = build_aggregator("tiny-dinov2").freeze()  # fp32: the released maths, kernel for kernel
+    with torch.inference_mode():
+        model(torch.rand(1, 2, 3, 28, 28))
+    assert calls == []
+    # the fused op has no backward: a bf16 call that records a graph must take F.linear
+    x = torch.randn(4, 16, dtype=torch.bfloat16, requires_grad=True)
+    weight, bias = torch.randn(32, 16, dtype=torch.bfloat16), torch.randn(32, dtype=torch.bfloat16)
+    blocks.linear(x, weight, bias, gelu=True).float().sum().backward()
+    assert calls == [] and x.grad is not None
+    # under torch.compile inductor fuses by itself and cannot lower the oneDNN op (checked by
+    # hand: a compiled bf16 Block matches eager to 4e-4; a real compile takes ~20 s, too slow here)
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+    with torch.inference_mode():
+        blocks.linear(x.detach(), weight, bias)
+    assert calls == []
+
+
+@pytest.mark.parametrize("gelu", [False, True])
+def test_the_fused_linear_is_the_linear_rounded_once(gelu):
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 37, 64, generator=gen).bfloat16()
+    weight = (torch.randn(96, 64, generator=gen) * 0.2).bfloat16()
+    bias = torch.randn(96, generator=gen).bfloat16()
+    with torch.inference_mode():
+        out = blocks.linear(x, weight, bias, gelu=gelu)
+        exact = F.linear(x.double(), weight.double(), bias.double())
+        exact = F.gelu(exact) if gelu else exact
+    assert out.dtype == torch.bfloat16 and out.shape == (2, 37, 96)
+    # bias and GELU applied to the fp32 accumulator, then ONE rounding: within one bf16 ulp
+    # of the exact value (a missing bias or GELU is off by O(1))
+    assert ((out.double() - exact).abs() <= 2**-7 * exact.abs() + 1e-3).all()
 
 
 # ------------------------------------------------------------------ accuracy gate
