@@ -105,8 +105,9 @@ def main() -> None:
     for precision, _, _, _, progress in rows:
         for line in progress:
             print(f"  {precision}: {line}")
-    if len(rows) == 2:
-        print(f"\nbf16 / fp32 wall time: {rows[1][1] / rows[0][1]:.2f}x")
+    walls = {precision: wall for precision, wall, *_ in rows}
+    if {"fp32", "bf16"} <= walls.keys():  # by name: --precisions may list them in either order
+        print(f"\nbf16 / fp32 wall time: {walls['bf16'] / walls['fp32']:.2f}x")
     if args.photos != args.extrapolate_to:
         for precision, wall, *_ in rows:
             print(
