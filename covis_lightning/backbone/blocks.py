@@ -34,13 +34,27 @@ def records_graph(module: nn.Module, x: torch.Tensor) -> bool:
 
 def _onednn_linear_op():
     """oneDNN's linear with post-ops (``torch.ops.mkldnn._linear_pointwise``), or None where
-    this torch build has no oneDNN."""
+    this torch build has no oneDNN or its oneDNN cannot run it in bf16 (checked once)."""
     if not torch.backends.mkldnn.is_available():
         return None
     try:
-        return torch.ops.mkldnn._linear_pointwise
+        return usable_bf16_linear(torch.ops.mkldnn._linear_pointwise)
     except (AttributeError, RuntimeError):
         return None
+
+
+def usable_bf16_linear(op):
+    """``op`` if one tiny bf16 call with a GELU post-op gives F.linear's answer, else None (a
+    build whose oneDNN lacks bf16 kernels, e.g. some ARM builds, then keeps F.linear)."""
+    x = torch.linspace(-2, 2, 8).view(2, 4)
+    weight, bias = torch.eye(4), torch.full((4,), 0.5)
+    try:
+        with torch.inference_mode():
+            out = op(x.bfloat16(), weight.bfloat16(), bias.bfloat16(), "gelu", [], "none")
+    except (RuntimeError, NotImplementedError):
+        return None
+    expected = F.gelu(x + 0.5)
+    return op if out.shape == expected.shape and torch.allclose(out.float(), expected, atol=2e-2) else None
 
 
 _ONEDNN_LINEAR = _onednn_linear_op()

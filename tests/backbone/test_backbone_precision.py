@@ -157,6 +157,18 @@ def test_fp32_and_autograd_calls_keep_f_linear(monkeypatch):
     assert calls == []
 
 
+def test_a_build_whose_onednn_cannot_run_the_op_in_bf16_keeps_f_linear():
+    def unsupported(*args):
+        raise RuntimeError("onednn: unsupported data type bf16")
+
+    def wrong(x, weight, bias, attr, scalars, algorithm):
+        return F.linear(x, weight, bias)  # ignores the GELU post-op
+
+    assert blocks.usable_bf16_linear(unsupported) is None
+    assert blocks.usable_bf16_linear(wrong) is None
+    assert blocks.usable_bf16_linear(torch.ops.mkldnn._linear_pointwise) is not None
+
+
 @pytest.mark.parametrize("gelu", [False, True])
 def test_the_fused_linear_is_the_linear_rounded_once(gelu):
     gen = torch.Generator().manual_seed(0)
