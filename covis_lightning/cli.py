@@ -402,12 +402,11 @@ def check_bank_run(subcommand: str, cfg: Any) -> None:
 def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
     """Dataset roots, split file, predict folder and predict_dir are checked before the model is
     built: a typo in a path must not cost a 5 GB weights download first."""
-    from covis_lightning.data.reader import expand_roots
+    from covis_lightning.data.reader import check_image_folder, expand_roots
 
     predict_folder = data.get("predict_folder")
     if subcommand == "predict" and predict_folder:
-        if not Path(predict_folder).expanduser().is_dir():
-            raise ConfigError(f"data.predict_folder {predict_folder}: no such folder")
+        check_image_folder(Path(predict_folder).expanduser())  # missing, or a file: one line saying which
     elif not data.get("synthetic_if_missing"):
         for key in ("train_roots", "val_roots", "test_roots"):
             if data.get(key):

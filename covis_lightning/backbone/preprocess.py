@@ -83,6 +83,39 @@ def load_image(path: str | os.PathLike) -> Image.Image:
         raise ImageLoadError(f"corrupt or truncated image file {path}: {exc}") from exc
 
 
+# Asked of PIL's JPEG decoder by ``image_problem``: the smallest DCT scale (1/8) for any photo
+# wider than 64 px. libjpeg still entropy-decodes the whole stream at that scale, so a
+# truncated or corrupt JPEG raises just as a full decode does (tests/data/test_photo_precheck.py).
+_CHECK_DRAFT_SIZE = (8, 8)
+
+
+def image_problem(path: str | os.PathLike) -> str | None:
+    """Why :func:`load_image` would refuse this file, as a short phrase, or None if it decodes.
+
+    Cheap enough to run on every photo of a folder before any inference: a JPEG is decoded at
+    1/8 scale (``Image.draft``; every byte of the stream is still read and checked), other
+    formats fully. The decompression-bomb limit (``Image.MAX_IMAGE_PIXELS``) applies as in
+    ``load_image``: it is checked when the file is opened, before any pixel is decoded.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        return "not found"
+    if os.path.getsize(path) == 0:
+        return "empty file (0 bytes)"
+    try:
+        with Image.open(path) as img:
+            img.draft("RGB", _CHECK_DRAFT_SIZE)  # a no-op for formats other than JPEG
+            img.load()
+            to_rgb(ImageOps.exif_transpose(img))  # what load_image does next, at the small scale
+    except Image.DecompressionBombError as exc:
+        return f"refused: {exc}"
+    except UnidentifiedImageError:
+        return "cannot identify image file (not an image, or a format PIL cannot read)"
+    except Exception as exc:  # OSError "image file is truncated", SyntaxError, ValueError, a plugin's own
+        return str(exc) or type(exc).__name__
+    return None
+
+
 def _resize(image: ImageLike, width: int, height: int) -> torch.Tensor:
     """Bicubic resize to (height, width); returns float [3, height, width] in [0, 1]."""
     if isinstance(image, Image.Image):

@@ -44,7 +44,14 @@ from .datasets import (
     collate_graphs,
 )
 from .overlap import OverlapReduce, PoseConvention
-from .reader import GraphRecord, OverlapSettings, folder_graph_name, list_images, load_index
+from .reader import (
+    GraphRecord,
+    OverlapSettings,
+    check_images_decode,
+    folder_graph_name,
+    list_images,
+    load_index,
+)
 from .samplers import ResumableLoader, SeededSampler, eval_sampler
 
 logger = logging.getLogger(__name__)
@@ -349,7 +356,9 @@ class CoVisionDataModule(L.LightningDataModule):
         if self.synthetic_if_missing:
             self._make_missing_synthetic_roots()  # no-op when prepare_data already ran
         if stage == "predict" and self.predict_folder:
-            files = [Path(self.predict_folder) / name for name in list_images(self.predict_folder)]
+            names = list_images(self.predict_folder)
+            check_images_decode(self.predict_folder, names)  # every photo, before any inference
+            files = [Path(self.predict_folder) / name for name in names]
             name = folder_graph_name(self.predict_folder)  # "." is named after the real folder
             self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=name)
             return

@@ -39,6 +39,7 @@ import json
 import logging
 import os
 import re
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -46,6 +47,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ..backbone.preprocess import image_problem
 from ..errors import DataFormatError
 from ..io import atomic_write_json
 from ..pairs.pairs_file import image_name_problem
@@ -538,6 +540,16 @@ def folder_graph_name(folder: str | os.PathLike) -> str:
     return Path(folder).expanduser().resolve().name or "root"
 
 
+def check_image_folder(folder: str | os.PathLike) -> Path:
+    """``folder`` as a Path if it is a folder; else a DataFormatError that says what it is."""
+    folder = Path(folder)
+    if folder.is_dir():
+        return folder
+    if folder.exists():  # e.g. data.predict_folder=photo.jpg: "not found" would send the user hunting
+        raise DataFormatError(f"image folder {folder} is a file, not a folder of images")
+    raise DataFormatError(f"image folder not found: {folder}")
+
+
 def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:
     """Names of the images of a photo folder, in the one order predict and sfm both use.
 
@@ -551,9 +563,7 @@ def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:
     - names that pairs.txt or COLMAP cannot hold (:func:`image_name_problem`) are refused with
       ONE DataFormatError listing every such file, before anything is computed.
     """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise DataFormatError(f"image folder not found: {folder}")
+    folder = check_image_folder(folder)
     names, unsupported, bad, subfolders = [], [], [], 0
     for entry in os.scandir(folder):
         if entry.name.startswith("."):
@@ -597,3 +607,29 @@ def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:
             f"({', '.join(IMAGE_EXTENSIONS)}), found {len(names)}"
         )
     return names
+
+
+def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None:
+    """Decode every image of ``folder`` named in ``names``; ONE DataFormatError listing each one
+    that cannot be read, with its problem, else one log line (how many, how long).
+
+    Predict runs it before any inference (a bad photo must not surface after hours of backbone
+    work) and the SfM tool before feature extraction (COLMAP alone imports a truncated JPEG's
+    grey remainder). A JPEG is decoded at 1/8 scale: about a tenth of a full decode, and the
+    whole stream is still read (:func:`~covis_lightning.backbone.preprocess.image_problem`).
+    """
+    folder = Path(folder)
+    start = time.perf_counter()
+    bad = []
+    for name in names:
+        problem = image_problem(folder / name)
+        if problem:
+            bad.append(f"{name} ({problem})")
+    if bad:
+        raise DataFormatError(
+            f"image folder {folder}: {len(bad)} image(s) of {len(names)} cannot be read, "
+            f"fix or remove them: {'; '.join(bad)}"
+        )
+    logger.info(
+        "image folder %s: %d image(s) decode (checked in %.1f s)", folder, len(names), time.perf_counter() - start
+    )

@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from covis_lightning.data.reader import check_images_decode
 from covis_lightning.pairs.pairs_file import NamePair, check_image_name, write_pairs
 
 log = logging.getLogger(__name__)
@@ -202,27 +203,6 @@ def remove_database(path: str | os.PathLike) -> None:
         Path(f"{os.fspath(path)}{suffix}").unlink(missing_ok=True)
 
 
-def check_images_decode(image_root: Path, image_names: Sequence[str]) -> None:
-    """Decode every image fully; one ValueError naming each truncated or corrupt one.
-
-    COLMAP reads a truncated JPEG with only a warning and extracts features from its grey
-    remainder, while predict refuses the same file (``backbone.preprocess.load_image``), so
-    without this check ``reconstruct`` would silently accept what predict cannot score. Run
-    only before a fresh extraction, whose SIFT cost dwarfs one decode per image.
-    """
-    from PIL import Image
-
-    bad = []
-    for name in image_names:
-        try:
-            with Image.open(image_root / name) as image:
-                image.load()
-        except Exception as exc:  # PIL raises OSError, SyntaxError, ValueError... for bad data
-            bad.append(f"{name} ({exc})")
-    if bad:
-        raise ValueError(f"{len(bad)} image(s) of {image_root} are truncated or corrupt: {'; '.join(bad[:10])}")
-
-
 def extract_features(
     image_root: str | os.PathLike,
     image_names: Sequence[str],
@@ -241,7 +221,7 @@ def extract_features(
     facts = list(facts) if facts is not None else image_facts(image_root, image_names)
     mode, why = resolve_camera_mode(options.camera_mode, facts)
     log.info("camera mode %s (%s)", mode, why)
-    check_images_decode(image_root, image_names)
+    check_images_decode(image_root, image_names)  # the check predict runs: what predict refuses, so does this
     remove_database(database_path)  # a stale database would mix in an earlier run's features
     database_path.parent.mkdir(parents=True, exist_ok=True)
 
