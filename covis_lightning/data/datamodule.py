@@ -16,7 +16,8 @@ Which graphs go where:
   Gibson 0.8) -- the same graphs an in-domain run on those roots validates on. The paper's
   cross-domain rows train and select on the source split and `test` on the target's val.
 - predict: ``predict_folder`` (plain images, unlabelled: all pairs, or one graph of all
-  views in multiview mode); otherwise the test set.
+  views in multiview mode; every photo is decoded in ``setup``, before any inference, and one
+  error lists each unreadable one: ``reader.check_images_decode``); otherwise the test set.
 
 Batch size counts pairs in pairwise mode and graphs in multiview mode.
 """

@@ -69,11 +69,11 @@ def test_truncated_last_photo_stops_predict_before_any_forward(tmp_path, monkeyp
     args = ["predict", "-c", str(tmp_path / "predict.yaml"), f"--data.predict_folder={folder}"]
     with pytest.raises(SystemExit) as exit_info:
         main([*args, f"--model.predict_dir={out}"])
+    assert steps == [], f"the model ran {len(steps)} batch(es) before the bad photo was found"
+    assert not out.exists()  # no output folder, no scores, no pairs.txt
     errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
     assert exit_info.value.code == 2 and len(errors) == 1, errors
     assert "1 image(s) of 4 cannot be read" in errors[0] and "img10.jpg (image file is truncated" in errors[0]
-    assert steps == []  # no batch reached the model
-    assert not out.exists()  # no output folder, no scores, no pairs.txt
 
 
 def test_every_unreadable_photo_is_listed_in_one_error(tmp_path):
