@@ -178,6 +178,12 @@ class CoVisionDataModule(L.LightningDataModule):
             color_jitter=color_jitter,
         )
         self.save_hyperparameters(logger=False)
+        # "~/photos" in a YAML config is not expanded by any shell: expand it here, once, so a
+        # split file, cache or photo folder under the home folder is found (roots: expand_roots)
+        split_file, test_split_file, cache_dir, predict_folder = (
+            os.path.expanduser(path) if path else path
+            for path in (split_file, test_split_file, cache_dir, predict_folder)
+        )
         self.mode = mode
         self.train_roots, self.val_roots, self.test_roots = train_roots or [], val_roots, test_roots
         self.split_file, self.protocol, self.train_ratio, self.split_missing = (

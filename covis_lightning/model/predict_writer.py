@@ -229,7 +229,7 @@ class GraphScoreCollector:
 def predict_root(pl_module: Any) -> Path:
     """Where predict writes: ``model.predict_dir``, else ``<run dir>/predictions``."""
     if pl_module.hparams.get("predict_dir"):
-        return Path(pl_module.hparams.predict_dir)
+        return Path(pl_module.hparams.predict_dir).expanduser()  # "~/out" must not make a folder named "~"
     return Path(pl_module.trainer.log_dir or pl_module.trainer.default_root_dir) / "predictions"
 
 

@@ -151,3 +151,31 @@ def test_predict_folder_that_is_a_file_or_missing_is_one_line_from_the_cli(tmp_p
         main(["predict", "--model.backbone=tiny", f"--data.predict_folder={tmp_path / given}"])
     errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
     assert exit_info.value.code == 2 and len(errors) == 1 and expected in errors[0] and given in errors[0]
+
+
+def test_home_folder_paths_in_a_config_are_expanded(tmp_path, monkeypatch):
+    """'~/photos' and '~/out' written in a YAML file reach no shell: predict reads the photos
+    under $HOME and writes there, and no folder named '~' appears in the working folder."""
+    home, work = tmp_path / "home", tmp_path / "work"
+    work.mkdir()
+    home.mkdir()
+    _folder(home)  # home/photos
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.chdir(work)
+    config = {
+        "trainer": {"accelerator": "cpu", "devices": 1, "enable_progress_bar": False},
+        "model": {"backbone": "tiny", "head": "zero_shot", "layers": "all", "predict_dir": "~/out"},
+        "data": {"mode": "pairwise", "image_size": 28, "predict_folder": "~/photos"},
+    }
+    (work / "predict.yaml").write_text(yaml.safe_dump(config))
+    main(["predict", "-c", "predict.yaml"])
+    assert (home / "out" / "predict.json").is_file()
+    assert not (work / "~").exists()
+    # and the datamodule alone (the API) expands its other path settings too
+    (home / "split.json").write_text("{}")
+    data = CoVisionDataModule(predict_folder="~/photos", split_file="~/split.json", cache_dir="~/cache")
+    assert (data.predict_folder, data.split_file, data.cache_dir) == (
+        str(home / "photos"),
+        str(home / "split.json"),
+        str(home / "cache"),
+    )
