@@ -400,25 +400,29 @@ def check_bank_run(subcommand: str, cfg: Any) -> None:
 
 
 def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
-    """Dataset roots, split file, predict folder and predict_dir are checked before the model is
-    built: a typo in a path must not cost a 5 GB weights download first."""
-    from covis_lightning.data.reader import check_image_folder, expand_roots
+    """Dataset roots, split file, predict folder (every photo decoded) and predict_dir are checked
+    before the model is built: a typo in a path or a corrupt photo must not cost a 5 GB weights
+    download first. Paths are read as the data module reads them ("~" is the home folder)."""
+    from covis_lightning.data.reader import check_images_decode, expand_roots, list_images
 
     predict_folder = data.get("predict_folder")
     if subcommand == "predict" and predict_folder:
-        check_image_folder(Path(predict_folder).expanduser())  # missing, or a file: one line saying which
+        folder = Path(predict_folder).expanduser()
+        # missing, a file, unusable names, unreadable photos: one line saying which. The data
+        # module's own check then finds every photo already decoded (no second decode).
+        check_images_decode(folder, list_images(folder))
     elif not data.get("synthetic_if_missing"):
         for key in ("train_roots", "val_roots", "test_roots"):
             if data.get(key):
                 expand_roots(list(data[key]))  # DataFormatError naming the missing root
         split_file = data.get("split_file")
-        if split_file and not Path(split_file).is_file():
+        if split_file and not Path(split_file).expanduser().is_file():
             raise ConfigError(f"data.split_file {split_file}: no such file")
     predict_dir = model.get("predict_dir") if subcommand == "predict" else None
     if predict_dir:
         from covis_lightning.model.predict_writer import check_predict_dir
 
-        check_predict_dir(Path(predict_dir))  # a file, or a user folder predict would replace
+        check_predict_dir(Path(predict_dir).expanduser())  # a file, or a user folder predict would replace
 
 
 def backbone_patch_size(preset: str) -> int:

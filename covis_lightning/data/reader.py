@@ -609,6 +609,20 @@ def list_images(folder: str | os.PathLike, min_images: int = 2) -> list[str]:
     return names
 
 
+# Files this process has decoded, keyed by (path, size, mtime_ns): the CLI checks a predict
+# folder before building the model and the data module checks it again in setup; the second
+# check decodes only what changed since.
+_DECODED: set[tuple[str, int, int]] = set()
+
+
+def _decode_key(path: Path) -> tuple[str, int, int] | None:
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return (os.fspath(path.resolve()), stat.st_size, stat.st_mtime_ns)
+
+
 def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None:
     """Decode every image of ``folder`` named in ``names``; ONE DataFormatError listing each one
     that cannot be read, with its problem, else one log line (how many, how long).
@@ -620,16 +634,23 @@ def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None
     """
     folder = Path(folder)
     start = time.perf_counter()
-    bad = []
+    bad, decoded = [], 0
     for name in names:
+        key = _decode_key(folder / name)
+        if key is not None and key in _DECODED:
+            continue
         problem = image_problem(folder / name)
+        decoded += 1
         if problem:
             bad.append(f"{name} ({problem})")
+        elif key is not None:
+            _DECODED.add(key)
     if bad:
         raise DataFormatError(
             f"image folder {folder}: {len(bad)} image(s) of {len(names)} cannot be read, "
             f"fix or remove them: {'; '.join(bad)}"
         )
-    logger.info(
-        "image folder %s: %d image(s) decode (checked in %.1f s)", folder, len(names), time.perf_counter() - start
-    )
+    if decoded:
+        logger.info(
+            "image folder %s: %d image(s) decode (checked in %.1f s)", folder, len(names), time.perf_counter() - start
+        )

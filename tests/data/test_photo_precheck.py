@@ -56,9 +56,13 @@ def test_truncated_last_photo_stops_predict_before_any_forward(tmp_path, monkeyp
     folder = _folder(tmp_path)
     assert list_images(folder)[-1] == "img10.jpg"
     _truncate(folder / "img10.jpg")
-    steps = []
+    steps, built = [], []
     original = CoVisModel.predict_step
     monkeypatch.setattr(CoVisModel, "predict_step", lambda self, *a, **k: steps.append(1) or original(self, *a, **k))
+    from covis_lightning.model import module as model_module
+
+    original_build = model_module.build_aggregator
+    monkeypatch.setattr(model_module, "build_aggregator", lambda *a, **k: built.append(1) or original_build(*a, **k))
     config = {
         "trainer": {"accelerator": "cpu", "devices": 1, "enable_progress_bar": False},
         "model": {"backbone": "tiny", "head": "zero_shot", "layers": "all"},
@@ -70,6 +74,8 @@ def test_truncated_last_photo_stops_predict_before_any_forward(tmp_path, monkeyp
     with pytest.raises(SystemExit) as exit_info:
         main([*args, f"--model.predict_dir={out}"])
     assert steps == [], f"the model ran {len(steps)} batch(es) before the bad photo was found"
+    # found by the CLI's pre-flight, before the model (and a weights download) is built
+    assert built == [], "the backbone was built (weights loaded) before the bad photo was found"
     assert not out.exists()  # no output folder, no scores, no pairs.txt
     errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
     assert exit_info.value.code == 2 and len(errors) == 1, errors
@@ -179,3 +185,50 @@ def test_home_folder_paths_in_a_config_are_expanded(tmp_path, monkeypatch):
         str(home / "split.json"),
         str(home / "cache"),
     )
+
+
+def test_a_predict_run_decodes_each_photo_once(tmp_path, monkeypatch):
+    """The CLI's pre-flight and the data module's setup both check the folder; the second finds
+    every photo already decoded (same path, size and mtime) and decodes none again."""
+    from covis_lightning.data import reader
+
+    folder = _folder(tmp_path)
+    decoded = []
+    original = reader.image_problem
+    monkeypatch.setattr(reader, "image_problem", lambda path: decoded.append(Path(path).name) or original(path))
+    config = {
+        "trainer": {"accelerator": "cpu", "devices": 1, "enable_progress_bar": False},
+        "model": {"backbone": "tiny", "head": "zero_shot", "layers": "all"},
+        "data": {"mode": "pairwise", "image_size": 28},
+    }
+    (tmp_path / "predict.yaml").write_text(yaml.safe_dump(config))
+    main(
+        [
+            "predict",
+            "-c",
+            str(tmp_path / "predict.yaml"),
+            f"--data.predict_folder={folder}",
+            f"--model.predict_dir={tmp_path / 'out'}",
+        ]
+    )
+    assert sorted(decoded) == sorted(list_images(folder))
+    # a photo rewritten since (new size / mtime) is decoded again, and a truncated one refused
+    _truncate(folder / "img9.jpg")
+    with pytest.raises(DataFormatError, match=r"img9\.jpg \(image file is truncated"):
+        check_images_decode(folder, list_images(folder))
+    assert decoded.count("img9.jpg") == 2 and decoded.count("img1.jpg") == 1
+
+
+def test_the_cli_preflight_reads_home_folder_paths_as_the_data_module_does(tmp_path, monkeypatch):
+    from covis_lightning.cli import check_inputs_exist
+    from covis_lightning.errors import ConfigError
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / "split.json").write_text("{}")
+    check_inputs_exist("fit", {"split_file": "~/split.json"}, {})  # found under $HOME
+    with pytest.raises(ConfigError, match="no such file"):
+        check_inputs_exist("fit", {"split_file": "~/missing.json"}, {})
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "thesis.tex").write_text("a user's own file")
+    with pytest.raises(ConfigError, match="holds files that no predict wrote"):
+        check_inputs_exist("predict", {}, {"predict_dir": "~/out"})  # predict would replace it
