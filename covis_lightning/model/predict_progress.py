@@ -4,8 +4,11 @@ VGGT-1B on a CPU takes seconds to a minute per pair, so a batch of 32 pairs kept
 bar at 0.00 it/s and no ETA for many minutes. :class:`PredictProgress`
 
 - picks the eval batch size on a CPU when ``data.eval_batch_size`` is not set: as many pairs
-  as the calibrated cost model says fit in ``target_batch_s`` (30 s), at most the configured
-  batch size (predict, validate and test loaders);
+  as the calibrated cost model says fit in ``target_batch_s`` (10 s), at most the configured
+  batch size (predict, validate and test loaders). 10 s, not more: vggt-1b in bf16 at 518 px
+  ran 6.35-6.85 s per pair in batches of 1 but 7.4-8.4 s in batches of 3 on a 2-core AMX CPU,
+  while at 224 px batches of 8 were 7 % faster per pair than batches of 1
+  (benchmarks/RESULTS.md);
 - logs, before the first predict batch, the whole run's estimated time from the cost model
   (matmul FLOPs of covis_lightning.backbone.cost, patch stage counted once per view as the
   patch-stage reuse runs it, at a calibrated rate: a short matmul probe in the backbone's
@@ -61,7 +64,7 @@ def _format_seconds(seconds: float) -> str:
 class PredictProgress(L.Callback):
     """Time estimate, per-batch progress and a CPU eval batch size (see the module doc)."""
 
-    def __init__(self, target_batch_s: float = 30.0) -> None:
+    def __init__(self, target_batch_s: float = 10.0) -> None:
         if target_batch_s <= 0:
             raise ValueError(f"target_batch_s must be > 0, got {target_batch_s}")
         self.target_batch_s = target_batch_s
