@@ -26,13 +26,13 @@ def _folder(tmp_path, n=5):
     return folder
 
 
-def _run(tmp_path, monkeypatch, rate, eval_batch_size=None, n=5):
+def _run(tmp_path, monkeypatch, rate, eval_batch_size=None, n=5, target_batch_s=30.0):
     monkeypatch.setattr(predict_progress, "matmul_rate", lambda dtype, **_: rate)
     data = CoVisionDataModule(
         predict_folder=str(_folder(tmp_path, n)), image_size=56, batch_size=4, eval_batch_size=eval_batch_size
     )
     model = CoVisModel(backbone="tiny", layers="all", image_size=56, predict_dir=str(tmp_path / "out"))
-    progress = PredictProgress(target_batch_s=30.0)
+    progress = PredictProgress() if target_batch_s is None else PredictProgress(target_batch_s=target_batch_s)
     trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, callbacks=[progress])
     trainer.predict(model, datamodule=data, return_predictions=False)
     return progress, data, model
@@ -44,6 +44,16 @@ def test_cpu_eval_batch_size_gives_progress_every_target_seconds(tmp_path, monke
     per_pair = progress.pair_seconds(model)
     assert data.eval_batch_size == max(1, int(30.0 // per_pair)) == 1  # a pair costs far more than 30 s here
     assert any("eval batch size 1 on this CPU" in r.message for r in caplog.records)
+
+
+def test_by_default_a_cpu_batch_holds_about_10_s_of_pairs(tmp_path, monkeypatch):
+    """~10 s, not ~30 s: bigger vggt-1b batches ran slower per pair at 518 px (RESULTS.md)."""
+    slow, _, model = _run(tmp_path / "probe", monkeypatch, rate=1.0)
+    seconds_at_rate_1 = slow.pair_seconds(model)
+    # a CPU where a pair costs 4 s: 2 pairs per batch (a 30 s target would fill the batch of 4)
+    progress, data, model = _run(tmp_path / "run", monkeypatch, rate=seconds_at_rate_1 / 4.0, target_batch_s=None)
+    assert progress.pair_seconds(model) == pytest.approx(4.0, rel=1e-6)
+    assert data.eval_batch_size == 2
 
 
 def test_a_fast_cpu_keeps_the_configured_batch_and_an_explicit_one_is_untouched(tmp_path, monkeypatch):
