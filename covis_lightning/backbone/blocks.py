@@ -78,6 +78,7 @@ def linear(
         and weight.dtype == torch.bfloat16
         and x.dtype == torch.bfloat16
         and x.device.type == "cpu"
+        and torch.backends.mkldnn.enabled  # a user who turned oneDNN off gets F.linear
         and not torch.compiler.is_compiling()  # inductor cannot lower the op; it fuses by itself
         and not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
     ):

@@ -151,6 +151,9 @@ def test_fp32_and_autograd_calls_keep_f_linear(monkeypatch):
     assert calls == [] and x.grad is not None
     # under torch.compile inductor fuses by itself and cannot lower the oneDNN op (checked by
     # hand: a compiled bf16 Block matches eager to 4e-4; a real compile takes ~20 s, too slow here)
+    with torch.inference_mode(), torch.backends.mkldnn.flags(enabled=False):
+        blocks.linear(x.detach(), weight, bias)  # oneDNN switched off by the user
+    assert calls == []
     monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
     with torch.inference_mode():
         blocks.linear(x.detach(), weight, bias)
