@@ -28,6 +28,7 @@ extraction.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import os
@@ -133,7 +134,9 @@ _EXIF_MAKE, _EXIF_MODEL, _EXIF_FOCAL, _EXIF_IFD = 0x010F, 0x0110, 0x920A, 0x8769
 
 def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
     """Per image: name, stored size (what COLMAP sees; EXIF orientation NOT applied), file
-    size and mtime (so a changed file is a changed input) and the EXIF camera, if any.
+    size and content hash (so a changed file is a changed input, even one rewritten in place
+    with the same size and mtime, while a ``touch`` or a copy that resets the mtime is not)
+    and the EXIF camera, if any.
 
     Raises FileNotFoundError / ValueError naming an image that is missing or unreadable.
     """
@@ -153,14 +156,15 @@ def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
                 camera = "/".join(str(v).strip() for v in (exif.get(_EXIF_MAKE), exif.get(_EXIF_MODEL), focal) if v)
         except Exception as exc:  # PIL raises several types for a bad header
             raise ValueError(f"cannot read image {path}: {exc}") from None
-        stat = path.stat()
+        with open(path, "rb") as handle:  # ~1 s per GB: small beside feature extraction
+            digest = hashlib.file_digest(handle, "sha256").hexdigest()
         facts.append(
             {
                 "name": name,
                 "width": width,
                 "height": height,
-                "bytes": stat.st_size,
-                "mtime_ns": stat.st_mtime_ns,
+                "bytes": path.stat().st_size,
+                "sha256": digest,
                 "exif_camera": camera,
             }
         )

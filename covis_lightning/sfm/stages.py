@@ -3,7 +3,7 @@
 A stage (feature extraction of a scene, matching + mapping of one pair list) writes a JSON
 record ``{"inputs": {...}, ...results}`` when it finishes. Resuming reuses the record only
 when the stage's inputs now are EXACTLY the recorded ones (image names, stored sizes, file
-sizes and mtimes, camera and feature options for extraction; the feature key, the pair list,
+sizes and content hashes, camera and feature options for extraction; the feature key, the pair list,
 policy, budget and matching options for matching + mapping). Anything else recomputes the
 stage, and the log says which inputs changed, so a changed ``--budget`` or ``--policy``
 never hands back the old rows.

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -272,3 +273,25 @@ def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
     with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
         reconstruct(copy, out, pairs, OPTIONS, resume=True)
     assert "features: recomputing, changed since" in caplog.text and ": images" in caplog.text
+    # rewritten in place with the same size and mtime (here: another JPEG comment of the same
+    # length) is a changed input; a touch alone (new mtime, same bytes) is not
+    caplog.clear()
+    reconstruct(copy, out, pairs, OPTIONS, resume=True)
+    target = copy / "e.jpg"
+    Image.open(target).save(target, quality=90, comment=b"aaaa")
+    reconstruct(copy, out, pairs, OPTIONS, resume=True)  # records this version
+    before = target.stat()
+    data = target.read_bytes()
+    assert data.count(b"aaaa") == 1
+    target.write_bytes(data.replace(b"aaaa", b"bbbb"))  # same length, other bytes
+    assert target.stat().st_size == before.st_size
+    os.utime(target, ns=(before.st_atime_ns, before.st_mtime_ns))
+    stamp = target.stat().st_mtime_ns
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
+        reconstruct(copy, out, pairs, OPTIONS, resume=True)
+    assert "features: recomputing, changed since" in caplog.text
+    caplog.clear()
+    os.utime(target, ns=(stamp + 10**9, stamp + 10**9))
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
+        reconstruct(copy, out, pairs, OPTIONS, resume=True)
+    assert "features: reused" in caplog.text
