@@ -156,15 +156,17 @@ def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
                 camera = "/".join(str(v).strip() for v in (exif.get(_EXIF_MAKE), exif.get(_EXIF_MODEL), focal) if v)
         except Exception as exc:  # PIL raises several types for a bad header
             raise ValueError(f"cannot read image {path}: {exc}") from None
+        digest = hashlib.sha256()
         with open(path, "rb") as handle:  # ~1 s per GB: small beside feature extraction
-            digest = hashlib.file_digest(handle, "sha256").hexdigest()
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
         facts.append(
             {
                 "name": name,
                 "width": width,
                 "height": height,
                 "bytes": path.stat().st_size,
-                "sha256": digest,
+                "sha256": digest.hexdigest(),
                 "exif_camera": camera,
             }
         )
