@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from covis_lightning.backbone import blocks, build_aggregator
+from covis_lightning.backbone import blocks, build_aggregator, realistic_scales
 
 # the one cost model (predict's estimate uses it too)
 from covis_lightning.backbone.cost import aggregator_attention_flops, aggregator_flops
@@ -290,20 +290,6 @@ def linear_kernel(kernel):
         yield
     finally:
         blocks.linear = original
-
-
-def realistic_scales(model, seed: int = 0):
-    """Released-like scales on random weights: LayerScale 0.05..1 (the random init's 0.01
-    makes every aggregator block nearly an identity, so the error would be the patch
-    stage's alone), O(1) camera/register tokens."""
-    gen = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for module in model.modules():
-            if hasattr(module, "gamma"):
-                module.gamma.copy_(torch.rand(module.gamma.shape, generator=gen) * 0.95 + 0.05)
-        model.camera_token.normal_(generator=gen)
-        model.register_token.normal_(generator=gen)
-    return model
 
 
 def layer_errors(model32, model16, images) -> list[float]:

@@ -1,6 +1,6 @@
 """Clean-room VGGT aggregator backbone: presets, weights, preprocessing, layer specs."""
 
-from .aggregator import PRESETS, Aggregator, build_aggregator
+from .aggregator import PRESETS, Aggregator, build_aggregator, realistic_scales
 from .layers import parse_layers
 from .pooling import pool_tokens
 from .precision import PRECISIONS, resolve_precision
@@ -22,5 +22,6 @@ __all__ = [
     "pool_tokens",
     "preprocess_image",
     "preprocess_images",
+    "realistic_scales",
     "resolve_precision",
 ]

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from .blocks import Block
+from .blocks import Block, LayerScale
 from .dinov2 import DINOV2_VARIANTS, DinoV2, PatchEmbed
 from .layers import LayerSpec, parse_layers
 from .precision import DTYPES
@@ -441,3 +441,18 @@ def build_aggregator(preset: str = "vggt-1b", weights=None, **overrides) -> Aggr
 
     module.weights_report = load_aggregator_weights(module, weights)  # source and fingerprint of the file
     return module
+
+
+def realistic_scales(model: Aggregator, seed: int = 0) -> Aggregator:
+    """Released-like scales on a randomly initialised aggregator, in place: LayerScale gammas
+    drawn in 0.05..1 (VGGT's trained ones span that; the random init's 0.01 makes every block
+    nearly an identity, so a precision or speed check would measure the patch stage alone)
+    and O(1) camera / register tokens. For benchmarks and tests without the checkpoint."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, LayerScale):
+                module.gamma.copy_(torch.rand(module.gamma.shape, generator=gen) * 0.95 + 0.05)
+        model.camera_token.normal_(generator=gen)
+        model.register_token.normal_(generator=gen)
+    return model

@@ -9,22 +9,14 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from covis_lightning.backbone import PatchTokenCache, blocks, build_aggregator, precision
+from covis_lightning.backbone import PatchTokenCache, blocks, build_aggregator, precision, realistic_scales
 from covis_lightning.backbone.precision import describe_choice, resolve_precision
 from covis_lightning.backbone.rope import Rope, token_positions
 
 
 def _realistic(model, seed=0):
-    """Released-like scales: LayerScale 0.05..1 (VGGT's trained gammas span that), special
-    tokens O(1), pos_embed std 0.02, linears at their (fan-in) init."""
-    gen = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for module in model.modules():
-            if hasattr(module, "gamma"):
-                module.gamma.copy_(torch.rand(module.gamma.shape, generator=gen) * 0.95 + 0.05)
-        model.camera_token.normal_(generator=gen)
-        model.register_token.normal_(generator=gen)
-    return model.eval().freeze()
+    """Released-like scales (realistic_scales), frozen; pos_embed and linears keep their init."""
+    return realistic_scales(model, seed).eval().freeze()
 
 
 def _layer_errors(preset, size=(56, 70), frames=3, seed=0, **overrides):
