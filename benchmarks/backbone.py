@@ -272,24 +272,17 @@ class AttentionTimer:
             blocks.attend = original
 
 
-def _unfused_linear(x, weight, bias, gelu=False, inplace=False):
-    """The bf16 projections before the oneDNN post-op fusion: addmm (bias copied into the
-    output first), then GELU as its own pass (in place where the caller allows)."""
-    out = F.linear(x, weight, bias)
-    if not gelu:
-        return out
-    return torch.ops.aten.gelu_(out) if inplace else F.gelu(out)
-
-
 @contextlib.contextmanager
-def linear_kernel(kernel):
-    """``blocks.linear`` replaced by ``kernel`` (None: the library's own) for the duration."""
-    original = blocks.linear
-    blocks.linear = kernel or original
+def fused_linears(enabled: bool = True):
+    """With ``enabled`` False, ``blocks.linear`` takes its own F.linear + GELU path (what the
+    bf16 projections were before the oneDNN post-op fusion) for the duration."""
+    original = blocks._ONEDNN_LINEAR
+    if not enabled:
+        blocks._ONEDNN_LINEAR = None
     try:
         yield
     finally:
-        blocks.linear = original
+        blocks._ONEDNN_LINEAR = original
 
 
 def layer_errors(model32, model16, images) -> list[float]:
@@ -310,14 +303,14 @@ class Timed:
     peak: float  # MB of resident-set growth over the call
 
 
-def timed_forward(model, images, dtype, kernel=None, linear=None) -> Timed:
+def timed_forward(model, images, dtype, kernel=None, fused=True) -> Timed:
     probe = InterleavedMatmul(2048, every_s=1.0, dtype=dtype)
     probe.sample()  # warm the probe's own kernel
     timer = AttentionTimer(kernel)
     _trim_heap()
     base = _rss_mb("VmRSS")
     can_reset = _reset_peak_rss()
-    with timer.installed(), linear_kernel(linear):
+    with timer.installed(), fused_linears(fused):
         seconds, matmul = probe.time_forward(model, images, "all")
     peak = _rss_mb("VmHWM") - base if can_reset else float("nan")
     return Timed(seconds, matmul, timer.seconds, peak)
@@ -332,9 +325,9 @@ def precision_rows(model32, model16, sizes, repeats, frames=2):
     ``repeats`` each."""
     rows, ratios = [], {}
     variants = (
-        ("fp32", model32, torch.float32, None),
-        ("bf16", model16, torch.bfloat16, None),
-        (UNFUSED, model16, torch.bfloat16, _unfused_linear),
+        ("fp32", model32, torch.float32, True),
+        ("bf16", model16, torch.bfloat16, True),
+        (UNFUSED, model16, torch.bfloat16, False),
     )
     for size in sizes:
         images = torch.rand(1, frames, 3, size, size)
@@ -342,8 +335,8 @@ def precision_rows(model32, model16, sizes, repeats, frames=2):
             _forward(model, images, "1")
         best: dict[str, Timed] = {}
         for _ in range(repeats):
-            for name, model, dtype, linear in variants:
-                result = timed_forward(model, images, dtype, linear=linear)
+            for name, model, dtype, fused in variants:
+                result = timed_forward(model, images, dtype, fused=fused)
                 if name not in best or result.seconds < best[name].seconds:
                     best[name] = result
         flops = aggregator_flops(model32, frames, size, size, model32.depth)
