@@ -185,6 +185,10 @@ def test_home_folder_paths_in_a_config_are_expanded(tmp_path, monkeypatch):
         str(home / "split.json"),
         str(home / "cache"),
     )
+    cross = CoVisionDataModule(
+        train_roots=["~/gibson"], test_roots=["~/hm3d"], test_subset="val", test_split_file="~/hm3d_split.json"
+    )
+    assert cross.test_split_file == str(home / "hm3d_split.json")
 
 
 def test_a_predict_run_decodes_each_photo_once(tmp_path, monkeypatch):
