@@ -12,18 +12,30 @@ are unchanged (:mod:`covis_lightning.sfm.stages`).
 
 Output layout: ``OUT/features.db`` (+ ``features.json``), ``OUT/work`` (the pairs file
 COLMAP got, the matched database, every model under ``sparse/``, ``stats.json``),
-``OUT/model/``, ``OUT/summary.json``.
+``OUT/model/`` (+ its ``MANIFEST.json``, which carries the summary), ``OUT/summary.json``.
+``OUT/model/`` and ``OUT/summary.json`` are replaced so that a kill at any point leaves the
+previous pair or the new one (:func:`publish`, :func:`settle_interrupted_publish`).
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
 from covis_lightning.data.reader import list_images
-from covis_lightning.io import atomic_write_json
+from covis_lightning.errors import IncompleteOutputError
+from covis_lightning.io import (
+    MANIFEST_NAME,
+    atomic_write_json,
+    check_manifest,
+    remove_stale_staging,
+    staged_dir,
+)
 from covis_lightning.pairs.pairs_file import read_pairs
 from covis_lightning.pairs.selection import all_pairs
 from covis_lightning.sfm.colmap import (
@@ -114,6 +126,7 @@ def reconstruct(
     images, out = Path(images), Path(out)
     options = options or ColmapOptions()
     check_out_dir(out)
+    settle_interrupted_publish(out)
     names = list_images(images)
     name_pairs = _pairs_for(images, names, Path(pairs) if pairs is not None else None)
     facts = image_facts(images, names)
@@ -151,10 +164,6 @@ def reconstruct(
         save_record(work / "stats.json", stage_inputs, {"stats": stats})
 
     model = out / "model"
-    if model.exists():
-        shutil.rmtree(model)  # never leave an earlier run's model beside this run's summary
-    if stats["model_dir"]:
-        shutil.copytree(stats["model_dir"], model)
     summary = {
         "images": str(images),
         "pairs_file": str(pairs) if pairs is not None else None,
@@ -173,8 +182,74 @@ def reconstruct(
         "time_s": time.perf_counter() - start,
         "model": str(model) if stats["model_dir"] else None,
     }
-    atomic_write_json(out / "summary.json", summary)
+    publish(out, stats["model_dir"], summary)
     return summary
+
+
+def _same_json(a: object, b: object) -> bool:
+    """Equal as JSON text (NaN equals NaN, as it reads back)."""
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def _read_json(path: Path) -> object:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def publish(out: Path, model_dir: str, summary: dict) -> None:
+    """Replace ``OUT/model/`` and ``OUT/summary.json`` so that a kill at any point leaves the
+    previous model and summary or the new ones (see :func:`settle_interrupted_publish`).
+
+    With a model: it is copied into a staging folder beside ``OUT/model`` whose MANIFEST.json
+    (written last, ``io.staged_dir``) lists its files and carries ``summary``; the staging
+    folder is swapped in whole by one rename, and summary.json is written after it. Without
+    one: summary.json (``model: null``) is written first, then the previous model is renamed
+    aside and deleted, so no half-deleted model ever sits at ``OUT/model``.
+    """
+    model, summary_path = out / "model", out / "summary.json"
+    if model_dir:
+        with staged_dir(model, metadata={"summary": summary}) as staging:
+            for file in sorted(Path(model_dir).iterdir()):
+                shutil.copy2(file, staging / file.name)
+        atomic_write_json(summary_path, summary)
+        return
+    atomic_write_json(summary_path, summary)
+    if model.exists():
+        # the prefix io.remove_stale_staging clears, so a kill mid-delete leaves nothing behind
+        aside = Path(tempfile.mkdtemp(prefix=f".{model.name}.old-", dir=out))
+        os.rename(model, aside)
+        shutil.rmtree(aside)
+
+
+def settle_interrupted_publish(out: Path) -> None:
+    """Finish what a killed :func:`publish` left: staging copies beside ``OUT/model`` are
+    removed, and a summary.json that does not describe the model beside it (a kill between the
+    swap and the summary write, or between the summary write and the old model's removal) is
+    rewritten from the summary that model's MANIFEST.json carries. Run first by every reconstruct."""
+    model, summary_path = out / "model", out / "summary.json"
+    if not model.exists():  # killed between the two renames of io.staged_dir's fallback swap
+        for old in sorted(out.glob(f".{model.name}.old-*")):
+            try:
+                check_manifest(old, hashes=False)
+            except IncompleteOutputError:
+                continue  # a model half deleted: never put back
+            os.rename(old, model)
+            break
+    remove_stale_staging(model)
+    manifest = _read_json(model / MANIFEST_NAME)
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("summary"), dict):
+        return  # no model, or one an earlier version wrote
+    if _same_json(manifest["summary"], _read_json(summary_path)):
+        return
+    atomic_write_json(summary_path, manifest["summary"])
+    log.warning(
+        "%s did not describe the model in %s (a reconstruct was killed while replacing them); rewritten from %s",
+        summary_path,
+        model,
+        model / MANIFEST_NAME,
+    )
 
 
 def format_summary(summary: dict) -> str:
