@@ -27,6 +27,7 @@ __all__ = [
     "load_split",
     "make_split",
     "pair_fractions",
+    "predict_sampler",
     "reduce_fractions",
     "write_split",
 ]
@@ -44,6 +45,7 @@ _LAZY = {
     "PairwiseDataset": "datasets",
     "SeededSampler": "samplers",
     "eval_sampler": "samplers",
+    "predict_sampler": "samplers",
     "collate_graphs": "datasets",
     "SyntheticConfig": "synthetic",
     "generate_dataset": "synthetic",

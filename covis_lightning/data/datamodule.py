@@ -55,7 +55,7 @@ from .reader import (
     list_images,
     load_index,
 )
-from .samplers import ResumableLoader, SeededSampler, eval_sampler
+from .samplers import ResumableLoader, SeededSampler, eval_sampler, predict_sampler
 
 logger = logging.getLogger(__name__)
 
@@ -395,7 +395,7 @@ class CoVisionDataModule(L.LightningDataModule):
                 )
 
     # ------------------------------------------------------------------ loaders
-    def _loader(self, dataset, batch_size: int, shuffle: bool) -> DataLoader:
+    def _loader(self, dataset, batch_size: int, shuffle: bool, sampler: Any = None) -> DataLoader:
         common: dict[str, Any] = dict(
             batch_size=batch_size,
             shuffle=False,
@@ -404,6 +404,8 @@ class CoVisionDataModule(L.LightningDataModule):
             persistent_workers=self.persistent_workers and self.num_workers > 0,
             pin_memory=self.pin_memory,
         )
+        if sampler is not None:
+            return DataLoader(dataset, sampler=sampler, **common)
         if not shuffle:
             # eval under DDP: each sample on exactly one rank (no padding duplicates; data/samplers.py)
             return DataLoader(dataset, sampler=eval_sampler(dataset, self.trainer), **common)
@@ -436,4 +438,7 @@ class CoVisionDataModule(L.LightningDataModule):
         return self._loader(self.datasets["test"], self.eval_batch_size, shuffle=False)
 
     def predict_dataloader(self) -> DataLoader:
-        return self._loader(self.datasets["predict"], self.eval_batch_size, shuffle=False)
+        # under DDP padded, so every rank runs as many batches (the writer gathers each one; data/samplers.py)
+        dataset = self.datasets["predict"]
+        sampler = predict_sampler(dataset, self.trainer)
+        return self._loader(dataset, self.eval_batch_size, shuffle=False, sampler=sampler)

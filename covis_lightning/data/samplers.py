@@ -149,4 +149,23 @@ def eval_sampler(dataset, trainer: Trainer | None):
     )
 
 
-__all__ = ["ResumableLoader", "SeededSampler", "SkipFirst", "eval_sampler"]
+def predict_sampler(dataset, trainer: Trainer | None):
+    """The sampler of the predict loader: None on one process; under DDP Lightning's padded
+    ``DistributedSampler`` (in order, not shuffled).
+
+    Predict pads on purpose, unlike validate / test: every rank gets ceil(n / ranks) samples, so
+    every rank runs the same number of batches (at least one, even for fewer pairs than ranks)
+    and ``PredictScoreWriter`` can gather each finished batch on rank 0, which journals it and
+    keeps it. The padding repeats the first samples; the writer keys rows by (graph, i, j) and
+    keeps the first copy, so a repeated pair is written once.
+    """
+    if trainer is None or getattr(trainer, "world_size", 1) <= 1:
+        return None
+    from torch.utils.data import DistributedSampler
+
+    return DistributedSampler(
+        dataset, num_replicas=trainer.world_size, rank=trainer.global_rank, shuffle=False, drop_last=False
+    )
+
+
+__all__ = ["ResumableLoader", "SeededSampler", "SkipFirst", "eval_sampler", "predict_sampler"]

@@ -317,28 +317,34 @@ class CoVisModel(L.LightningModule):
                 )
             return
         per_photo = int(self.hparams.get("predict_candidates_per_photo", 10))
-        plan = plan_folder(self, dataset, setting, per_photo, self.trainer.strategy.root_device)
+        strategy = self.trainer.strategy
+        plan = plan_folder(self, dataset, setting, per_photo, strategy.root_device)
+        # Under DDP every rank ran the descriptor pass (filling its own patch cache); rank 0's
+        # shortlist is the one, so every rank's dataset holds the same pairs (a no-op on one device).
+        plan.pairs = strategy.broadcast(plan.pairs, src=0)
         self.predict_plans[plan.graph] = plan
-        self.predict_journal = self._open_journal(plan, dataset)
-        if self.predict_journal is None:
-            return
-        done = self.predict_journal.done(plan.graph)
-        todo = [pair for pair in plan.pairs if pair not in done]
-        if done:
-            log.info(
-                "predict journal %s: reusing %d scored pair(s) of an unfinished predict; %d left to score",
-                self.predict_journal.folder,
-                len(done),
-                len(todo),
-            )
+        self.predict_journal = self._open_journal(plan, dataset)  # rank 0 only
+        todo = plan.pairs
+        if self.predict_journal is not None:
+            done = self.predict_journal.done(plan.graph)
+            todo = [pair for pair in plan.pairs if pair not in done]
+            if done:
+                log.info(
+                    "predict journal %s: reusing %d scored pair(s) of an unfinished predict; %d left to score",
+                    self.predict_journal.folder,
+                    len(done),
+                    len(todo),
+                )
+        todo = strategy.broadcast(todo, src=0)
         # Every pair journaled (killed while writing): one replayed pair keeps the loop, and so the writer, running.
         dataset.set_pairs(todo or plan.pairs[:1])
 
     def _open_journal(self, plan: FolderPlan, dataset: FolderDataset) -> PredictJournal | None:
         """The folder's predict journal (model/predict_journal.py), keyed on everything its scores
-        depend on; None where predict writes nothing or runs on several ranks."""
+        depend on; None where predict writes nothing and on every rank but 0 (under DDP the writer
+        gathers each batch on rank 0, which journals it)."""
         trainer = self.trainer
-        if trainer.world_size > 1 or (_fast_dev_run(trainer) and not self.hparams.get("predict_dir")):
+        if not trainer.is_global_zero or (_fast_dev_run(trainer) and not self.hparams.get("predict_dir")):
             return None
         hp = self.hparams
         checkpoint = trainer.ckpt_path

@@ -15,7 +15,8 @@ candidate setting discards it (the log names the fields), a changed, added or re
 discards only the pairs that touch it (the log names the photos), and every other journaled
 pair is reused without running the head; the log says how many. The final outputs appear only
 when every pair is scored (``PredictScoreWriter`` through ``io.staged_dir``); the journal is
-removed once they are written. One process only: under several ranks predict runs without one.
+removed once they are written. Under DDP rank 0 alone opens, appends to and removes the
+journal: ``PredictScoreWriter`` gathers every rank's finished batch there.
 """
 
 from __future__ import annotations
@@ -168,6 +169,8 @@ class PredictJournal:
         """Journal one finished batch (``pair_rows`` columns), durably, before the next one runs."""
         lines = []
         for k in range(len(rows["prob"])):
+            if (str(rows["graph_name"][k]), int(rows["i"][k]), int(rows["j"][k])) in self.rows:
+                continue  # journaled already (a pair the DDP sampler's padding repeated)
             row: dict[str, Any] = {
                 "graph": str(rows["graph_name"][k]),
                 "i": int(rows["i"][k]),

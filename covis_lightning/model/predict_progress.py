@@ -164,19 +164,23 @@ class PredictProgress(L.Callback):
     # ------------------------------------------------------------------ predict
     def on_predict_start(self, trainer, pl_module) -> None:
         self._reset()
-        self._active = hasattr(pl_module, "backbone") and hasattr(pl_module, "layers")
+        # under DDP rank 0 speaks for every rank: the ranks run equal shares (data.samplers.predict_sampler)
+        self._active = hasattr(pl_module, "backbone") and hasattr(pl_module, "layers") and trainer.is_global_zero
         if not self._active:
             return
         loaders = trainer.predict_dataloaders
         loaders = loaders if isinstance(loaders, (list, tuple)) else [loaders]
         for loader in loaders:
             pairs, flops = self._dataset_flops(pl_module, loader.dataset)
-            self.total_pairs += pairs
-            self.total_flops = (0.0 if math.isnan(self.total_flops) else self.total_flops) + flops
+            # this rank's part under DDP: the padded sampler gives each rank ceil(n / ranks) samples
+            share = math.ceil(len(loader.dataset) / trainer.world_size) / max(len(loader.dataset), 1)
+            self.total_pairs += round(pairs * share)
+            self.total_flops = (0.0 if math.isnan(self.total_flops) else self.total_flops) + flops * share
         estimate = self.total_flops / self._calibrated_rate(pl_module)
         log.info(
-            "predict: %d pairs, estimated %s (calibrated: %.1f TFLOP at ~%.0f GFLOP/s, backbone %s)",
+            "predict: %d pairs%s, estimated %s (calibrated: %.1f TFLOP at ~%.0f GFLOP/s, backbone %s)",
             self.total_pairs,
+            f" on each of {trainer.world_size} ranks" if trainer.world_size > 1 else "",
             _format_seconds(estimate),
             self.total_flops / 1e12,
             self._rate / 1e9,

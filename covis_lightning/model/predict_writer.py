@@ -6,8 +6,9 @@
   ``edges.csv`` and ``pairs.txt`` (pair selection from ``covis_lightning.pairs``).
 - ``PredictScoreWriter``: the Lightning prediction-writer callback that owns predict's output
   folder (``model.predict_dir``, default ``<run dir>/predictions``). ``predict_step`` hands it
-  each batch's rows; at the end of the epoch it gathers every rank's rows and rank 0 writes
-  the whole folder complete-or-nothing through ``io.staged_dir``: the graph folders,
+  each batch's rows; under DDP each finished batch is gathered on rank 0 (which journals it),
+  and at the end of the epoch rank 0 writes the whole folder complete-or-nothing through
+  ``io.staged_dir``: the graph folders,
   ``predict.json`` (policy, budget, wall time, per graph views / pairs scored / pairs selected,
   and the model that scored them) and ``MANIFEST.json``. A kill mid-write leaves the previous
   complete folder; no file of an earlier predict survives beside new ones. A ``predict_dir``
@@ -178,25 +179,19 @@ class GraphScoreCollector:
 
     def add_rows(self, rows: dict[str, np.ndarray], uniform_top: bool) -> None:
         """Rows of one batch (``pair_rows``). ``uniform_top``: an ungated mixture of several
-        layers, whose "top layer" is meaningless (written as -1)."""
+        layers, whose "top layer" is meaningless (written as -1). A pair already held keeps
+        its first row."""
         for k in range(len(rows["prob"])):
             graph = self.graphs.setdefault(str(rows["graph_name"][k]), {"names": {}, "edges": {}})
             i, j = int(rows["i"][k]), int(rows["j"][k])
             graph["names"][i] = str(rows["name_i"][k])
             graph["names"][j] = str(rows["name_j"][k])
             top = -1 if uniform_top else int(rows["top_layer"][k])
-            graph["edges"][(min(i, j), max(i, j))] = (float(rows["prob"][k]), top)
+            # keyed by the pair: a pair seen again (DDP padding, a replayed journaled batch) keeps its first row
+            graph["edges"].setdefault((min(i, j), max(i, j)), (float(rows["prob"][k]), top))
             if "path_i" in rows:  # for the contact sheet (graph.png)
                 paths = graph.setdefault("paths", {})
                 paths[i], paths[j] = str(rows["path_i"][k]), str(rows["path_j"][k])
-
-    def merge(self, graphs: dict[str, dict[str, Any]]) -> None:
-        """Add another rank's graphs (each pair is scored on exactly one rank)."""
-        for name, graph in graphs.items():
-            mine = self.graphs.setdefault(name, {"names": {}, "edges": {}})
-            mine["names"].update(graph["names"])
-            mine["edges"].update(graph["edges"])
-            mine.setdefault("paths", {}).update(graph.get("paths", {}))
 
     def write(self, root: Path, policy: str, budget: float, plans: dict[str, Any] | None = None) -> dict[str, dict]:
         """Write every graph's files under ``root``; returns per graph views / pairs / folder.
@@ -254,6 +249,10 @@ class GraphScoreCollector:
         return written
 
 
+def _distributed(trainer: Any) -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized() and trainer.world_size > 1
+
+
 def predict_root(pl_module: Any) -> Path:
     """Where predict writes: ``model.predict_dir``, else ``<run dir>/predictions`` (``run_folder.run_dir``)."""
     if pl_module.hparams.get("predict_dir"):
@@ -307,19 +306,25 @@ class PredictScoreWriter(BasePredictionWriter):
             self.collector.add_rows(journal.as_columns(), uniform_top=False)
 
     def write_on_batch_end(self, trainer, pl_module, prediction, batch_indices, batch, batch_idx, dataloader_idx):
-        self.collector.add_rows(prediction["rows"], prediction["uniform_top"])
+        """Keep (and journal) the batch's rows; under DDP every rank's batch, gathered on rank 0
+        (``data.samplers.predict_sampler`` gives every rank as many batches, so each rank reaches
+        this gather as often). Rank 0 takes them in rank order; a pair the sampler's padding
+        repeated keeps its first copy in the collector and is journaled once."""
+        predictions = [prediction]
+        if _distributed(trainer):
+            everything = [None] * trainer.world_size if trainer.is_global_zero else None
+            torch.distributed.gather_object(prediction, everything, dst=0)
+            if not trainer.is_global_zero:
+                return  # rank 0 holds the rows and writes the journal and the outputs
+            predictions = list(everything or [])
         journal = getattr(pl_module, "predict_journal", None)
-        if journal is not None and not prediction.get("reused"):
-            journal.append(prediction["rows"], prediction["uniform_top"])
+        for rows in predictions:
+            self.collector.add_rows(rows["rows"], rows["uniform_top"])
+            if journal is not None and not rows.get("reused"):
+                journal.append(rows["rows"], rows["uniform_top"])
 
     def on_predict_epoch_end(self, trainer: Any, pl_module: Any) -> None:
-        seconds = time.perf_counter() - self._start
-        if torch.distributed.is_available() and torch.distributed.is_initialized() and trainer.world_size > 1:
-            everything: list[Any] = [None] * torch.distributed.get_world_size()
-            torch.distributed.all_gather_object(everything, self.collector.graphs)
-            self.collector = GraphScoreCollector()
-            for graphs in everything:
-                self.collector.merge(graphs)
+        seconds = time.perf_counter() - self._start  # every rank's rows reached rank 0 batch by batch
         if trainer.fast_dev_run and not pl_module.hparams.get("predict_dir"):
             log.info("fast_dev_run: predictions not written (set model.predict_dir to keep them)")
             return

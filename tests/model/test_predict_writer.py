@@ -117,3 +117,36 @@ def test_a_user_folder_is_never_replaced(tmp_path):
     with pytest.raises(ConfigError, match="is a file"):
         pw.check_predict_dir(tmp_path / "file")
     pw.check_predict_dir(tmp_path / "new")  # a new folder is fine
+
+
+def test_ddp_batches_are_gathered_on_rank_0_and_a_padded_repeat_is_kept_and_journaled_once(tmp_path, monkeypatch):
+    """Two ranks' batches reach rank 0 in rank order; the padded DistributedSampler repeated
+    pair (0, 1) on rank 1 with another value: the first copy is the one kept and journaled."""
+    from covis_lightning.model.predict_journal import PredictJournal
+
+    names = ["a.jpg", "b.jpg", "c.jpg"]
+    rank0 = {"rows": _rows("g", names, {(0, 1): 0.25, (0, 2): 0.5}), "uniform_top": False}
+    rank1 = {"rows": _rows("g", names, {(1, 2): 0.75, (0, 1): 0.875}), "uniform_top": False}
+
+    def gather_object(obj, gathered, dst):
+        assert dst == 0
+        if gathered is not None:
+            gathered[:] = [obj, rank1]
+
+    monkeypatch.setattr(pw, "_distributed", lambda trainer: True)
+    monkeypatch.setattr(pw.torch.distributed, "gather_object", gather_object)
+    journal = PredictJournal.open(tmp_path / "j", {"head": "moe"}, {}, "g", names, [(0, 1), (0, 2), (1, 2)])
+    module = SimpleNamespace(predict_journal=journal)
+    writer = pw.PredictScoreWriter()
+    zero = SimpleNamespace(world_size=2, is_global_zero=True)
+    writer.write_on_batch_end(zero, module, rank0, None, None, 0, 0)
+    assert writer.collector.graphs["g"]["edges"] == {(0, 1): (0.25, 4), (0, 2): (0.5, 4), (1, 2): (0.75, 4)}
+    lines = (tmp_path / "j" / "scored.jsonl").read_text().splitlines()
+    assert sorted((json.loads(line)["i"], json.loads(line)["j"], json.loads(line)["prob"]) for line in lines) == [
+        (0, 1, 0.25),
+        (0, 2, 0.5),
+        (1, 2, 0.75),
+    ]
+    other = pw.PredictScoreWriter()  # rank 1 sends its rows and keeps none
+    other.write_on_batch_end(SimpleNamespace(world_size=2, is_global_zero=False), module, rank1, None, None, 0, 0)
+    assert other.collector.graphs == {} and len((tmp_path / "j" / "scored.jsonl").read_text().splitlines()) == 3

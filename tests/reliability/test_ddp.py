@@ -1,13 +1,20 @@
 """DDP on CPU (gloo, 2 ranks) through Lightning's own strategy: validation metrics equal one rank,
-and every validation pair is scored exactly once although 15 pairs do not split evenly."""
+and every validation pair is scored exactly once although 15 pairs do not split evenly; a photo
+folder's predict on 2 ranks writes the very bytes of one device, resuming a journal too."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
+import pytest
+from PIL import Image
 from reliability_helpers import REPO, VAL_PAIRS, cli_subprocess, final_val_metrics, run_dirs, tiny_config, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions
 from covis_lightning.cli import main
+from covis_lightning.model.module import CoVisModel
+from covis_lightning.model.predict_journal import journal_dir
 
 
 def _pairs(run):
@@ -57,3 +64,68 @@ def test_two_rank_validation_equals_one_rank_and_scores_each_pair_once(trained_r
     assert graph_keys
     for key in graph_keys:
         assert abs(metrics_two[key] - metrics_one[key]) < 1e-6, key
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _predict_args(photos, out, devices: int) -> list[str]:
+    """A real CLI predict of a photo folder: tiny zero-shot head, retrieval shortlist, 2 pairs a batch."""
+    return [
+        "predict",
+        "--model.backbone=tiny",
+        "--model.head=zero_shot",
+        "--model.layers=all",
+        "--data.image_size=28",
+        f"--data.predict_folder={photos}",
+        f"--model.predict_dir={out}",
+        "--model.predict_candidates=retrieval",
+        "--model.predict_candidates_per_photo=2",
+        "--data.eval_batch_size=2",
+        "--trainer.accelerator=cpu",
+        f"--trainer.devices={devices}",
+        *(["--trainer.strategy=ddp"] if devices > 1 else []),
+        "--trainer.enable_progress_bar=false",
+    ]
+
+
+def test_two_rank_predict_resumes_a_journal_and_writes_the_bytes_of_one_device(tmp_path, monkeypatch):
+    """One device scores the folder once (reference) and once more until its 4th batch (a journal
+    of 6 pairs is left); 2 gloo ranks resume that journal: rank 0 reads it and both ranks get the
+    same pairs left, an odd count, so the padded sampler repeats one; the outputs are byte-identical."""
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(1)
+    for k in range(9):
+        Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(photos / f"img{k}.png")
+    main(_predict_args(photos, tmp_path / "one", devices=1))
+    reference = json.loads((tmp_path / "one" / "predict.json").read_text())["graphs"]["photos"]
+
+    scored = []
+    forward_batch = CoVisModel.forward_batch
+
+    def stop_at_fourth_batch(self, batch, **kwargs):
+        if len(scored) == 3:
+            raise Interrupted
+        scored.append(batch.num_pairs)
+        return forward_batch(self, batch, **kwargs)
+
+    monkeypatch.setattr(CoVisModel, "forward_batch", stop_at_fourth_batch)
+    with pytest.raises(Interrupted):
+        main(_predict_args(photos, tmp_path / "two", devices=1))
+    monkeypatch.undo()
+    assert len((journal_dir(tmp_path / "two") / "scored.jsonl").read_text().splitlines()) == 6
+    left = reference["candidates"]["candidate_pairs"] - 6
+    assert left % 2 == 1, "the pairs left must not split evenly over 2 ranks (padding is what is tested)"
+
+    done = cli_subprocess(_predict_args(photos, tmp_path / "two", devices=2), cwd=tmp_path, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert f"reusing 6 scored pair(s) of an unfinished predict; {left} left to score" in done.stderr
+    assert done.stderr.count("predict: wrote 1 graph(s)") == 1  # rank 0 alone writes
+    assert done.stderr.count(f"predict: {(left + 1) // 2} pairs on each of 2 ranks") == 1  # rank 0's progress
+    summary = json.loads((tmp_path / "two" / "predict.json").read_text())
+    assert summary["reused_pairs"] == 6 and summary["graphs"]["photos"]["pairs_scored"] == reference["pairs_scored"]
+    assert not journal_dir(tmp_path / "two").exists()
+    for name in ("scores.npy", "edges.csv", "pairs.txt", "graph.json"):
+        assert (tmp_path / "two" / "photos" / name).read_bytes() == (tmp_path / "one" / "photos" / name).read_bytes()
