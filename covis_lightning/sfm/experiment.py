@@ -7,7 +7,8 @@ policy and budget (``budget_count(N, budget)`` pairs), so only the scores differ
 - ``random``: seeded uniform random scores (seed = ``seed`` + CRC32 of the scene name).
 - ``covggt``: Co-VGGT's scores from ``predict``. When predict's ``pairs.txt`` was made
   with the row's policy and budget (predict's ``predict.json`` says so) that file is used
-  as is; otherwise the pairs are re-selected from ``scores.npy`` and the log says why.
+  as is; otherwise the pairs are re-selected from ``scores.npy`` and the log says why,
+  among the scored pairs only (NaN: a pair predict's candidate stage did not score).
 - ``retrieval``: global-descriptor cosine (see :mod:`covis_lightning.sfm.retrieval`).
 
 Policies (``policies``, any of :data:`COMPARE_POLICIES`): ``topk_percent`` (the paper's
@@ -38,7 +39,13 @@ from pathlib import Path
 import numpy as np
 
 from covis_lightning.pairs.pairs_file import read_pairs
-from covis_lightning.pairs.selection import all_pairs, is_connected, random_scores, select_pairs
+from covis_lightning.pairs.selection import (
+    all_pairs,
+    is_connected,
+    random_scores,
+    select_pairs,
+    select_scored_pairs,
+)
 from covis_lightning.sfm.colmap import (
     ColmapOptions,
     SfMStats,
@@ -161,7 +168,7 @@ def _covggt_choice(scene: Scene, policy: str, config: ExperimentConfig, scores: 
             config.budget,
         )
     start = time.perf_counter()
-    pairs = select_pairs(scores, policy, config.budget)
+    pairs = select_scored_pairs(scores, policy, config.budget)  # NaN: not scored, never chosen
     return Choice(pairs, f"predict scores.npy, {policy}", predict_s + (time.perf_counter() - start))
 
 

@@ -21,8 +21,10 @@ Score matrices from ``python -m covis_lightning predict``: for scene ``name`` th
 ``{scores_dir}/{name}/scores.npy`` (N x N, rows in the scene's view order; a DDP predict's
 single ``rank{r}/`` subfolder is accepted too). The ``edges.csv`` beside it (columns
 ``i, j, name_i, name_j, ...``), when present, is checked against the scene's image names so
-a matrix in another view order is caught instead of silently mis-assigned. A matrix with
-unscored (non-finite) pairs is skipped with a warning, like predict's own pairs.txt.
+a matrix in another view order is caught instead of silently mis-assigned. NaN marks a pair
+predict did not score (its candidate stage, ``model.predict_candidates: retrieval``): such a
+pair is absent, never selected (``pairs.select_scored_pairs``), and the log says how many were
+scored; a matrix with no scored pair is skipped with a warning, and inf is an error.
 """
 
 from __future__ import annotations
@@ -242,12 +244,20 @@ def load_scene_scores(scores_dir: str | Path, scene: Scene) -> np.ndarray | None
                     f"{scene.image_names[index] if index < scene.n_images else 'absent'!r}"
                 )
     off_diagonal = ~np.eye(scene.n_images, dtype=bool)
-    if not np.isfinite(scores[off_diagonal]).all():
-        log.warning(
-            "%s: %d pairs are not scored; Co-VGGT rows skipped for scene %s",
+    values = scores[off_diagonal]
+    if np.isinf(values).any():  # predict marks an unscored pair NaN; inf is no score it writes
+        raise ValueError(f"{path}: {int(np.isinf(values).sum()) // 2} pair(s) hold inf; a score is finite or NaN")
+    unscored = int(np.isnan(values).sum()) // 2
+    if unscored == len(values) // 2:
+        log.warning("%s: no pair is scored (all NaN); Co-VGGT rows skipped for scene %s", path, scene.name)
+        return None
+    if unscored:
+        log.info(
+            "%s: %d of %d pairs scored (NaN: not scored, e.g. by predict's candidate stage); "
+            "the Co-VGGT rows of scene %s choose among the scored pairs",
             path,
-            int((~np.isfinite(scores[off_diagonal])).sum() // 2),
+            len(values) // 2 - unscored,
+            len(values) // 2,
             scene.name,
         )
-        return None
     return scores

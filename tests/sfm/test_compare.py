@@ -168,3 +168,23 @@ def test_scores_folder_matching_no_scene_is_an_error_before_colmap(scene, capsys
     err = capsys.readouterr().err
     assert code == 2 and "no score matrix for any of the 1 scene(s)" in err and "one level off" in err
     assert "scores/Alpha-1/0" in err and not (tmp / "out" / "work").exists()
+
+
+def test_nan_scores_of_predicts_candidate_stage_are_pairs_not_scored(scene, caplog):
+    """predict's retrieval candidate mode writes NaN for the pairs it did not score: compare
+    chooses among the scored pairs instead of dropping the Co-VGGT rows."""
+    caplog.set_level(logging.INFO)
+    tmp, covis = scene
+    scores = covis.copy()
+    unscored = [(0, 1), (1, 2), (2, 3)]  # among the best pairs by the scores: top-k would pick them
+    for i, j in unscored:
+        scores[i, j] = scores[j, i] = np.nan
+    np.save(tmp / "scores" / "Alpha-1" / "0" / "scores.npy", scores)
+    assert _run(tmp, "--methods", "covggt", "--budget", "0.2") == 0
+    (row,) = _rows(tmp)
+    assert row["method"] == "covggt" and row["n_pairs"] == "3"
+    pairs = read_pairs(tmp / "out" / "work" / "Alpha-1_0" / "covggt-topk_percent" / "pairs.txt")
+    index = {f"best_color_{k}.png": k for k in range(6)}
+    chosen = {tuple(sorted((index[a], index[b]))) for a, b in pairs}
+    assert len(chosen) == 3 and not chosen & set(unscored)
+    assert "12 of 15 pairs scored (NaN: not scored" in caplog.text

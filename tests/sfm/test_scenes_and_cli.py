@@ -1,3 +1,5 @@
+import logging
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -59,10 +61,19 @@ def test_scores_lookup_checks_shape_names_and_gaps(tmp_path, caplog):
     with pytest.raises(ValueError, match="view 0 is 'best_color_1.png'"):
         load_scene_scores(scores_dir, scene)
     (folder / "edges.csv").unlink()
+    # NaN: a pair predict's candidate stage did not score; kept as NaN (never selected), said in the log
     gappy = np.eye(3)
     gappy[0, 2] = gappy[2, 0] = np.nan
     np.save(folder / "scores.npy", gappy)
-    assert load_scene_scores(scores_dir, scene) is None and "1 pairs are not scored" in caplog.text
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.scenes"):
+        loaded = load_scene_scores(scores_dir, scene)
+    assert np.isnan(loaded[0, 2]) and loaded[0, 1] == 0.0 and "2 of 3 pairs scored (NaN: not scored" in caplog.text
+    np.save(folder / "scores.npy", np.where(np.eye(3, dtype=bool), 1.0, np.nan))
+    assert load_scene_scores(scores_dir, scene) is None and "no pair is scored (all NaN)" in caplog.text
+    gappy[0, 1] = gappy[1, 0] = np.inf
+    np.save(folder / "scores.npy", gappy)
+    with pytest.raises(ValueError, match=r"scores.npy: 1 pair\(s\) hold inf"):
+        load_scene_scores(scores_dir, scene)
     np.save(folder / "scores.npy", np.eye(4))
     with pytest.raises(ValueError, match=r"shape \(4, 4\).*3 images"):
         load_scene_scores(scores_dir, scene)
