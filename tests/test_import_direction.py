@@ -17,6 +17,7 @@ RANK = {
     "errors": 0,
     "notices": 0,
     "io": 1,
+    "config_files": 1,  # -c FILE over its extends: bases (the CLI's and sfm's config files)
     "run_folder": 1,  # where a run writes (every logger): run_dir(trainer)
     "checkpoints": 2,  # safe torch.load
     "pairs": 2,  # selection policies + pairs.txt (used by model's predict writer and by sfm)
@@ -28,8 +29,10 @@ RANK = {
     "model": 5,
     "sfm": 5,  # reads prediction files; same rank as model, so neither imports the other
     "training": 5,  # fit callbacks: save on signal, resume
-    "cli": 6,
-    "__main__": 7,
+    "checkpoint_merge": 6,  # --ckpt_path: a checkpoint's hparams into the CLI config
+    "run_callbacks": 6,  # the callbacks of every CLI run and their option groups
+    "cli": 7,
+    "__main__": 8,
 }
 
 

@@ -16,7 +16,8 @@ from PIL import Image
 
 from covis_lightning.analysis import load_predictions
 from covis_lightning.backbone import PRESETS
-from covis_lightning.cli import build_cli, expand_config_file, main
+from covis_lightning.cli import build_cli, main
+from covis_lightning.config_files import expand_config_file
 from covis_lightning.metrics import GraphIoU
 
 

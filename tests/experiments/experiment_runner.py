@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from covis_lightning.cli import expand_config_file
+from covis_lightning.config_files import expand_config_file
 
 REPO = Path(__file__).resolve().parents[2]
 EXPERIMENTS = REPO / "experiments"

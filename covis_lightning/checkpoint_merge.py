@@ -1,0 +1,144 @@
+"""``--ckpt_path``: the checkpoint's hparams merged into the CLI config before anything is built.
+
+Head checkpoints hold no frozen backbone, so the model is rebuilt from the config; the config
+must therefore describe the checkpoint's architecture. ``merge_checkpoint``:
+
+- resolves ``last`` (an earlier run of this experiment, ``identity.resolve_last_checkpoint``);
+- refuses, in one line naming the file, a missing, unreadable or non-Lightning file, and one
+  trained on other images than the config's (before the weights download);
+- takes every architecture field (``identity.ARCHITECTURE_FIELDS``, plus ``regression_weight``)
+  from the checkpoint; an explicit config value that disagrees is an error naming the field
+  (compared by ``identity.same_value``: "all" == "1-24" on a 24-layer backbone);
+- keeps an explicit config value of a run-time field (lr, predict_*, weights path, ...), else
+  takes the checkpoint's; ``mode`` and ``image_size`` always follow the data (linked).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from covis_lightning.checkpoints import safe_torch_load
+from covis_lightning.errors import ConfigError, UnsafeCheckpointError
+from covis_lightning.identity import ARCHITECTURE_FIELDS, resolve_last_checkpoint, same_value
+from covis_lightning.model.checkpoint_fit import check_backbone_identity
+from covis_lightning.training import continue_wandb_run
+
+log = logging.getLogger(__name__)
+
+LINKED_FROM_DATA = ("mode", "image_size")  # model fields the data decides, even with --ckpt_path
+# Fields the checkpoint decides: an explicit config value must agree with it.
+CHECKPOINT_DECIDES = (*ARCHITECTURE_FIELDS, "regression_weight")
+
+
+def merge_checkpoint(cfg: Any, subcommand: str, model_defaults: Mapping[str, Any]) -> str | None:
+    """Merge the ``--ckpt_path`` checkpoint of ``cfg`` (one subcommand's config) into ``cfg.model``.
+
+    Returns the checkpoint file (None: no file, or a value Lightning resolves itself such as
+    "best" or a URL) and sets ``cfg.ckpt_path`` to None, so LightningCLI's own merge (which lets
+    the checkpoint win on EVERY field, run-time ones included) finds nothing; the caller puts
+    the file back before the Trainer runs. ``model_defaults``: the parser's model defaults, to
+    tell an explicit config value from an untouched one.
+    """
+    ckpt_path = _checkpoint_file(cfg)
+    if ckpt_path is None:
+        return None
+    if subcommand == "fit":
+        continue_wandb_run(cfg, ckpt_path)
+    ckpt = _load_lightning_checkpoint(ckpt_path)
+    saved = _saved_hparams(ckpt, ckpt_path)
+    # The image-size half of the checkpoint-fit rule (model.checkpoint_fit), applied now: before the
+    # model is built, so a mismatch costs no backbone weights download (the fingerprint needs them).
+    if not cfg.model.get("allow_backbone_mismatch"):  # allowed: the load-time check logs the warning
+        check_backbone_identity(ckpt, None, cfg.data.get("image_size"), False, f"--ckpt_path {ckpt_path}")
+    _merge_hparams(cfg.model, saved, model_defaults, ckpt_path)
+    if saved.get("mode") and saved["mode"] != cfg.model.mode:
+        log.info("checkpoint trained in %s mode, evaluated in %s mode", saved["mode"], cfg.model.mode)
+    cfg["ckpt_path"] = None
+    return ckpt_path
+
+
+def _checkpoint_file(cfg: Any) -> str | None:
+    """The local checkpoint file ``cfg.ckpt_path`` names (``last`` resolved), or None."""
+    ckpt_path = cfg.get("ckpt_path")
+    if ckpt_path == "last":  # find the previous run's last.ckpt (Lightning looks in the new, empty run dir)
+        found = resolve_last_checkpoint(cfg)
+        ckpt_path = cfg["ckpt_path"] = str(found) if found else None
+    if ckpt_path and not Path(ckpt_path).is_file() and _is_local_path(ckpt_path):
+        raise ConfigError(f"--ckpt_path {ckpt_path}: no such checkpoint file")
+    if not ckpt_path or not Path(ckpt_path).is_file():
+        return None  # none, or a value Lightning resolves itself ("best", "hpc", a registry / URL)
+    return str(ckpt_path)
+
+
+def _is_local_path(ckpt_path: str) -> bool:
+    """False for Lightning's special values ("best", "last", "hpc", "registry...") and URLs."""
+    return ckpt_path not in ("best", "last", "hpc") and not ckpt_path.startswith("registry") and "://" not in ckpt_path
+
+
+def _load_lightning_checkpoint(ckpt_path: str) -> dict:
+    """The checkpoint dict, or one ``ConfigError`` saying why the file is not a Lightning checkpoint."""
+    try:
+        ckpt = safe_torch_load(ckpt_path, what="--ckpt_path")
+    except UnsafeCheckpointError as err:
+        raise ConfigError(str(err)) from None
+    except Exception as err:  # truncated / not a torch file: name it instead of a deep zip-reader error
+        reason = str(err).split(". ")[0] if str(err) else type(err).__name__
+        if Path(ckpt_path).stat().st_size == 0:
+            reason = "empty file"  # torch's own message for it is about mmap and the zip format
+        raise ConfigError(f"--ckpt_path {ckpt_path}: not a readable checkpoint ({reason})") from None
+    wanted = ("state_dict", "pytorch-lightning_version")
+    missing = [key for key in wanted if key not in ckpt] if isinstance(ckpt, dict) else list(wanted)
+    if missing:
+        raise ConfigError(
+            f"--ckpt_path {ckpt_path}: not a Lightning checkpoint (no {' / '.join(repr(k) for k in missing)}); "
+            "a backbone weights file belongs in model.weights"
+        )
+    return ckpt
+
+
+def _saved_hparams(ckpt: dict, ckpt_path: str) -> dict[str, Any]:
+    """The model settings the checkpoint was trained with (LightningCLI's private keys dropped)."""
+    saved = ckpt.get("hyper_parameters") or {}
+    if not isinstance(saved, Mapping):  # dict() of a list raised a TypeError traceback
+        raise ConfigError(
+            f"--ckpt_path {ckpt_path}: 'hyper_parameters' is a {type(saved).__name__}, not a mapping of model "
+            "settings: a damaged checkpoint, or not one of this suite"
+        )
+    saved = dict(saved)
+    for private in ("_instantiator", "_class_path"):
+        saved.pop(private, None)
+    return saved
+
+
+def _merge_hparams(model_cfg: Any, saved: Mapping[str, Any], defaults: Mapping[str, Any], ckpt_path: str) -> None:
+    """Each saved field into ``model_cfg`` by the rules of the module doc."""
+    backbone = saved.get("backbone", model_cfg.backbone)
+    for field, value in saved.items():
+        if field in LINKED_FROM_DATA or field not in model_cfg:
+            continue
+        current, default = model_cfg[field], defaults[field]
+        explicit = not same_value(field, current, default, backbone)
+        if field in CHECKPOINT_DECIDES:
+            agrees = same_value(field, current, value, backbone)
+            if explicit and not agrees:
+                raise ConfigError(
+                    f"--ckpt_path {ckpt_path} was trained with model.{field}={value!r}, but the config "
+                    f"sets model.{field}={current!r}; drop it from the config or use a matching checkpoint"
+                )
+            if not agrees:
+                log.warning(
+                    "--ckpt_path %s: model.%s=%r from the checkpoint (the config's default was %r)",
+                    ckpt_path,
+                    field,
+                    value,
+                    current,
+                )
+            model_cfg[field] = value
+        elif not explicit:
+            model_cfg[field] = value
+
+
+__all__ = ["merge_checkpoint", "LINKED_FROM_DATA", "CHECKPOINT_DECIDES"]
