@@ -4,6 +4,8 @@ A crash or a kill mid-write leaves the previous file (or nothing) in place, neve
 truncated file that a later run would trust. A SET of files that belong together (the
 outputs of one validate / test / predict) is built with `staged_dir`: a staging folder,
 a manifest written last (`write_manifest`, read back by `check_manifest`), then a swap.
+Checkpoints (a file, a sharded folder, a bank's set of heads) go through `atomic_save`, the
+one atomic checkpoint writer (staged as ``.<name>.partial`` beside the target).
 
 Permissions: the finished file gets the mode a plain ``open(path, "w")`` would give it
 (0666 minus the umask: 0644 under umask 022), not mkstemp's private 0600, so outputs on a
@@ -21,7 +23,7 @@ import os
 import shutil
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -29,16 +31,35 @@ import numpy as np
 
 from covis_lightning.errors import IncompleteOutputError, OutputWriteError
 
-# Errors of the place written to, not of the program: reported as one line naming the file.
-_STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+# Errors of the place written to, not of the program: reported as one line naming the file
+# (EISDIR / ENOTDIR: a folder where the file goes, a file where a folder goes).
+_STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EISDIR, errno.ENOTDIR}
 
 
-def storage_error(path: str | os.PathLike, err: OSError) -> OutputWriteError | None:
-    """The one-line error for ``err`` raised while writing ``path``, or None for other errors."""
-    if err.errno not in _STORAGE_ERRNOS:
+def _storage_cause(err: BaseException | None) -> OSError | None:
+    """The storage OSError behind ``err``: ``err`` itself, or one it was raised from or while
+    handling. torch's zip writer turns a failed ``write()`` of its file (a full disk) into
+    ``RuntimeError: [enforce fail at inline_container.cc] unexpected pos``, raised during the OSError."""
+    seen: set[int] = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        if isinstance(err, OutputWriteError):
+            return None  # already mapped, naming its own file
+        if isinstance(err, OSError) and err.errno is not None and err.errno in _STORAGE_ERRNOS:
+            return err
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def storage_error(path: str | os.PathLike, err: BaseException) -> OutputWriteError | None:
+    """The one-line error for ``err`` raised while writing ``path`` (the USER's path, never a
+    temporary or staging name), or None for other errors."""
+    cause = _storage_cause(err)
+    if cause is None:
         return None
-    mapped = OutputWriteError(f"cannot write {os.fspath(path)}: {os.strerror(err.errno)}")
-    mapped.errno = err.errno  # still an OSError with its errno, for callers that test it
+    number = int(cause.errno or 0)  # set: _storage_cause checked it
+    mapped = OutputWriteError(f"cannot write {os.fspath(path)}: {os.strerror(number)}")
+    mapped.errno = number  # still an OSError with its errno, for callers that test it
     return mapped
 
 
@@ -79,10 +100,9 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iter
     except BaseException as err:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        if isinstance(err, OSError) and not isinstance(err, OutputWriteError):
-            mapped = storage_error(path, err)
-            if mapped is not None:
-                raise mapped from None
+        mapped = storage_error(path, err)
+        if mapped is not None:
+            raise mapped from None
         raise
 
 
@@ -107,6 +127,103 @@ def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
         np.savez(handle, **payload)
 
 
+# ----------------------------------------------------------------------------- checkpoints
+PARTIAL_SUFFIX = ".partial"
+
+
+def partial_path(path: str | os.PathLike) -> Path:
+    """Where `atomic_save` stages ``path``: ``.<name>.partial`` beside it (hidden, same filesystem)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}{PARTIAL_SUFFIX}")
+
+
+def atomic_save(path: str | os.PathLike, save: Callable[[Path], object], *, swap: bool = True) -> None:
+    """The one atomic checkpoint writer: ``save(temporary)`` writes a checkpoint file (or a folder:
+    a sharded checkpoint, a set of head checkpoints) at `partial_path` beside ``path``; then it is
+    given a plain ``open()``'s mode, fsynced (every file of a folder) and renamed onto ``path``: a
+    file by ``os.replace``, a folder by an atomic exchange (Linux; else two renames).
+
+    Beside ``path``, never under $TMPDIR: across filesystems a rename is a copy, and a kill during
+    it leaves a truncated file. A kill mid-save leaves the previous ``path`` and a ``.partial``
+    that the next save (and `stale_partials`) removes. Any failure removes the temporary; a full
+    disk, also when torch's writer wraps it in a RuntimeError, is one `OutputWriteError` naming
+    ``path`` (not the hidden temporary).
+
+    ``swap=False``: this process only writes its part of a collective save (a non-zero rank); the
+    process with ``swap=True`` prepares the temporary and renames it.
+    """
+    path = Path(path)
+    temporary = partial_path(path)
+    try:
+        if swap:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _remove(temporary)
+        save(temporary)
+        if swap:
+            if temporary.is_dir():
+                for file in (p for p in temporary.rglob("*") if p.is_file()):
+                    _fsync(file)
+                if not (path.is_dir() and _exchange(temporary, path)):
+                    old = path.with_name(f".{path.name}.old")
+                    _remove(old)
+                    if path.exists():
+                        os.rename(path, old)
+                    os.rename(temporary, path)
+                _remove(temporary)  # the previous folder, after an exchange
+                _remove(path.with_name(f".{path.name}.old"))
+            else:
+                os.chmod(temporary, umask_file_mode())  # as a plain open() would: never a private temp mode
+                _fsync(temporary)
+                os.replace(temporary, path)
+            _fsync(path.parent)
+    except BaseException as err:
+        if swap:
+            _remove(temporary)
+        mapped = storage_error(path, err)
+        if mapped is None:
+            raise
+        raise mapped from None
+
+
+def save_torch_file(obj: Any, path: str | os.PathLike, shown_as: str | os.PathLike | None = None) -> None:
+    """``torch.save(obj)`` into ``path``, plainly: call it inside `atomic_save` or a staging folder.
+    With ``shown_as`` (the file the user will look for, not the staged ``path``) a full disk is one
+    `OutputWriteError` naming it; without, the error is left to the enclosing `atomic_save`, which
+    names its own target. Through a Python file, so a failed write keeps its OSError (as the
+    RuntimeError's context); torch's own file writer says only "file write failed"."""
+    import torch  # here: the rest of this module is torch-free
+
+    try:
+        with open(path, "wb") as handle:
+            torch.save(obj, handle)
+    except BaseException as err:
+        mapped = storage_error(shown_as, err) if shown_as is not None else None
+        if mapped is None:
+            raise
+        raise mapped from None
+
+
+def stale_partials(folder: str | os.PathLike) -> list[Path]:
+    """Leftovers of killed writers directly in ``folder``: `atomic_save`'s ``.<name>.partial`` and
+    `atomic_open`'s ``.<name>.<random>.tmp`` (files or folders)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted(
+        p
+        for p in folder.iterdir()
+        if p.name.startswith(".") and (p.name.endswith(PARTIAL_SUFFIX) or p.name.endswith(".tmp"))
+    )
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
 # ----------------------------------------------------------------------------- complete-or-nothing folders
 MANIFEST_NAME = "MANIFEST.json"
 MANIFEST_VERSION = 1
@@ -129,9 +246,10 @@ def file_sha256(path: str | os.PathLike, *, fsync: bool = False) -> str:
     return digest.hexdigest()
 
 
-def _fsync_dir(folder: Path) -> None:
-    with contextlib.suppress(OSError):  # not every filesystem lets a directory be opened for fsync
-        fd = os.open(folder, os.O_RDONLY)
+def _fsync(path: Path) -> None:
+    """fsync a file or a folder by name (not every filesystem lets a folder be opened for it)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
         try:
             os.fsync(fd)
         finally:
@@ -231,7 +349,7 @@ def staged_dir(final: str | os.PathLike, metadata: dict | None = None) -> Iterat
     try:
         yield staging
         write_manifest(staging, metadata)
-        _fsync_dir(staging)
+        _fsync(staging)
         if final.is_dir() and _exchange(staging, final):
             shutil.rmtree(staging)  # now holds the previous set
         else:
@@ -242,11 +360,10 @@ def staged_dir(final: str | os.PathLike, metadata: dict | None = None) -> Iterat
             os.rename(staging, final)
             if old is not None:
                 shutil.rmtree(old) if old.is_dir() else old.unlink()
-        _fsync_dir(final.parent)
+        _fsync(final.parent)
     except BaseException as err:
         shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError) and not isinstance(err, OutputWriteError):
-            mapped = storage_error(final, err)
-            if mapped is not None:
-                raise mapped from None
+        mapped = storage_error(final, err)
+        if mapped is not None:
+            raise mapped from None
         raise

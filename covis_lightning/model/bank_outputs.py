@@ -6,8 +6,9 @@ checkpoints and the end-of-run summary table.
 - ``BankRecorder``: per head, the best epoch by its own ``val/<head>/auc_per_graph`` and that
   epoch's metrics; ``checkpoints/heads/<head>/{best,last}.ckpt`` written as ordinary head
   checkpoints (the single-head layout and hparams, so ``test`` / ``predict`` load them with the
-  matching row config); ``bank_summary_<stage>.{md,csv}`` in the run dir (and a W&B Table when
-  a WandbLogger is attached) with one row per head.
+  matching row config), all heads at once per save: staged, then swapped in (``io.atomic_save``);
+  ``bank_summary_<stage>.{md,csv}`` in the run dir (and a W&B Table when a WandbLogger is
+  attached) with one row per head.
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ import csv
 import io
 import logging
 import math
+import os
+import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import torch
-
-from covis_lightning.io import atomic_open, atomic_write_text
+from covis_lightning.io import atomic_save, atomic_write_text, save_torch_file
 from covis_lightning.metrics.collection import MONITORED_METRIC
 from covis_lightning.run_folder import run_dir
 
@@ -72,11 +73,6 @@ class Plateau:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.best = float(state.get("best", -math.inf))
         self.num_bad_epochs = int(state.get("num_bad_epochs", 0))
-
-
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    with atomic_open(path, "wb") as handle:
-        torch.save(obj, handle)
 
 
 class BankRecorder:
@@ -168,14 +164,23 @@ class BankRecorder:
         folder = self.checkpoint_dir(model)  # collective: every rank resolves it
         if not trainer.is_global_zero:
             return
-        for name in self.bank.names():
-            head = self.bank[name]
-            if head.zero_shot:
-                continue
-            ckpt = model.export_head_checkpoint(name)
-            _atomic_torch_save(ckpt, folder / name / "last.ckpt")
-            if name in improved:
-                _atomic_torch_save(ckpt, folder / name / "best.ckpt")
+
+        def write_set(staging: Path) -> None:
+            for name in self.bank.names():
+                if self.bank[name].zero_shot:
+                    continue
+                ckpt = model.export_head_checkpoint(name)
+                (staging / name).mkdir(parents=True)
+                save_torch_file(ckpt, staging / name / "last.ckpt", shown_as=folder / name / "last.ckpt")
+                if name in improved:
+                    save_torch_file(ckpt, staging / name / "best.ckpt", shown_as=folder / name / "best.ckpt")
+                elif (folder / name / "best.ckpt").is_file():  # an earlier epoch's best, unchanged
+                    _link_or_copy(folder / name / "best.ckpt", staging / name / "best.ckpt")
+
+        # Complete-or-nothing per save (the single head's last.ckpt is one atomic file): every head is
+        # staged, then the whole heads/ folder is swapped in, so a kill or a full disk mid-export leaves
+        # the previous complete set, never a: best+last, b: last only, c: nothing.
+        atomic_save(folder, write_set)
 
     # ----------------------------------------------------------------- summary
     def rows(self, records: dict[str, dict[str, Any]], time_stage: str) -> list[dict[str, Any]]:
@@ -244,6 +249,14 @@ class BankRecorder:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.best = dict(state.get("best") or {})
         self.epochs = list(state.get("epochs") or [])
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    """A hard link (no second copy on disk; files here are replaced, never rewritten in place), or a copy."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copy2(source, target)
 
 
 def _short(values: dict[str, float], prefix: str) -> dict[str, float]:

@@ -1,9 +1,9 @@
 """Checkpoints a fit can trust: atomic saves, a last.ckpt that is always the latest state, honest "best" files.
 
-- ``atomic_save_checkpoint``: ``trainer.save_checkpoint`` into a temporary name IN THE
-  CHECKPOINT'S OWN FOLDER, fsync, then ``os.replace``. (Lightning's fsspec transaction stages
-  the file under $TMPDIR and moves it; across filesystems the move is a copy, and a kill during
-  it leaves a truncated or 0-byte last.ckpt.) A full disk is one error naming the path.
+- ``atomic_save_checkpoint``: ``trainer.save_checkpoint`` through ``io.atomic_save`` (a temporary
+  name IN THE CHECKPOINT'S OWN FOLDER, fsync, then a rename). (Lightning's fsspec transaction
+  stages the file under $TMPDIR and moves it; across filesystems the move is a copy, and a kill
+  during it leaves a truncated or 0-byte last.ckpt.) A full disk is one error naming the path.
 - ``CovisCheckpoint``: Lightning's ``ModelCheckpoint`` with three rules changed:
   1. ``last.ckpt`` is rewritten at every validation, every step save (``every_n_train_steps``),
      the end of training and (through ``SaveOnSignal``) a signal, whatever top-k does (Lightning
@@ -20,11 +20,8 @@ See docs/reliability.md.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
-import shutil
-from pathlib import Path
 from typing import Any
 
 from lightning.pytorch import LightningModule, Trainer
@@ -32,63 +29,21 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.trainer.states import TrainerFn
 
 from covis_lightning.errors import check_number
-from covis_lightning.io import storage_error, umask_file_mode
+from covis_lightning.io import atomic_save
 
 log = logging.getLogger(__name__)
 
 
-def _fsync(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 def atomic_save_checkpoint(trainer: Trainer, path: str | os.PathLike, weights_only: bool = False) -> None:
-    """Save the trainer's checkpoint to ``path`` atomically on ``path``'s own filesystem.
+    """Save the trainer's checkpoint to ``path`` atomically on ``path``'s own filesystem
+    (``io.atomic_save``, the project's one atomic checkpoint writer; a full disk names ``path``).
 
-    Collective like ``trainer.save_checkpoint`` (every rank calls it; rank 0 writes). The
-    temporary name is the same on every rank and lives beside ``path``; a sharded checkpoint (a
-    folder, FSDP) is swapped in by two renames.
+    Collective like ``trainer.save_checkpoint`` (every rank calls it; rank 0 writes and renames).
+    The temporary name is the same on every rank and lives beside ``path``; a sharded checkpoint
+    (a folder, FSDP) is swapped in whole.
     """
-    path = Path(path)
-    temporary = path.with_name(f".{path.name}.partial")
-    try:
-        if trainer.is_global_zero:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            _remove(temporary)
-        trainer.save_checkpoint(temporary, weights_only)
-        if trainer.is_global_zero:
-            if temporary.is_dir():
-                old = path.with_name(f".{path.name}.old")
-                _remove(old)
-                if path.exists():
-                    os.rename(path, old)
-                os.rename(temporary, path)
-                _remove(old)
-            else:
-                os.chmod(temporary, umask_file_mode())  # as a plain open() would: never a private temp mode
-                _fsync(temporary)
-                os.replace(temporary, path)
-            _fsync(path.parent)
-    except OSError as err:
-        if trainer.is_global_zero:
-            _remove(temporary)
-        mapped = storage_error(path, err)
-        if mapped is None:
-            raise
-        raise mapped from None
+    atomic_save(path, lambda temporary: trainer.save_checkpoint(temporary, weights_only), swap=trainer.is_global_zero)
     trainer.strategy.barrier("atomic_save_checkpoint")
-
-
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path, ignore_errors=True)
-    else:
-        with contextlib.suppress(FileNotFoundError):
-            path.unlink()
 
 
 def check_checkpoint_settings(settings: dict[str, Any]) -> None:

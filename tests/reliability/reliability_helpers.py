@@ -218,3 +218,44 @@ class LastCkptProbe(Callback):
             steps = json.loads(self.out.read_text()) if self.out.is_file() else []
             steps.append(torch.load(last, weights_only=True, map_location="cpu")["global_step"])
             self.out.write_text(json.dumps(steps))
+
+
+class DiskFillsUp:
+    """A disk that fills up during one write, for ``monkeypatch.setattr(covis_lightning.io, "open", ...)``:
+    the ``nth`` file opened for writing whose path ends with ``suffix`` takes ``room`` bytes, then
+    its ``write()`` raises ENOSPC, as a full disk does (torch's zip writer then fails the way it
+    really does: a RuntimeError raised while handling the OSError). Other opens are untouched."""
+
+    def __init__(self, suffix: str, nth: int = 1, room: int = 1000):
+        self.suffix, self.nth, self.room, self.seen = suffix, nth, room, 0
+
+    def __call__(self, path, mode="r", *args, **kwargs):
+        handle = open(path, mode, *args, **kwargs)
+        if "w" not in mode or not str(path).endswith(self.suffix):
+            return handle
+        self.seen += 1
+        return _FillingFile(handle, self.room) if self.seen == self.nth else handle
+
+
+class _FillingFile:
+    def __init__(self, handle, room: int):
+        self.handle, self.room = handle, room
+
+    def write(self, data) -> int:
+        if len(data) > self.room:
+            self.handle.write(bytes(data)[: self.room])
+            self.room = 0
+            import errno
+
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.room -= len(data)
+        return self.handle.write(data)
+
+    def __getattr__(self, name):
+        return getattr(self.handle, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.handle.close()

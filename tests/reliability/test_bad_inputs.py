@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from reliability_helpers import REPO, tiny_config, write_split, write_yaml
+from reliability_helpers import REPO, DiskFillsUp, tiny_config, write_split, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions, save_predictions
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights, parse_layers
@@ -451,6 +451,28 @@ def case_disk_full(ctx):
     return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp))
 
 
+BANK_OF_THREE = {"a": {"layers": "1-2"}, "b": {"layers": "3-4", "head": "standard"}, "c": {"layers": "4"}}
+
+
+def case_disk_full_in_a_bank_export(ctx):
+    """ENOSPC while a 3-head bank exports epoch 1's head checkpoints (in head b): one line naming the
+    user's file (not the staging copy), and the previous complete set stays: every head at epoch 0."""
+    import covis_lightning.io as cio
+
+    cfg = mini_config(ctx.root, ctx.tmp, model={"bank": BANK_OF_THREE}, trainer={"max_epochs": 2})
+    ctx.monkeypatch.setattr(cio, "open", DiskFillsUp("b/last.ckpt", nth=2), raising=False)
+    message = fit_error(ctx.capsys, cfg)
+    heads = ctx.tmp / "runs" / "r" / "version_0" / "checkpoints" / "heads"
+    steps = {
+        name: torch.load(heads / name / kind, weights_only=True)["global_step"]
+        for name in BANK_OF_THREE
+        for kind in ("last.ckpt", "best.ckpt")
+    }
+    assert set(steps.values()) == {1}, steps  # epoch 0 (1 step) for every head, both files
+    assert sorted(p.name for p in heads.parent.iterdir() if p.name.startswith(".")) == []  # no staging left
+    return message
+
+
 # --------------------------------------------------------------------------- images
 def case_corrupt_image(ctx):
     path = ctx.tmp / "broken.png"
@@ -595,6 +617,10 @@ CASES = {
     "truncated weights file": (case_truncated_weights_file, ["cut.pt", "not a readable torch file"]),
     "predict_dir that is a file": (case_predict_dir_is_a_file, ["out.txt", "is a file"]),
     "disk full while writing": (case_disk_full, ["cannot write", "/cache/index-", "No space left on device"]),
+    "disk full while a 3-head bank exports its head checkpoints": (
+        case_disk_full_in_a_bank_export,
+        ["cannot write", "checkpoints/heads/b/last.ckpt: No space left on device"],
+    ),
     "decompression-bomb PNG": (case_decompression_bomb_png, ["bomb.png", "refused"]),
     "truncated image under num_workers=2": (case_truncated_image_under_workers, ["best_color_1.png", "truncated"]),
 }
