@@ -236,7 +236,8 @@ class MultiviewDataset(_GraphDataset):
 
 
 class FolderDataset(Dataset):
-    """A plain folder of images, unlabelled: all pairs (pairwise) or one graph of all views."""
+    """A plain folder of images, unlabelled: all pairs (pairwise) or one graph of all views
+    (multiview; ``set_windows`` splits it into windows, one sample each)."""
 
     def __init__(
         self, files: Sequence[str | os.PathLike], loader: ImageLoader, mode: str = "pairwise", name: str = "folder"
@@ -245,6 +246,15 @@ class FolderDataset(Dataset):
         self.loader, self.mode, self.name = loader, mode, name
         n = len(self.files)
         self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        self.windows = [list(range(n))]  # multiview: the views of each sample
+
+    def set_windows(self, windows: Sequence[Sequence[int]]) -> None:
+        """Multiview: one sample per window, every pair inside it (model/predict_windows.py)."""
+        n = len(self.files)
+        chosen = [sorted(int(v) for v in w) for w in windows]
+        if not chosen or any(len(w) < 2 or len(set(w)) != len(w) or not 0 <= w[0] <= w[-1] < n for w in chosen):
+            raise ValueError(f"FolderDataset windows must be sets of >= 2 photo indices in [0, {n}), got {windows!r}")
+        self.windows = chosen
 
     def set_pairs(self, pairs: Sequence[tuple[int, int]]) -> None:
         """Score only these pairs (pairwise mode; predict's candidate stage or a resumed run):
@@ -257,16 +267,18 @@ class FolderDataset(Dataset):
         self.pairs = chosen
 
     def __len__(self) -> int:
-        return len(self.pairs) if self.mode == "pairwise" else 1
+        return len(self.pairs) if self.mode == "pairwise" else len(self.windows)
 
     def __getitem__(self, item) -> dict:
         index, _ = _split_index(item)
         if self.mode == "pairwise":
             views = list(self.pairs[index])
             pairs = torch.tensor([[0, 1]], dtype=torch.int64)
-        else:
-            views = list(range(len(self.files)))
-            pairs = torch.tensor(self.pairs, dtype=torch.int64).reshape(-1, 2)
+        else:  # every pair of the window, in window positions
+            views = self.windows[index]
+            pairs = torch.tensor(
+                [(a, b) for a in range(len(views)) for b in range(a + 1, len(views))], dtype=torch.int64
+            ).reshape(-1, 2)
         nan = torch.full((len(pairs),), math.nan)
         return {
             "images": torch.stack([self.loader(self.files[k]) for k in views]),

@@ -48,7 +48,14 @@ from covis_lightning.model.finite import check_finite_outputs, check_finite_stat
 from covis_lightning.model.head import CoVisOutput, Head
 from covis_lightning.model.predict_candidates import FolderPlan, check_candidate_settings, plan_folder
 from covis_lightning.model.predict_journal import PredictJournal, journal_dir
-from covis_lightning.model.predict_writer import PredictionCollector, PredictScoreWriter, pair_rows, predict_root
+from covis_lightning.model.predict_windows import check_window_setting, plan_windows
+from covis_lightning.model.predict_writer import (
+    PredictionCollector,
+    PredictScoreWriter,
+    pair_rows,
+    predict_root,
+    window_keys,
+)
 from covis_lightning.notices import silence_lightning_notices
 from covis_lightning.run_folder import run_dir
 
@@ -114,6 +121,9 @@ class CoVisModel(L.LightningModule):
             ``predict_candidates_per_photo`` nearest + the descriptor graph's spanning tree) or
             "auto" (all up to 32 photos, retrieval above; model/predict_candidates.py).
         predict_candidates_per_photo: k, the retrieval shortlist's nearest photos per photo.
+        predict_window: multiview predict of a folder in windows of at most this many photos per
+            backbone pass, every pair in at least one window, a pair in several getting the mean
+            probability (model/predict_windows.py); None = all photos in one pass.
         save_predictions: write predictions.npz at the end of validate / test.
         allow_backbone_mismatch: load a head checkpoint trained on other backbone weights or at
             another image size (a WARNING instead of an error; covis_lightning.model.checkpoint_fit).
@@ -153,6 +163,7 @@ class CoVisModel(L.LightningModule):
         predict_dir: str | None = None,
         predict_candidates: Literal["auto", "all", "retrieval"] = "auto",
         predict_candidates_per_photo: int = 10,
+        predict_window: int | None = None,
         save_predictions: bool = True,
         bank: dict[str, dict[str, Any] | None] | list[dict[str, Any]] | None = None,
         allow_backbone_mismatch: bool = False,
@@ -202,6 +213,7 @@ class CoVisModel(L.LightningModule):
         self.finetune_blocks = self._configure_finetuning(finetune_blocks, gradient_checkpointing)
         check_precision(backbone_precision, "model.backbone_precision")
         check_candidate_settings(predict_candidates, predict_candidates_per_photo)
+        check_window_setting(predict_window)
         try:  # bf16 + fine-tuned blocks is refused now, not when the trainer starts
             resolve_precision(backbone_precision, "cpu", trainable=not self.backbone_frozen)
         except ValueError as err:
@@ -215,6 +227,7 @@ class CoVisModel(L.LightningModule):
         self._patch_cache = PatchTokenCache(self.backbone)
         self.predict_plans: dict[str, FolderPlan] = {}  # graph name -> what predict scores there
         self.predict_journal: PredictJournal | None = None  # a photo folder's scored pairs, for a resume
+        self._predict_windows = False  # a multiview folder in several windows: they share photos' patch stage
         self.plateaus = {n: Plateau(plateau_patience, plateau_factor) for n in self.bank.names()}
         self.recorder = BankRecorder(self.bank)
         self._head_seconds: dict[str, float] = {}
@@ -305,17 +318,27 @@ class CoVisModel(L.LightningModule):
         self._patch_cache.clear()  # the candidate stage may fill it for the pair passes
         self.predict_plans = {}
         self.predict_journal = None
+        self._predict_windows = False
         datamodule = getattr(self.trainer, "datamodule", None)
         dataset = getattr(datamodule, "datasets", {}).get("predict")
         setting = self.hparams.get("predict_candidates", "auto")
         if not isinstance(dataset, FolderDataset):
             return
+        window = self.hparams.get("predict_window")
         if dataset.mode != "pairwise":
             if setting == "retrieval":
                 raise ValueError(
-                    "model.predict_candidates=retrieval needs data.mode=pairwise (a multiview folder is one pass)"
+                    "model.predict_candidates=retrieval needs data.mode=pairwise (a multiview folder is scored "
+                    "in windows: model.predict_window)"
                 )
+            plan_windows(dataset, window)
+            self._predict_windows = len(dataset.windows) > 1
             return
+        if window is not None:
+            raise ValueError(
+                f"model.predict_window={window} needs a multiview checkpoint and data.mode=multiview "
+                "(pairwise predict scores pairs: model.predict_candidates)"
+            )
         per_photo = int(self.hparams.get("predict_candidates_per_photo", 10))
         strategy = self.trainer.strategy
         plan = plan_folder(self, dataset, setting, per_photo, strategy.root_device)
@@ -711,12 +734,17 @@ class CoVisModel(L.LightningModule):
             keys = [(batch.graph_name[b], int(views[b, i]), int(views[b, j])) for b, i, j in batch.pairs.tolist()]
             if all(key in journal.rows for key in keys):  # scored by the predict this one resumes
                 return {"rows": journal.as_columns(keys), "uniform_top": False, "reused": True}
-        # Patch-stage reuse pays off across pairs (pairwise); a multiview batch already sees each view once.
-        patch_tokens = self._cached_patch_tokens(batch) if batch.num_views == 2 else None
+        # Patch-stage reuse pays off across pairs and across multiview windows (a photo sits in several);
+        # a one-pass multiview batch sees each view once.
+        reuse = batch.num_views == 2 or self._predict_windows
+        patch_tokens = self._cached_patch_tokens(batch) if reuse else None
         out = self.forward_batch(batch, patch_tokens=patch_tokens)
         self._check_finite(batch, {self._single().name: out})
         gated = self._single().gated
-        return {"rows": pair_rows(batch, out, self.layers), "uniform_top": not gated and len(self.layers) > 1}
+        rows = pair_rows(batch, out, self.layers)
+        if self.hparams.mode == "multiview":  # a pair may sit in several windows (model/predict_windows.py)
+            rows["window"] = window_keys(batch)
+        return {"rows": rows, "uniform_top": not gated and len(self.layers) > 1}
 
     def _cached_patch_tokens(self, batch: Batch) -> torch.Tensor:
         """Reuse the per-view patch stage across the pairs of one scene (PatchTokenCache,

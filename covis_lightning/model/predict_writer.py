@@ -22,6 +22,7 @@ import csv
 import io
 import json
 import logging
+import math
 import os
 import shutil
 import time
@@ -86,6 +87,13 @@ def pair_rows(batch: Batch, out: Any, layers: list[int]) -> dict[str, np.ndarray
     if out.strength is not None:
         rows["strength_pred"] = out.strength.detach().float().cpu().numpy()
     return rows
+
+
+def window_keys(batch: Batch) -> np.ndarray:
+    """Per pair, the window it was scored in: its sample's photo indices, "0,1,4,5" (multiview windows)."""
+    views = batch.view_index.detach().cpu()
+    keys = [",".join(str(int(v)) for v in sorted(row.tolist()) if v >= 0) for row in views]
+    return np.asarray([keys[b] for b in batch.pairs[:, 0].tolist()], dtype=str)
 
 
 class PredictionCollector:
@@ -180,15 +188,25 @@ class GraphScoreCollector:
     def add_rows(self, rows: dict[str, np.ndarray], uniform_top: bool) -> None:
         """Rows of one batch (``pair_rows``). ``uniform_top``: an ungated mixture of several
         layers, whose "top layer" is meaningless (written as -1). A pair already held keeps
-        its first row."""
+        its first row; with a ``window`` column (multiview windows) a pair gets the mean over its windows."""
+        windows = rows.get("window")
         for k in range(len(rows["prob"])):
             graph = self.graphs.setdefault(str(rows["graph_name"][k]), {"names": {}, "edges": {}})
             i, j = int(rows["i"][k]), int(rows["j"][k])
             graph["names"][i] = str(rows["name_i"][k])
             graph["names"][j] = str(rows["name_j"][k])
             top = -1 if uniform_top else int(rows["top_layer"][k])
-            # keyed by the pair: a pair seen again (DDP padding, a replayed journaled batch) keeps its first row
-            graph["edges"].setdefault((min(i, j), max(i, j)), (float(rows["prob"][k]), top))
+            pair, value = (min(i, j), max(i, j)), (float(rows["prob"][k]), top)
+            if windows is None:
+                # keyed by the pair: a pair seen again (DDP padding, a replayed journaled batch) keeps its first row
+                graph["edges"].setdefault(pair, value)
+                continue
+            # multiview windows (model/predict_windows.py): the mean over the DISTINCT windows holding
+            # the pair (a window repeated by DDP padding counts once), summed in sorted window order
+            seen = graph.setdefault("windows", {}).setdefault(pair, {})
+            seen.setdefault(str(windows[k]), value)
+            ordered = [seen[key] for key in sorted(seen)]
+            graph["edges"][pair] = (math.fsum(p for p, _ in ordered) / len(ordered), ordered[0][1])
             if "path_i" in rows:  # for the contact sheet (graph.png)
                 paths = graph.setdefault("paths", {})
                 paths[i], paths[j] = str(rows["path_i"][k]), str(rows["path_j"][k])
