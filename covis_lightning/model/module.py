@@ -327,7 +327,7 @@ class CoVisModel(L.LightningModule):
         window = self.hparams.get("predict_window")
         if dataset.mode != "pairwise":
             if setting == "retrieval":
-                raise ValueError(
+                raise ConfigError(
                     "model.predict_candidates=retrieval needs data.mode=pairwise (a multiview folder is scored "
                     "in windows: model.predict_window)"
                 )
@@ -335,7 +335,7 @@ class CoVisModel(L.LightningModule):
             self._predict_windows = len(dataset.windows) > 1
             return
         if window is not None:
-            raise ValueError(
+            raise ConfigError(
                 f"model.predict_window={window} needs a multiview checkpoint and data.mode=multiview "
                 "(pairwise predict scores pairs: model.predict_candidates)"
             )
