@@ -1,7 +1,8 @@
 """Resuming a fit: exactly where the saved run stood (``ExactResume``), in the same W&B run (``WandbResume``).
 
 - ``ExactResume``: a resumed fit restores the RNG states (the train loader itself skips the
-  batches already trained), so it ends with exactly the metrics of an uninterrupted run.
+  batches already trained) and first re-runs a validation the saved run had not completed
+  (``pending_validation``), so it ends with exactly the metrics of an uninterrupted run.
 - ``WandbResume``: stores the W&B run id in ``<checkpoint dir>/wandb_run_id``; when a fit is
   resumed from a checkpoint in that folder, ``continue_wandb_run`` makes the WandbLogger
   continue that run (``resume="allow"``).
@@ -18,9 +19,11 @@ from typing import Any
 
 import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
+from lightning.pytorch.trainer.states import TrainerFn
 
 from covis_lightning.checkpoints import config_value
 from covis_lightning.io import atomic_write_text
+from covis_lightning.training.pending_validation import PENDING_KEY, rerun_validation_first, validation_pending
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +40,39 @@ class ExactResume(Callback):
     checkpoint and restores them right before the first training step of the resumed run. (The
     loader draws its worker seeds from a generator of its own, so creating iterators at other
     moments than the uninterrupted run did leaves the global RNG alone.)
+
+    A checkpoint saved after an epoch's training and before its validation completed (a step save
+    at the last batch, a signal during the validation) is resumed INTO that validation, which runs
+    again from its first batch (``training.pending_validation``).
     """
 
     def __init__(self) -> None:
         self._pending_rng: dict | None = None
+        self._validating = False  # a fit validation has started and not ended
+
+    def on_validation_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._validating = trainer.state.fn == TrainerFn.FITTING and not trainer.sanity_checking
+
+    def on_validation_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        # (runs before any checkpoint callback's on_validation_end: Lightning calls those last)
+        self._validating = False
+
+    def on_save_checkpoint(self, trainer: Trainer, pl_module: LightningModule, checkpoint: dict) -> None:
+        checkpoint[PENDING_KEY] = validation_pending(trainer, self._validating)
+
+    def on_load_checkpoint(self, trainer: Trainer, pl_module: LightningModule, checkpoint: dict) -> None:
+        # (called before Lightning restores the loops from checkpoint["loops"])
+        if trainer.state.fn != TrainerFn.FITTING or not checkpoint.get(PENDING_KEY):
+            return
+        epoch = checkpoint.get("epoch")
+        if rerun_validation_first(checkpoint.get("loops") or {}):
+            log.info("the checkpoint was saved before epoch %s's validation completed: it runs first", epoch)
+        else:
+            log.warning(
+                "the checkpoint was saved before epoch %s's validation completed, but its loop state is not laid "
+                "out as this Lightning version's: that validation is skipped",
+                epoch,
+            )
 
     def state_dict(self) -> dict:
         import random

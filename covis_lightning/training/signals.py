@@ -1,7 +1,10 @@
 """Save on signal: a SIGTERM (preemption, ``kill``, Kubernetes) writes ``last.ckpt`` at the next step and stops.
 
 SLURM's SIGUSR1 is left to Lightning's ``SLURMEnvironment(auto_requeue=True)`` (it saves
-``hpc_ckpt_*.ckpt`` and requeues the job). See docs/reliability.md.
+``hpc_ckpt_*.ckpt`` and requeues the job). A fit stopped by a signal exits, after saving, with
+``128 + the signal number`` (143 for SIGTERM, 138 for SIGUSR1; ``exit_code``): what a shell reports
+for a process that signal ended, so a job chain tells preemption from completion (Lightning's own
+``SIGTERMException`` is a ``SystemExit`` without a code, i.e. exit status 0). See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -19,6 +22,11 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from covis_lightning.training.checkpointing import CovisCheckpoint, atomic_save_checkpoint
 
 log = logging.getLogger(__name__)
+
+
+def exit_code(signal_name: str) -> int:
+    """The exit status of a fit a signal stopped: 128 + its number (SIGTERM 143), as a shell reports it."""
+    return 128 + int(getattr(signal, signal_name, signal.SIGTERM))
 
 
 class SaveOnSignal(Callback):
@@ -62,8 +70,12 @@ class SaveOnSignal(Callback):
 
         # Lightning itself raises SIGTERMException when the signal lands during validation or
         # at an epoch boundary, before any training step ends: save there too, not only after a step.
-        if isinstance(exception, SIGTERMException) and not self._saved:
-            self._save(trainer, self.received or "SIGTERM")
+        # It raises it without a code (exit status 0, "completed"); give it a preemption's status. A code
+        # is already set when a SaveOnSignal raised it after saving (on_train_batch_end): nothing to add.
+        if isinstance(exception, SIGTERMException) and exception.code is None:
+            if not self._saved:
+                self._save(trainer, self.received or "SIGTERM")
+            exception.code = exit_code(self.received or "SIGTERM")
         self._restore_handlers()
 
     def _restore_handlers(self) -> None:
@@ -87,7 +99,7 @@ class SaveOnSignal(Callback):
         if float(flag) == 0.0:
             return
         self._save(trainer, received or "a signal (on another rank)")
-        raise SIGTERMException()
+        raise SIGTERMException(exit_code(received or "SIGTERM"))
 
     def _save(self, trainer: Trainer, received: str) -> None:
         path = self.checkpoint_path(trainer)

@@ -259,3 +259,69 @@ class _FillingFile:
 
     def __exit__(self, *exc) -> None:
         self.handle.close()
+
+
+class KillAt(Callback):
+    """Test-only callback (used from a subprocess): send ``signal_name`` to its own process at one
+    exact point of epoch ``epoch``'s validation, found by wrapping the call that does it (no timing):
+
+    - ``"val_image"``: the first image file the validation opens (``PIL.Image.open``);
+    - ``"head_export"``: a bank head's exported checkpoint being serialised (``torch.save`` of the
+      dict export_head_checkpoint makes, ``covis_bank_head == head``), before any of its file exists;
+    - ``"last_save"``: the fit's last.ckpt being written after that validation (the strategy's
+      checkpoint_io, whatever temporary name the atomic save uses), before its rename.
+
+    It fires once. SIGKILL ends the process there; SIGTERM is Lightning's preemption path."""
+
+    def __init__(self, point: str, epoch: int = 0, signal_name: str = "SIGKILL", head: str | None = None):
+        if point not in ("val_image", "head_export", "last_save"):
+            raise ValueError(f"KillAt: unknown point {point!r}")
+        self.point, self.epoch, self.signal_name, self.head = point, epoch, signal_name, head
+        self.armed = False
+
+    def _fire(self) -> None:
+        import signal
+
+        self.armed = False
+        os.kill(os.getpid(), getattr(signal, self.signal_name))
+
+    def setup(self, trainer, pl_module, stage):
+        if self.point == "val_image":
+            from PIL import Image
+
+            original_open = Image.open
+
+            def watched_open(*args, **kwargs):
+                if self.armed:
+                    self._fire()
+                return original_open(*args, **kwargs)
+
+            Image.open = watched_open
+        elif self.point == "head_export":
+            original_save = torch.save
+
+            def watched_save(obj, *args, **kwargs):
+                if self.armed and isinstance(obj, dict) and obj.get("covis_bank_head") == self.head:
+                    self._fire()
+                return original_save(obj, *args, **kwargs)
+
+            torch.save = watched_save
+        else:
+            checkpoint_io = trainer.strategy.checkpoint_io
+            original_write = checkpoint_io.save_checkpoint
+
+            def watched_write(checkpoint, path, *args, **kwargs):
+                if self.armed and "last.ckpt" in Path(path).name:
+                    self._fire()
+                return original_write(checkpoint, path, *args, **kwargs)
+
+            checkpoint_io.save_checkpoint = watched_write
+
+    def on_validation_start(self, trainer, pl_module):
+        if trainer.current_epoch == self.epoch and not trainer.sanity_checking and self.point != "last_save":
+            self.armed = True
+
+    def on_validation_end(self, trainer, pl_module):
+        # (checkpoint callbacks' on_validation_end runs after this one: Lightning calls them last)
+        if trainer.current_epoch == self.epoch and not trainer.sanity_checking and self.point == "last_save":
+            self.armed = True

@@ -98,13 +98,14 @@ def test_sigterm_saves_last_checkpoint_at_the_next_step(synthetic_root, tmp_path
     state = torch.load(metrics / "checkpoints" / "last.ckpt", weights_only=True)
     assert state["epoch"] < 49, "SIGTERM did not stop the fit"
     assert "received SIGTERM" in out
+    assert proc.returncode == 128 + signal.SIGTERM, "a preempted fit must not exit 0 (completed)"
     # the saved step is a step boundary inside an epoch or at its end, never a half-applied update
     assert state["global_step"] >= 7
 
 
 def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
     """SaveOnSignal(signals=["SIGUSR1"]) in trainer.callbacks: the step in flight finishes, last.ckpt
-    holds it, and the fit stops (SystemExit, like Lightning's own SIGTERM exit)."""
+    holds it, and the fit stops with exit status 138 (128 + SIGUSR1)."""
     cfg = write_yaml(
         tmp_path / "cfg.yaml",
         tiny_config(
@@ -124,8 +125,9 @@ def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
         ),
     )
     previous = signal.getsignal(signal.SIGUSR1)
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as stopped:
         main(["fit", "-c", str(cfg)])
+    assert stopped.value.code == 128 + signal.SIGUSR1  # 138: stopped by SIGUSR1, after saving
     assert signal.getsignal(signal.SIGUSR1) == previous  # handler restored
     state = torch.load(run_dirs(tmp_path / "runs", "usr1")[-1] / "checkpoints" / "last.ckpt", weights_only=True)
     assert state["global_step"] == 4 and state["epoch"] == 0  # step 3 finished, mid-epoch
@@ -181,6 +183,7 @@ def test_sigterm_during_validation_saves_the_trained_epoch(synthetic_root, tmp_p
     run = cli_subprocess(["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path, pythonpath=(HELPERS,))
     out = run.stdout + run.stderr
     assert "received SIGTERM" in out, out[-2000:]
+    assert run.returncode == 143  # saved, then the status of a preemption (Lightning's own raise: 0)
     state = torch.load(run_dirs(tmp_path / "runs", "termval")[-1] / "checkpoints" / "last.ckpt", weights_only=True)
     assert state["global_step"] == 6  # 2 epochs x 3 steps: epoch 1's training is not lost
 
