@@ -24,16 +24,26 @@ does not apply EXIF orientation, so a portrait phone photo tagged "rotate 90" is
 landscape image to COLMAP (SIFT does not care; the camera's width and height are the
 stored ones). An image COLMAP fails to import is an error naming it, raised right after
 extraction.
+
+What extraction says (docs/sfm.md): photos over PIL's decompression-bomb warning limit in one
+WARNING of ours (:func:`large_photos_said`), progress per image (:class:`ExtractionProgress`), and
+the photos with no keypoints in one WARNING. The reported model has at least ``min_model_size``
+images: COLMAP's only model below it is left in ``sparse/`` and not reported as the model.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import shutil
+import subprocess
+import sys
+import threading
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -149,12 +159,12 @@ def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
         if not path.is_file():
             raise FileNotFoundError(f"image {path} does not exist")
         try:
-            with Image.open(path) as image:
+            with large_photos_said(), Image.open(path) as image:
                 width, height = image.size
                 exif = image.getexif()
                 focal = exif.get_ifd(_EXIF_IFD).get(_EXIF_FOCAL)
                 camera = "/".join(str(v).strip() for v in (exif.get(_EXIF_MAKE), exif.get(_EXIF_MODEL), focal) if v)
-        except Exception as exc:  # PIL raises several types for a bad header
+        except Exception as exc:  # PIL raises several types for a bad header (and DecompressionBombError)
             raise ValueError(f"cannot read image {path}: {exc}") from None
         facts.append(
             {
@@ -166,7 +176,42 @@ def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
                 "exif_camera": camera,
             }
         )
+    _warn_large_photos(image_root, facts)
     return facts
+
+
+@contextlib.contextmanager
+def large_photos_said() -> Iterator[None]:
+    """PIL's DecompressionBombWarning silenced while a photo is opened: :func:`image_facts`, the
+    first to open every photo, says it in one line of ours instead (:func:`_warn_large_photos`).
+    The limits themselves stay: PIL still refuses a photo over twice ``Image.MAX_IMAGE_PIXELS``."""
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        yield
+
+
+def _warn_large_photos(image_root: Path, facts: Sequence[dict]) -> None:
+    """One WARNING naming the photos over PIL's decompression-bomb warning limit. They are read
+    anyway, as PIL reads them (a 108 MP phone photo is a photo, not a bomb); docs/sfm.md."""
+    from PIL import Image
+
+    limit = Image.MAX_IMAGE_PIXELS
+    if limit is None:
+        return  # the user switched PIL's check off
+    large = [f for f in facts if f["width"] * f["height"] > limit]
+    named = [f"{f['name']} ({f['width']}x{f['height']}, {f['width'] * f['height'] / 1e6:.3g} MP)" for f in large]
+    if large:
+        log.warning(
+            "%d photo(s) of %s have more pixels than PIL's decompression-bomb warning limit "
+            "(%.3g MP, PIL.Image.MAX_IMAGE_PIXELS) and are read anyway: %s; a photo over %.3g MP is refused",
+            len(large),
+            image_root,
+            limit / 1e6,
+            ", ".join(named),
+            2 * limit / 1e6,
+        )
 
 
 def resolve_camera_mode(requested: str, facts: Sequence[dict]) -> tuple[str, str]:
@@ -223,7 +268,8 @@ def extract_features(
     facts = list(facts) if facts is not None else image_facts(image_root, image_names)
     mode, why = resolve_camera_mode(options.camera_mode, facts)
     log.info("camera mode %s (%s)", mode, why)
-    check_images_decode(image_root, image_names)  # the check predict runs: what predict refuses, so does this
+    with large_photos_said():  # image_facts has said which photos are large
+        check_images_decode(image_root, image_names)  # the check predict runs: what predict refuses, so does this
     remove_database(database_path)  # a stale database would mix in an earlier run's features
     database_path.parent.mkdir(parents=True, exist_ok=True)
 
@@ -244,18 +290,31 @@ def extract_features(
     extraction.max_image_size = options.max_image_size
     extraction.sift.max_num_features = options.max_num_features
     start = time.perf_counter()
-    pycolmap.extract_features(
-        database_path,
-        image_root,
-        image_names=list(image_names),
-        camera_mode=pycolmap.CameraMode.__members__[mode.upper()],
-        reader_options=reader,
-        extraction_options=extraction,
-        device=pycolmap.Device.cpu,
-    )
+    with ExtractionProgress(database_path, len(image_names)):
+        pycolmap.extract_features(
+            database_path,
+            image_root,
+            image_names=list(image_names),
+            camera_mode=pycolmap.CameraMode.__members__[mode.upper()],
+            reader_options=reader,
+            extraction_options=extraction,
+            device=pycolmap.Device.cpu,
+        )
     seconds = time.perf_counter() - start
-    imported = database_image_names(database_path)
-    missing = [f for f in facts if f["name"] not in imported]
+    # read through pycolmap (a read-write connection) once the progress reader has stopped: its
+    # close, the last, folds into features.db any journal pages the reader kept COLMAP's close
+    # from folding in, before features.db is copied as a plain file
+    keypoints = database_keypoint_counts(database_path)
+    log.info("SIFT features: %d/%d images in %s", len(keypoints), len(image_names), _format_seconds(seconds))
+    blank = [name for name in image_names if keypoints.get(name) == 0]
+    if blank:
+        log.warning(
+            "%d photo(s) of %s have no SIFT keypoints (blank, blurred or too small?) and cannot be registered: %s",
+            len(blank),
+            image_root,
+            ", ".join(blank[:10]) + (f" and {len(blank) - 10} more" if len(blank) > 10 else ""),
+        )
+    missing = [f for f in facts if f["name"] not in keypoints]
     if missing:
         remove_database(database_path)
         listed = ", ".join(f"{f['name']} ({f['width']}x{f['height']})" for f in missing[:10])
@@ -270,6 +329,112 @@ def extract_features(
             f"not imported: {listed}{more} ({hint})"
         )
     return seconds
+
+
+def _format_seconds(seconds: float) -> str:
+    """Predict's style (``model.predict_progress``, not imported: it loads Lightning, whose import
+    alone took 20 s of the 2 cores the extraction runs on)."""
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+# How often the extraction progress looks at the database (seconds).
+PROGRESS_POLL_S = 0.5
+
+# The reader of the progress, run as its own process: a second SQLite library in THIS process
+# (Python's, beside pycolmap's own) would not see COLMAP's locks (POSIX locks never conflict
+# within one process) and could rebuild the WAL index under the writer, which COLMAP answers
+# with a fatal "database is locked" (seen: SIGABRT in ImageReader::Next). Another process is an
+# ordinary concurrent reader: in WAL mode readers never block the writer. It connects only once
+# the -wal file exists (COLMAP has switched to WAL), and stops when its parent is gone.
+_PROGRESS_READER = """
+import os, sqlite3, sys, time
+uri, wal, interval, parent, last = sys.argv[1], sys.argv[2], float(sys.argv[3]), os.getppid(), -1
+while os.getppid() == parent:
+    if os.path.exists(wal):
+        try:
+            connection = sqlite3.connect(uri, uri=True, timeout=0)
+            try:
+                count = connection.execute("SELECT COUNT(*) FROM keypoints").fetchone()[0]
+            finally:
+                connection.close()
+            if count != last:
+                print(count, flush=True)
+                last = count
+        except sqlite3.Error:
+            pass
+    time.sleep(interval)
+"""
+
+
+class ExtractionProgress:
+    """Per-image progress of ``pycolmap.extract_features``, which says nothing until it returns
+    (11 12-MP photos on 2 cores: 10 silent minutes). COLMAP commits each image's keypoints as it
+    finishes; a reader process (:data:`_PROGRESS_READER`) counts them every
+    :data:`PROGRESS_POLL_S` s, and a line is logged each time the count grew:
+    ``SIFT features: 3/11 images in 61 s (20.3 s/image), ETA 2.7 min``. The last line, with the
+    whole time, is said by :func:`extract_features`."""
+
+    def __init__(self, database_path: str | os.PathLike, total: int) -> None:
+        self.database_path, self.total = Path(database_path).resolve(), total
+        self._start = time.perf_counter()
+        self._reader: subprocess.Popen[str] | None = None
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> ExtractionProgress:
+        self._start = time.perf_counter()
+        uri = f"{self.database_path.as_uri()}?mode=ro"  # read-only: never creates or writes a file
+        self._reader = subprocess.Popen(
+            [sys.executable, "-I", "-c", _PROGRESS_READER, uri, f"{self.database_path}-wal", str(PROGRESS_POLL_S)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        self._thread = threading.Thread(target=self._report, name="sift-progress", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        # stopped before anyone in this process opens the database again (extract_features)
+        assert self._reader is not None and self._thread is not None
+        self._reader.terminate()
+        self._reader.wait()
+        self._thread.join()
+
+    def _report(self) -> None:
+        assert self._reader is not None and self._reader.stdout is not None
+        reported = 0
+        for line in self._reader.stdout:
+            done = int(line)
+            if done <= reported or done >= self.total:
+                continue  # the last image is said by extract_features, with the whole time
+            reported = done
+            seconds = time.perf_counter() - self._start
+            log.info(
+                "SIFT features: %d/%d images in %s (%.1f s/image), ETA %s",
+                done,
+                self.total,
+                _format_seconds(seconds),
+                seconds / done,
+                _format_seconds(seconds / done * (self.total - done)),
+            )
+
+
+def database_keypoint_counts(database_path: str | os.PathLike) -> dict[str, int]:
+    """Image name -> number of SIFT keypoints, for every image the database holds."""
+    pycolmap = import_pycolmap()
+    database = pycolmap.Database.open(str(database_path))
+    try:
+        images = database.read_all_images()
+        return {image.name: int(database.num_keypoints_for_image(image.image_id)) for image in images}
+    finally:
+        database.close()
 
 
 def database_image_names(database_path: str | os.PathLike) -> dict[str, int]:
@@ -388,6 +553,10 @@ def match_and_map(
     for key, model in models.items():
         if best is None or model.num_reg_images() > best.num_reg_images():
             best_key, best = key, model
+    extra = {}
+    # COLMAP keeps its only model even when it is smaller than min_model_size: it is no model then
+    if best is not None and best.num_reg_images() < options.min_model_size:
+        extra["small_model_dir"] = str(work_dir / "sparse" / str(best_key))
     stats = SfMStats(
         n_images=len(image_names),
         n_pairs=n_pairs,
@@ -406,7 +575,8 @@ def match_and_map(
         time_match_s=time_match,
         time_map_s=time_map,
         time_s=time_extract_s + time_match + time_map,
-        model_dir=str(work_dir / "sparse" / str(best_key)) if best is not None else "",
+        model_dir=str(work_dir / "sparse" / str(best_key)) if best is not None and not extra else "",
+        extra=extra,
     )
     log.info(
         "  %d/%d pairs verified, %d/%d images registered, %d points, reproj %.3f px, %.1f s",

@@ -52,6 +52,7 @@ from covis_lightning.sfm.colmap import (
     extract_features,
     feature_inputs,
     image_facts,
+    large_photos_said,
     match_and_map,
 )
 from covis_lightning.sfm.retrieval import RetrievalConfig, describe, retrieval_scores
@@ -197,7 +198,8 @@ def choose_pairs(
         if "sims" not in retrieval_cache:  # descriptors once per scene, shared by every policy
             start = time.perf_counter()
             paths = [scene.image_root / name for name in scene.image_names]
-            retrieval_cache["sims"] = retrieval_scores(paths, config.retrieval)
+            with large_photos_said():  # scene_features' image_facts has said which photos are large
+                retrieval_cache["sims"] = retrieval_scores(paths, config.retrieval)
             retrieval_cache["seconds"] = time.perf_counter() - start
         start = time.perf_counter()
         pairs = select_pairs(retrieval_cache["sims"], policy, config.budget)

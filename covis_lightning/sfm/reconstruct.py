@@ -135,8 +135,10 @@ def reconstruct(
     database, features_record = out / "features.db", out / "features.json"
     inputs = feature_inputs(facts, options)
     record = reusable(features_record, inputs, "features") if resume and database.is_file() else None
+    reused = []  # the stages this run took from an earlier one (the summary's time line says so)
     if record is not None:
         time_extract = float(record["time_extract_s"])
+        reused.append("features")
     else:
         log.info("extracting SIFT features of %d images in %s", len(names), images)
         forget(features_record)
@@ -157,6 +159,7 @@ def reconstruct(
     record = reusable(work / "stats.json", stage_inputs, "matching + mapping") if resume else None
     if record is not None:
         stats = record["stats"]
+        reused.append("matching + mapping")
     else:
         log.info("matching %d pairs and mapping", len(name_pairs))
         forget(work / "stats.json")
@@ -180,7 +183,9 @@ def reconstruct(
         "time_match_s": stats["time_match_s"],
         "time_map_s": stats["time_map_s"],
         "time_s": time.perf_counter() - start,
+        "reused": reused,
         "model": str(model) if stats["model_dir"] else None,
+        "model_note": _model_note(stats, options),
     }
     publish(out, stats["model_dir"], summary)
     return summary
@@ -252,9 +257,36 @@ def settle_interrupted_publish(out: Path) -> None:
     )
 
 
+def _model_note(stats: dict, options: ColmapOptions) -> str | None:
+    """Why there is no model to export, or None when there is one."""
+    if stats["model_dir"]:
+        return None
+    small = (stats.get("extra") or {}).get("small_model_dir")
+    if small:  # COLMAP keeps its only model even below min_model_size
+        return (
+            f"the largest model registers {stats['registered_images']} images, fewer than "
+            f"min_model_size {options.min_model_size}; not exported (COLMAP's model is in {small})"
+        )
+    return f"no model of at least min_model_size {options.min_model_size} images"
+
+
+def _time_line(summary: dict) -> str:
+    """Wall time of this run, then each stage's: measured, or reused with the time it saved."""
+    reused = summary.get("reused") or []
+    if "features" in reused:
+        features = f"features reused ({summary['time_extract_s']:.1f} s saved)"
+    else:
+        features = f"features {summary['time_extract_s']:.1f} s"
+    if "matching + mapping" in reused:
+        matching = f"matching + mapping reused ({summary['time_match_s'] + summary['time_map_s']:.1f} s saved)"
+    else:
+        matching = f"matching {summary['time_match_s']:.1f} s, mapping {summary['time_map_s']:.1f} s"
+    return f"{summary['time_s']:.1f} s ({features}, {matching})"
+
+
 def format_summary(summary: dict) -> str:
     """The one-screen summary printed by the command."""
-    model = summary["model"] or "none (no model of at least min_model_size images)"
+    model = summary["model"] or f"none ({summary.get('model_note') or 'no model of at least min_model_size images'})"
     ratio = summary["verified_pairs"] / summary["n_pairs"] if summary["n_pairs"] else float("nan")
     return "\n".join(
         [
@@ -265,8 +297,7 @@ def format_summary(summary: dict) -> str:
             f"  reprojection error {summary['mean_reproj_error']:.3f} px (mean)",
             f"  pairs              {summary['n_pairs']} matched, {summary['verified_pairs']} verified ({ratio:.0%})",
             f"  camera mode        {summary['camera_mode']} ({summary['camera_mode_reason']})",
-            f"  time               {summary['time_s']:.1f} s (features {summary['time_extract_s']:.1f} s, "
-            f"matching {summary['time_match_s']:.1f} s, mapping {summary['time_map_s']:.1f} s)",
+            f"  time               {_time_line(summary)}",
             f"  model              {model}",
         ]
     )

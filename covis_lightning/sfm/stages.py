@@ -5,8 +5,8 @@ record ``{"inputs": {...}, ...results}`` when it finishes. Resuming reuses the r
 when the stage's inputs now are EXACTLY the recorded ones (image names, stored sizes, file
 sizes and content hashes, camera and feature options for extraction; the feature key, the pair list,
 policy, budget and matching options for matching + mapping). Anything else recomputes the
-stage, and the log says which inputs changed, so a changed ``--budget`` or ``--policy``
-never hands back the old rows.
+stage, and the log says which inputs changed (naming the image files that changed, were added
+or removed), so a changed ``--budget`` or ``--policy`` never hands back the old rows.
 """
 
 from __future__ import annotations
@@ -47,8 +47,33 @@ def reusable(record_path: Path, inputs: dict, what: str) -> dict | None:
         log.info("%s: reused %s (inputs unchanged)", what, record_path)
         return record
     changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-    log.info("%s: recomputing, changed since %s: %s", what, record_path, ", ".join(changed))
+    described = [describe_change(k, old.get(k), new.get(k)) for k in changed]
+    log.info("%s: recomputing, changed since %s: %s", what, record_path, ", ".join(described))
     return None
+
+
+def _names(names: list[str], most: int = 10) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def describe_change(key: str, old: Any, new: Any) -> str:
+    """``key``, and for a list of per-file records (dicts with a ``name``, e.g. the images of the
+    feature key) which files changed, were added or were removed: ``images (changed f.jpg)``."""
+    records = (old if isinstance(old, list) else []) + (new if isinstance(new, list) else [])
+    if not records or not all(isinstance(r, dict) and "name" in r for r in records):
+        return key
+    before = {r["name"]: r for r in old or []}
+    after = {r["name"]: r for r in new or []}
+    parts = [
+        f"{label} {_names(names)}"
+        for label, names in (
+            ("changed", [n for n in after if n in before and before[n] != after[n]]),
+            ("added", [n for n in after if n not in before]),
+            ("removed", [n for n in before if n not in after]),
+        )
+        if names
+    ]
+    return f"{key} ({'; '.join(parts) or 'same files, another order'})"
 
 
 def forget(record_path: Path) -> None:

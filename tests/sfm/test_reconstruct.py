@@ -283,7 +283,7 @@ def test_resume_reuses_only_unchanged_stages(photos, tmp_path, caplog):
     Image.open(copy / "f.jpg").resize((200, 150)).save(copy / "f.jpg")
     with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.stages"):
         reconstruct(copy, out, pairs, OPTIONS, resume=True)
-    assert "features: recomputing, changed since" in caplog.text and ": images" in caplog.text
+    assert "features: recomputing, changed since" in caplog.text and ": images (changed f.jpg)" in caplog.text
     # rewritten in place with the same size and mtime (here: another JPEG comment of the same
     # length) is a changed input; a touch alone (new mtime, same bytes) is not
     caplog.clear()
