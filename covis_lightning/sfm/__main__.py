@@ -23,6 +23,7 @@ import logging
 import sys
 from pathlib import Path
 
+from covis_lightning.errors import OutputWriteError
 from covis_lightning.sfm.colmap import CAMERA_MODES, ColmapOptions
 from covis_lightning.sfm.experiment import COMPARE_POLICIES, METHODS, ExperimentConfig, run_experiment
 from covis_lightning.sfm.retrieval import DESCRIPTORS, RetrievalConfig
@@ -237,7 +238,7 @@ def _main_reconstruct(argv: list[str]) -> int:
         return failed
     try:
         summary = reconstruct(args.images, args.out, args.pairs, _colmap_options(args), resume=args.resume)
-    except (ValueError, FileNotFoundError) as err:  # bad input: one line naming the file, no traceback
+    except (ValueError, FileNotFoundError, OutputWriteError) as err:  # bad input / full disk: one line, no traceback
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(format_summary(summary))
@@ -254,7 +255,7 @@ def _main_compare(argv: list[str]) -> int:
         return failed
     try:
         run_experiment(config)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, OutputWriteError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     out = Path(config.out)

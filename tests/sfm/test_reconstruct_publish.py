@@ -173,3 +173,23 @@ def test_a_kill_between_the_two_renames_of_the_fallback_swap_puts_the_old_model_
     settle_interrupted_publish(out)
     assert _which(out, runs) == "old"
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+
+
+def test_a_full_disk_while_staging_the_model_is_one_line_and_keeps_the_old_pair(runs, tmp_path, monkeypatch, capsys):
+    import errno
+
+    out = _old_output(runs, tmp_path)
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(shutil, "copy2", full)  # the model copy into the staging folder
+    pairs = runs[0] / "new.txt"
+    code = main(
+        ["reconstruct", "--images", str(runs[0] / "photos"), "--pairs", str(pairs), "--out", str(out), "--resume"]
+    )
+    monkeypatch.undo()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err == [f"error: cannot write {out / 'model'}: No space left on device"]
+    assert _which(out, runs) == "old"
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
