@@ -24,7 +24,8 @@ from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.errors import ConfigError, UnsafeCheckpointError
 from covis_lightning.identity import ARCHITECTURE_FIELDS, resolve_last_checkpoint, same_value
 from covis_lightning.model.checkpoint_fit import check_backbone_identity
-from covis_lightning.training import continue_wandb_run
+from covis_lightning.training import continue_wandb_run, remove_leftovers
+from covis_lightning.training.run_lock import lock_holder
 
 log = logging.getLogger(__name__)
 
@@ -45,9 +46,10 @@ def merge_checkpoint(cfg: Any, subcommand: str, model_defaults: Mapping[str, Any
     ckpt_path = _checkpoint_file(cfg)
     if ckpt_path is None:
         return None
-    if subcommand == "fit":
-        continue_wandb_run(cfg, ckpt_path)
     ckpt = _load_lightning_checkpoint(ckpt_path)
+    if subcommand == "fit":
+        _check_resumable(ckpt, ckpt_path)
+        continue_wandb_run(cfg, ckpt_path)
     saved = _saved_hparams(ckpt, ckpt_path)
     # The image-size half of the checkpoint-fit rule (model.checkpoint_fit), applied now: before the
     # model is built, so a mismatch costs no backbone weights download (the fingerprint needs them).
@@ -66,11 +68,28 @@ def _checkpoint_file(cfg: Any) -> str | None:
     if ckpt_path == "last":  # find the previous run's last.ckpt (Lightning looks in the new, empty run dir)
         found = resolve_last_checkpoint(cfg)
         ckpt_path = cfg["ckpt_path"] = str(found) if found else None
+        if found is not None and lock_holder(found.parent.parent) is None:
+            remove_leftovers(found.parent)  # the killed run's .partial files, unless that run still writes there
     if ckpt_path and not Path(ckpt_path).is_file() and _is_local_path(ckpt_path):
         raise ConfigError(f"--ckpt_path {ckpt_path}: no such checkpoint file")
     if not ckpt_path or not Path(ckpt_path).is_file():
         return None  # none, or a value Lightning resolves itself ("best", "hpc", a registry / URL)
     return str(ckpt_path)
+
+
+def _check_resumable(ckpt: dict, ckpt_path: str) -> None:
+    """fit resumes a run: its optimizer and loop states must be in the file. An exported head
+    checkpoint (``checkpoints/heads/<name>/*.ckpt`` of a bank, a weights-only save) holds weights
+    only; Lightning would fail on it with a KeyError after creating a run folder."""
+    if "optimizer_states" in ckpt and "loops" in ckpt:
+        return
+    kind = "an exported bank head checkpoint" if "covis_bank_head" in ckpt else "a weights-only checkpoint"
+    raise ConfigError(
+        f"--ckpt_path {ckpt_path} is {kind}: it holds the head's weights only, no optimizer or training-loop "
+        "state, so fit cannot resume from it. Evaluate it with validate / test / predict --ckpt_path (and its "
+        "row config); to continue the training it came from, resume that run's own checkpoints/last.ckpt "
+        "(--ckpt_path last)"
+    )
 
 
 def _is_local_path(ckpt_path: str) -> bool:

@@ -111,6 +111,13 @@ def resolve_last_checkpoint(config: Any) -> Path | None:
             roots.append(Path(config_value(trainer, "default_root_dir") or ".") / "lightning_logs")
         candidates = [p for root in roots for p in root.glob("*/checkpoints/last.ckpt")]
         candidates += [Path(config_value(trainer, "default_root_dir") or ".") / "checkpoints" / "last.ckpt"]
+    for path in candidates:
+        if path.is_dir():  # a sharded (FSDP) save, or a folder made by hand: never skipped in silence
+            raise ConfigError(
+                f"--ckpt_path last: {path} is a folder, not a checkpoint file (a sharded checkpoint? --ckpt_path "
+                "reads single files: save with the strategy's state_dict_type: full). Move it away to resume from "
+                "an older checkpoint, or drop --ckpt_path to start from scratch"
+            )
     found = sorted((p for p in candidates if p.is_file()), key=lambda p: p.stat().st_mtime, reverse=True)
     # Several experiments may share one logger folder (the default is runs/covis): resume only a
     # run of THIS experiment (same data and architecture), never the newest run of another one.

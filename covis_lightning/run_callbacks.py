@@ -4,8 +4,8 @@ ModelCheckpoint settings that depend on the built model.
 - ``checkpoint.*``: ``training.CovisCheckpoint`` on ``val/auc_per_graph`` (max, save_last);
 - ``early_stopping.patience`` / ``min_delta``: Lightning's EarlyStopping on the same key (off by default);
 - ``analysis.report`` / ``num_graphs``: ``AnalysisReport`` after ``test`` with ``model.save_predictions``;
-- always: Rich progress bar (unless disabled), predict progress, save on signal, exact and W&B
-  resume, W&B best-value summaries (``covis_lightning.training``).
+- always: the run folder's lock (first), Rich progress bar (unless disabled), predict progress,
+  save on signal, exact and W&B resume, W&B best-value summaries (``covis_lightning.training``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,14 @@ from covis_lightning.analysis.callback import AnalysisReport
 from covis_lightning.errors import ConfigError
 from covis_lightning.metrics.collection import MONITOR
 from covis_lightning.model.predict_progress import PredictProgress
-from covis_lightning.training import CovisCheckpoint, ExactResume, SaveOnSignal, WandbBestSummary, WandbResume
+from covis_lightning.training import (
+    CovisCheckpoint,
+    ExactResume,
+    RunFolderLock,
+    SaveOnSignal,
+    WandbBestSummary,
+    WandbResume,
+)
 
 # Option groups only a fit reads, and only a test (cli.py hides them from the other subcommands' help).
 FIT_ONLY_OPTIONS = ("checkpoint", "early_stopping")
@@ -66,7 +73,8 @@ def run_callbacks(
 ) -> list[Callback]:
     """The trainer's callbacks: the config's ``trainer.callbacks`` and those every run gets
     (ModelCheckpoint is the ``checkpoint`` option group, added by LightningCLI)."""
-    callbacks = list(trainer_cfg.get("callbacks") or [])
+    # first: the run folder's lock is taken before any other callback writes there (the saved config)
+    callbacks = [RunFolderLock(), *(trainer_cfg.get("callbacks") or [])]
     if trainer_cfg.get("enable_progress_bar") is not False and not any(isinstance(c, ProgressBar) for c in callbacks):
         callbacks.append(RichProgressBar())
     banked = getattr(model, "is_bank", False)

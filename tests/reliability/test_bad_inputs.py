@@ -141,6 +141,84 @@ def case_zero_byte_last_ckpt_with_ckpt_path_last(ctx):
     return fit_error(ctx.capsys, cfg, "--ckpt_path", "last")
 
 
+def case_last_ckpt_is_a_folder(ctx):
+    """A folder where last.ckpt should be (a sharded save, a mistake): an error, not "starting from scratch"."""
+    cfg = mini_config(ctx.root, ctx.tmp)
+    (ctx.tmp / "runs" / "r" / "version_0" / "checkpoints" / "last.ckpt").mkdir(parents=True)
+    return fit_error(ctx.capsys, cfg, "--ckpt_path", "last")
+
+
+def case_fit_from_an_exported_head_checkpoint(ctx):
+    """A bank's exported head checkpoint holds weights only: fit refuses it in one line, before any run folder."""
+    cfg = mini_config(ctx.root, ctx.tmp, model={"bank": {"a": {"layers": "1-2"}}})
+    main(["fit", "-c", str(cfg)])
+    exported = ctx.tmp / "runs" / "r" / "version_0" / "checkpoints" / "heads" / "a" / "best.ckpt"
+    assert exported.is_file()
+    single = mini_config(ctx.root, ctx.tmp / "single", model={"layers": "1-2"})
+    message = fit_error(ctx.capsys, single, "--ckpt_path", str(exported))
+    assert not (ctx.tmp / "single" / "runs").exists()  # no half run folder (config only) left behind
+    return message
+
+
+def _lock_folder(ctx, pid: int) -> Path:
+    """A fixed logger version (one explicit run folder) whose fit.lock names process ``pid`` on this host."""
+    import json
+    import socket
+
+    folder = ctx.tmp / "runs" / "r" / "fixed"
+    folder.mkdir(parents=True)
+    (folder / "fit.lock").write_text(json.dumps({"pid": pid, "host": socket.gethostname(), "started": "earlier"}))
+    return folder
+
+
+def case_second_fit_into_a_run_folder_in_use(ctx):
+    """Two fits into one explicit run folder at once: the second is refused, naming the first (pid, host)."""
+    import socket
+    import subprocess
+
+    other = subprocess.Popen(["sleep", "60"])  # a live process: the first fit, still running
+    try:
+        folder = _lock_folder(ctx, other.pid)
+        message = fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--trainer.logger.init_args.version=fixed")
+    finally:
+        other.kill()
+        other.wait()
+    assert f"pid {other.pid} on host {socket.gethostname()}" in message
+    assert sorted(p.name for p in folder.iterdir()) == ["fit.lock"]  # nothing of the second run written there
+    return message
+
+
+def case_stale_lock_of_a_killed_fit(ctx):
+    """Documented policy: a lock whose process is gone (a killed fit) is taken over with ONE warning."""
+    import subprocess
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    folder = _lock_folder(ctx, gone.pid)
+    with ctx.caplog.at_level("WARNING"):
+        main(["fit", "-c", str(mini_config(ctx.root, ctx.tmp)), "--trainer.logger.init_args.version=fixed"])
+    assert (folder / "checkpoints" / "last.ckpt").is_file() and not (folder / "fit.lock").exists()
+    warnings = [r.getMessage() for r in ctx.caplog.records if "stale lock" in r.getMessage()]
+    assert len(warnings) == 1
+    return "warning: " + warnings[0]
+
+
+def case_leftovers_of_a_killed_save(ctx):
+    """Documented policy: a killed save's .last.ckpt.partial / .*.tmp in the folder a fit resumes from are
+    removed at that start, with ONE warning naming them."""
+    cfg = mini_config(ctx.root, ctx.tmp)
+    main(["fit", "-c", str(cfg)])
+    folder = ctx.tmp / "runs" / "r" / "version_0" / "checkpoints"
+    (folder / ".last.ckpt.partial").write_bytes(b"x" * 1000)
+    (folder / ".best-epoch000.ckpt.k2j4.tmp").write_bytes(b"")
+    with ctx.caplog.at_level("WARNING"):
+        main(["fit", "-c", str(cfg), "--ckpt_path", "last", "--trainer.max_epochs=2"])
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []
+    warnings = [r.getMessage() for r in ctx.caplog.records if "leftover" in r.getMessage()]
+    assert len(warnings) == 1
+    return "warning: " + warnings[0]
+
+
 def case_run_folder_blocked_by_a_file(ctx):
     """A FILE where the logger's run folder goes (or a read-only one): one line naming the path."""
     cfg = mini_config(ctx.root, ctx.tmp)
@@ -535,6 +613,26 @@ CASES = {
     "checkpoint of another head type": (case_checkpoint_of_another_head, ["model.head", "moe", "standard"]),
     "truncated checkpoint": (case_truncated_checkpoint, ["half.ckpt", "not a readable checkpoint"]),
     "checkpoint path that does not exist": (case_missing_checkpoint, ["none.ckpt", "no such"]),
+    "a folder where last.ckpt should be, with --ckpt_path last": (
+        case_last_ckpt_is_a_folder,
+        ["--ckpt_path last", "last.ckpt is a folder, not a checkpoint file", "drop --ckpt_path"],
+    ),
+    "fit --ckpt_path <a bank's exported head checkpoint>": (
+        case_fit_from_an_exported_head_checkpoint,
+        ["heads/a/best.ckpt", "exported bank head checkpoint", "no optimizer", "validate / test / predict"],
+    ),
+    "second fit into a run folder in use (fixed logger version)": (
+        case_second_fit_into_a_run_folder_in_use,
+        ["run folder", "runs/r/fixed is in use by another fit", "fit.lock"],
+    ),
+    "stale fit.lock of a killed fit (warn + take over policy)": (
+        case_stale_lock_of_a_killed_fit,
+        ["taking over the stale lock", "fit.lock", "no longer running"],
+    ),
+    "leftovers of a killed save where --ckpt_path last resumes (warn + remove policy)": (
+        case_leftovers_of_a_killed_save,
+        ["removed 2 leftover(s)", ".last.ckpt.partial", ".best-epoch000.ckpt.k2j4.tmp"],
+    ),
     "a file where the run folder goes": (case_run_folder_blocked_by_a_file, ["cannot use", "runs", "Not a directory"]),
     "0-byte checkpoint file": (case_empty_checkpoint, ["empty.ckpt", "not a readable checkpoint (empty file)"]),
     "weights of another preset": (case_weights_for_another_preset, ["other.pt", "do not fit"]),
