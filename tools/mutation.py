@@ -14,7 +14,8 @@ not change, so after adding tests only the affected mutants run again.
 The two tables between the markers in docs/testing.md are generated here, "before" (each module's
 first run) and "current": killed, survived, no test reaching the code, timeouts, equivalent mutants
 (listed with a reason in tools/mutation_equivalents.txt) and the score,
-(killed + timeout) / (mutants - equivalent).
+(killed + timeout) / (mutants - equivalent). mutants/ is git-ignored, so a module not run in this
+checkout keeps its rows from docs/testing.md (a module's first complete run is recorded once).
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ def module_pyproject(spec: dict) -> str:
 
 def prepare(module: str, spec: dict) -> Path:
     work = WORK / slug(module)
-    for name in ("covis_lightning", "tests"):
+    for name in ("covis_lightning", "tests", "experiments"):  # experiments: configs and splits tests read
         sync_tree(REPO / name, work / name)
     pyproject = module_pyproject(spec)
     target = work / "pyproject.toml"
@@ -177,7 +178,23 @@ def row(module: str, codes: dict[str, int], minutes: str, equivalent: dict[str, 
     return [*cells, score, minutes], survivors
 
 
-def table(before: bool, equivalent: dict[str, str]) -> list[str]:
+def recorded_rows(block: str) -> dict[str, list[str]]:
+    """module -> cells of the rows the table ``block`` of docs/testing.md holds now. mutants/ is
+    git-ignored, so a module not run in this checkout keeps the row of the run that recorded it."""
+    text = DOC.read_text()
+    begin, end = (m.format(block=block) for m in MARKERS)
+    if begin not in text or end not in text:
+        return {}
+    rows = {}
+    for line in text.split(begin, 1)[1].split(end, 1)[0].splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        if line.startswith("| `") and len(cells) == 11:
+            rows[cells[0].strip("`")] = cells
+    return rows
+
+
+def table(before: bool, equivalent: dict[str, str]) -> tuple[list[str], list[str]]:
+    """The table's lines, and the modules whose row was kept from docs/testing.md."""
     header = [
         "module",
         "mutants",
@@ -192,19 +209,27 @@ def table(before: bool, equivalent: dict[str, str]) -> list[str]:
         "run min",
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    not_run, left = [], 0
+    recorded = recorded_rows("before" if before else "current")
+    not_run, kept, left = [], [], 0
     for module in modules():
-        found = results(module, before)
-        if found is None:
+        # a module's first complete run is recorded once: that "before" row is not rewritten
+        complete = module in recorded and recorded[module][7] == "0"  # nothing "not checked"
+        found = None if before and complete else results(module, before)
+        if found is not None:
+            cells, survivors = row(module, *found, equivalent if not before else {})
+            left += len(survivors)
+        elif module in recorded:
+            cells = recorded[module]
+            left += sum(int(cells[i]) for i in (4, 5, 6))  # survived, no test, suspicious
+            kept.append(f"`{module}`")
+        else:
             not_run.append(f"`{module}`")
             continue
-        cells, survivors = row(module, *found, equivalent if not before else {})
         lines.append("| " + " | ".join(cells) + " |")
-        left += len(survivors)
     if not_run:
         lines += ["", f"Not run in this recording: {', '.join(not_run)}."]
     lines += ["", f"Mutants neither killed nor marked equivalent: {left}."]
-    return lines
+    return lines, kept
 
 
 def write_tables() -> None:
@@ -214,9 +239,11 @@ def write_tables() -> None:
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     text = DOC.read_text()
     for block in ("current", "before"):  # current first: reading it keeps each module's first run
-        lines = table(block == "before", equivalent)
+        lines, kept = table(block == "before", equivalent)
         if block == "current":
             lines.append(f"Written by `tools/mutation.py` at {stamp}, commit {commit.stdout.strip() or '?'}.")
+            if kept:
+                lines.append(f"Rows kept from an earlier recording (not run in this checkout): {', '.join(kept)}.")
         begin, end = (m.format(block=block) for m in MARKERS)
         if begin not in text or end not in text:
             sys.exit(f"{DOC}: no {begin} ... {end} markers for the table")

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights
+from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.cli import main
+from covis_lightning.errors import UnsafeCheckpointError
 from covis_lightning.model import CoVisModel
 
 
@@ -46,6 +48,52 @@ def test_the_marker_payload_really_runs_code_when_unpickled_unsafely(tmp_path):
     path = _malicious_checkpoint(tmp_path / "evil.ckpt", marker)
     torch.load(path, weights_only=False)
     assert marker.exists()
+
+
+def test_safe_torch_load_refuses_code_in_one_message_even_when_the_environment_forces_unsafe_loads(
+    tmp_path, monkeypatch
+):
+    """torch.load's own default turns unsafe under TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1 (a setting some
+    old tutorials give): the loader says weights_only=True itself, so the pickle is still refused."""
+    monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    marker = tmp_path / "pwned"
+    evil = _malicious_checkpoint(tmp_path / "evil.ckpt", marker)
+    with pytest.raises(UnsafeCheckpointError) as err:
+        safe_torch_load(evil, what="head checkpoint")
+    message = str(err.value)
+    assert message.startswith(f"head checkpoint {evil}: refused to load: ") and "\n" not in message
+    assert "(unsupported global io.open)" in message
+    assert not marker.exists()
+
+
+def test_a_refusal_without_a_named_global_ends_with_torchs_own_last_line(tmp_path):
+    """Bytes that are no pickle of tensors (no GLOBAL to name): the one line carries the last line of
+    torch's multi-paragraph error as its detail."""
+    import pickle
+
+    path = tmp_path / "garbage.ckpt"
+    path.write_bytes(b"xyz: not a checkpoint")
+    with pytest.raises(pickle.UnpicklingError) as raw:
+        torch.load(path, map_location="cpu", weights_only=True)
+    last_line = str(raw.value).splitlines()[-1]
+    assert "GLOBAL" not in str(raw.value) and last_line.strip()
+    with pytest.raises(UnsafeCheckpointError) as err:
+        safe_torch_load(path)
+    assert str(err.value).startswith(f"checkpoint {path}: refused to load: ")
+    assert f"({last_line})" in str(err.value)
+
+
+def test_a_checkpoint_saved_on_a_gpu_loads_onto_the_cpu(tmp_path, monkeypatch):
+    """A .ckpt written by a GPU run names its tensors' device "cuda:0"; it loads on a CPU-only host
+    (and onto the CPU on a GPU host)."""
+    import torch.serialization
+
+    with monkeypatch.context() as patch:  # what torch.save records for a tensor on the first GPU
+        patch.setattr(torch.serialization, "location_tag", lambda storage: "cuda:0")
+        torch.save({"state_dict": {"w": torch.arange(3.0)}}, tmp_path / "gpu.ckpt")
+    loaded = safe_torch_load(tmp_path / "gpu.ckpt")
+    assert loaded["state_dict"]["w"].device == torch.device("cpu")
+    assert torch.equal(loaded["state_dict"]["w"], torch.arange(3.0))
 
 
 def test_cli_refuses_a_code_running_checkpoint(trained_run, tmp_path, capsys):
