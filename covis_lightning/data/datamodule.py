@@ -27,11 +27,13 @@ from __future__ import annotations
 import glob
 import logging
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import lightning as L
 import torch
+from lightning.fabric.utilities.data import AttributeDict
 from torch.utils.data import DataLoader
 
 from ..errors import DataFormatError
@@ -79,8 +81,23 @@ def _static_prefix(root: str) -> Path:
     return Path(*out)
 
 
-def _check_options(**options: Any) -> None:
-    """Out-of-range options fail at construction, naming the option (not deep in a loader)."""
+def _check_options(options: Mapping[str, Any]) -> None:
+    """Settings that cannot work fail at construction, naming the option (not deep in a loader)."""
+    mode, protocol, test_subset = options["mode"], options["protocol"], options["test_subset"]
+    if mode not in ("pairwise", "multiview"):
+        raise ValueError(f"mode must be 'pairwise' or 'multiview', got {mode!r}")
+    if protocol not in ("research", "benchmark"):
+        raise ValueError(f"protocol must be 'research' or 'benchmark', got {protocol!r}")
+    if test_subset not in ("all", "val"):
+        raise ValueError(f"test_subset must be 'all' or 'val', got {test_subset!r}")
+    if test_subset == "val" and not options["test_roots"]:
+        raise ValueError("data.test_subset='val' selects the val split of data.test_roots: set test_roots")
+    if test_subset == "val" and protocol == "benchmark":
+        raise ValueError("data.test_subset='val' is a research-protocol option; benchmark tests its official scenes")
+    if options["test_split_file"] and test_subset != "val":
+        raise ValueError("data.test_split_file is read only with data.test_subset='val'")
+    if not options["train_roots"] and not options["predict_folder"]:
+        raise ValueError("CoVisionDataModule needs train_roots (or predict_folder for predict only)")
     minimum = {
         "batch_size": 1,
         "eval_batch_size": 1,
@@ -108,6 +125,9 @@ def _check_options(**options: Any) -> None:
         raise ValueError(f"data.train_ratio must be in (0, 1), got {ratio!r}")
     if options["color_jitter"] < 0:
         raise ValueError(f"data.color_jitter must be >= 0, got {options['color_jitter']!r}")
+    target = options["regression_target"]
+    if target not in REGRESSION_TARGETS:
+        raise ValueError(f"data.regression_target must be one of {REGRESSION_TARGETS}, got {target!r}")
 
 
 class CoVisionDataModule(L.LightningDataModule):
@@ -152,68 +172,14 @@ class CoVisionDataModule(L.LightningDataModule):
         regression_target: RegressionTarget = "paper",
     ):
         super().__init__()
-        if mode not in ("pairwise", "multiview"):
-            raise ValueError(f"mode must be 'pairwise' or 'multiview', got {mode!r}")
-        if protocol not in ("research", "benchmark"):
-            raise ValueError(f"protocol must be 'research' or 'benchmark', got {protocol!r}")
-        if test_subset not in ("all", "val"):
-            raise ValueError(f"test_subset must be 'all' or 'val', got {test_subset!r}")
-        if test_subset == "val" and not test_roots:
-            raise ValueError("data.test_subset='val' selects the val split of data.test_roots: set test_roots")
-        if test_subset == "val" and protocol == "benchmark":
-            raise ValueError(
-                "data.test_subset='val' is a research-protocol option; benchmark tests its official scenes"
-            )
-        if test_split_file and test_subset != "val":
-            raise ValueError("data.test_split_file is read only with data.test_subset='val'")
-        if not train_roots and not predict_folder:
-            raise ValueError("CoVisionDataModule needs train_roots (or predict_folder for predict only)")
-        _check_options(
-            batch_size=batch_size,
-            eval_batch_size=eval_batch_size,
-            num_workers=num_workers,
-            image_size=image_size,
-            patch_size=patch_size,
-            overlap_stride=overlap_stride,
-            max_pairs_per_graph=max_pairs_per_graph,
-            synthetic_size=synthetic_size,
-            train_ratio=train_ratio,
-            color_jitter=color_jitter,
-        )
-        if regression_target not in REGRESSION_TARGETS:
-            raise ValueError(f"data.regression_target must be one of {REGRESSION_TARGETS}, got {regression_target!r}")
+        # The arguments are the settings: self.hparams (also saved into checkpoints) is their one copy.
         self.save_hyperparameters(logger=False)
-        # "~/photos" in a YAML config is not expanded by any shell: expand it here, once, so a
-        # split file, cache or photo folder under the home folder is found (roots: expand_roots)
-        split_file, test_split_file, cache_dir, predict_folder = (
-            os.path.expanduser(path) if path else path
-            for path in (split_file, test_split_file, cache_dir, predict_folder)
-        )
-        self.mode = mode
-        self.train_roots, self.val_roots, self.test_roots = train_roots or [], val_roots, test_roots
-        self.split_file, self.protocol, self.train_ratio, self.split_missing = (
-            split_file,
-            protocol,
-            train_ratio,
-            split_missing,
-        )
-        self.test_split_file, self.test_subset = test_split_file, test_subset
-        self.batch_size, self.eval_batch_size = batch_size, eval_batch_size or batch_size
-        self.num_workers, self.persistent_workers, self.pin_memory = num_workers, persistent_workers, pin_memory
-        self.max_pairs_per_graph, self.seed, self.cache_dir = max_pairs_per_graph, seed, cache_dir
-        self.predict_folder, self.synthetic_if_missing, self.synthetic_size = (
-            predict_folder,
-            synthetic_if_missing,
-            synthetic_size,
-        )
-        self.allow_scene_overlap = allow_scene_overlap
-        self.synthetic_options = dict(synthetic_options or {})
-        if self.synthetic_options:
+        _check_options(self.hparams)
+        if self.hparams.synthetic_options:
             self._synthetic_config()  # a misspelt option fails now, not after indexing
-        self.skip_bad_graphs, self.overlap_reduce = skip_bad_graphs, overlap_reduce
-        # the strength target (data.datasets.strength_target): the paper's 0 for label-0 pairs, or
-        # "authors_code" (the research code's clipped rel_mat for every pair)
-        self.regression_target = regression_target
+        # The eval batch size in use: data.eval_batch_size, else batch_size; PredictProgress may pick
+        # one for a CPU when data.eval_batch_size is unset.
+        self.eval_batch_size: int = eval_batch_size or batch_size
         self.augment = Augment(swap_pairs=swap_pairs, hflip=hflip, color_jitter=color_jitter)
         self.loader = ImageLoader(size=image_size, mode=preprocess_mode, patch_size=patch_size)
         self.overlap_settings = OverlapSettings(
@@ -222,13 +188,54 @@ class CoVisionDataModule(L.LightningDataModule):
         self.graphs: dict[str, list[GraphRecord]] = {}
         self.datasets: dict[str, PairwiseDataset | MultiviewDataset | FolderDataset] = {}
 
+    # ------------------------------------------------------------------ settings
+    @property
+    def hparams(self) -> AttributeDict:
+        """The settings (``save_hyperparameters`` stores an AttributeDict: ``hparams.batch_size``)."""
+        return cast(AttributeDict, super().hparams)
+
+    @property
+    def batch_size(self) -> int:
+        """The train batch size (pairs in pairwise mode, graphs in multiview mode)."""
+        return self.hparams.batch_size
+
+    @property
+    def _train_roots(self) -> list[str]:
+        return self.hparams.train_roots or []
+
+    @property
+    def _synthetic_options(self) -> dict[str, Any]:
+        return dict(self.hparams.synthetic_options or {})
+
+    # The path settings with "~" expanded: a YAML config is not expanded by any shell, so a split
+    # file, cache or photo folder under the home folder is found (roots: reader.expand_roots).
+    def _path(self, key: str) -> str | None:
+        path = self.hparams[key]
+        return os.path.expanduser(path) if path else path
+
+    @property
+    def split_file(self) -> str | None:
+        return self._path("split_file")
+
+    @property
+    def test_split_file(self) -> str | None:
+        return self._path("test_split_file")
+
+    @property
+    def cache_dir(self) -> str | None:
+        return self._path("cache_dir")
+
+    @property
+    def predict_folder(self) -> str | None:
+        return self._path("predict_folder")
+
     # ------------------------------------------------------------------ preparation
     def prepare_data(self) -> None:
-        if self.synthetic_if_missing:
+        if self.hparams.synthetic_if_missing:
             self._make_missing_synthetic_roots()
 
     def _make_missing_synthetic_roots(self) -> None:
-        for root in [*self.train_roots, *(self.val_roots or []), *(self.test_roots or [])]:
+        for root in [*self._train_roots, *(self.hparams.val_roots or []), *(self.hparams.test_roots or [])]:
             text = os.path.expanduser(root)
             if glob.glob(text) if glob.has_magic(text) else os.path.isdir(text):
                 continue
@@ -240,11 +247,12 @@ class CoVisionDataModule(L.LightningDataModule):
             config = self._synthetic_config()
             make = generate_hm3d_root if kind == "hm3d" else generate_gibson_root
             entries = make(target, config, {}, {})
-            if self.split_file and not os.path.exists(self.split_file) and root in self.train_roots:
-                ratio = self.train_ratio or sp.DEFAULT_TRAIN_RATIO[kind]
+            split_file = self.split_file
+            if split_file and not os.path.exists(split_file) and root in self._train_roots:
+                ratio = self.hparams.train_ratio or sp.DEFAULT_TRAIN_RATIO[kind]
                 sp.write_split(
-                    self.split_file,
-                    sp.make_split(entries, ratio, self.seed, kind, source="covis_lightning.data.synthetic"),
+                    split_file,
+                    sp.make_split(entries, ratio, self.hparams.seed, kind, source="covis_lightning.data.synthetic"),
                 )
 
     def _synthetic_config(self):
@@ -258,14 +266,14 @@ class CoVisionDataModule(L.LightningDataModule):
         from .synthetic import SyntheticConfig
 
         known = {f.name for f in fields(SyntheticConfig)}
-        unknown = sorted(set(self.synthetic_options) - known)
+        unknown = sorted(set(self._synthetic_options) - known)
         if unknown:
             raise ValueError(f"data.synthetic_options: unknown field(s) {unknown}; SyntheticConfig has {sorted(known)}")
-        base = {"seed": self.seed, "width": self.synthetic_size, "height": self.synthetic_size}
-        return SyntheticConfig(**{**base, **self.synthetic_options})
+        base = {"seed": self.hparams.seed, "width": self.hparams.synthetic_size, "height": self.hparams.synthetic_size}
+        return SyntheticConfig(**{**base, **self._synthetic_options})
 
     def _index(self, roots: list[str]) -> dict[str, GraphRecord]:
-        return load_index(roots, self.cache_dir, self.overlap_settings, self.skip_bad_graphs)
+        return load_index(roots, self.cache_dir, self.overlap_settings, self.hparams.skip_bad_graphs)
 
     # ------------------------------------------------------------------ splits
     def _generated_split(
@@ -277,28 +285,29 @@ class CoVisionDataModule(L.LightningDataModule):
         entries = [
             {"scene_version": g.scene_version, "split_id": g.floor, "base_scene": g.base_scene} for g in pool.values()
         ]
-        split = sp.make_split(entries, ratio, self.seed, dataset_type)
+        split = sp.make_split(entries, ratio, self.hparams.seed, dataset_type)
         return sp.names_of(split, "train"), sp.names_of(split, "val")
 
     def resolve_splits(self) -> dict[str, list[GraphRecord]]:
         """Graph lists for train / val / test under the configured protocol (see module doc)."""
-        if not self.train_roots:
+        if not self._train_roots:
             return {}
-        train_index = self._index(self.train_roots)
-        val_index = self._index(self.val_roots) if self.val_roots else None
-        test_index = self._index(self.test_roots) if self.test_roots else None
-        split = sp.load_split(self.split_file, self.allow_scene_overlap) if self.split_file else None
-        source = f"split file {self.split_file}"
+        train_index = self._index(self._train_roots)
+        val_index = self._index(self.hparams.val_roots) if self.hparams.val_roots else None
+        test_index = self._index(self.hparams.test_roots) if self.hparams.test_roots else None
+        split_file = self.split_file
+        split = sp.load_split(split_file, self.hparams.allow_scene_overlap) if split_file else None
+        source = f"split file {split_file}"
         out: dict[str, list[str]] = {}
 
-        if self.protocol == "benchmark":
+        if self.hparams.protocol == "benchmark":
             bases = {n: g.base_scene for n, g in (test_index or train_index).items()}
-            test_names = sp.benchmark_test_names(test_index or train_index, bases, self.split_missing)
+            test_names = sp.benchmark_test_names(test_index or train_index, bases, self.hparams.split_missing)
             test_bases = set(sp.BENCHMARK_GIBSON_TEST_SCENES)
             pool = {n: g for n, g in train_index.items() if g.base_scene not in test_bases}
             if split is not None:
-                train = sp.resolve(split.sets["train"], train_index, source, self.split_missing)
-                val = sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing)
+                train = sp.resolve(split.sets["train"], train_index, source, self.hparams.split_missing)
+                val = sp.resolve(split.sets.get("val", []), train_index, source, self.hparams.split_missing)
                 dropped = [n for n in train + val if n not in pool]
                 if dropped:
                     logger.warning(
@@ -306,37 +315,37 @@ class CoVisionDataModule(L.LightningDataModule):
                     )
                 train, val = [n for n in train if n in pool], [n for n in val if n in pool]
             else:
-                train, val = self._generated_split(pool, self.train_ratio) if pool else ([], [])
+                train, val = self._generated_split(pool, self.hparams.train_ratio) if pool else ([], [])
             out = {"train": train, "val": val, "test": test_names}
         else:
             if split is not None:
-                train = sp.resolve(split.sets["train"], train_index, source, self.split_missing)
+                train = sp.resolve(split.sets["train"], train_index, source, self.hparams.split_missing)
                 val = (
-                    sp.resolve(split.sets.get("val", []), train_index, source, self.split_missing)
+                    sp.resolve(split.sets.get("val", []), train_index, source, self.hparams.split_missing)
                     if val_index is None
                     else []
                 )
                 test = (
-                    sp.resolve(split.sets["test"], train_index, source, self.split_missing)
+                    sp.resolve(split.sets["test"], train_index, source, self.hparams.split_missing)
                     if "test" in split.sets
                     else val
                 )
             elif val_index is not None:
                 train, val, test = list(train_index), [], []
             else:
-                train, val = self._generated_split(train_index, self.train_ratio)
+                train, val = self._generated_split(train_index, self.hparams.train_ratio)
                 test = val
             out = {"train": train, "val": val, "test": test}
 
         indexes = {"train": train_index, "val": train_index, "test": train_index}
         if val_index is not None:
             out["val"], indexes["val"] = list(val_index), val_index
-            if test_index is None and self.protocol == "research":
+            if test_index is None and self.hparams.protocol == "research":
                 out["test"], indexes["test"] = list(val_index), val_index
         if test_index is not None:
             indexes["test"] = test_index
-            if self.protocol == "research":
-                out["test"] = self._target_val(test_index) if self.test_subset == "val" else list(test_index)
+            if self.hparams.protocol == "research":
+                out["test"] = self._target_val(test_index) if self.hparams.test_subset == "val" else list(test_index)
         graphs = {k: [indexes[k][n] for n in names] for k, names in out.items()}
         self._check_disjoint(graphs)
         return graphs
@@ -347,35 +356,38 @@ class CoVisionDataModule(L.LightningDataModule):
         base = {g.name: g.base_scene for gs in graphs.values() for g in gs}
         for other in ("val", "test"):
             sets = {name: [g.name for g in graphs.get(name, [])] for name in ("train", other)}
-            source = f"data (split_file {self.split_file}, train_roots {self.train_roots})"
-            sp.check_disjoint(sets, base.__getitem__, source, self.allow_scene_overlap)
+            source = f"data (split_file {self.split_file}, train_roots {self._train_roots})"
+            sp.check_disjoint(sets, base.__getitem__, source, self.hparams.allow_scene_overlap)
 
     def _target_val(self, index: dict[str, GraphRecord]) -> list[str]:
         """The val side of the test roots' own split (test_subset='val'): the target's val split."""
-        if self.test_split_file:
-            split = sp.load_split(self.test_split_file)
-            source = f"test split file {self.test_split_file}"
-            return sp.resolve(split.sets.get("val", []), index, source, self.split_missing)
+        test_split_file = self.test_split_file
+        if test_split_file:
+            split = sp.load_split(test_split_file)
+            source = f"test split file {test_split_file}"
+            return sp.resolve(split.sets.get("val", []), index, source, self.hparams.split_missing)
         # the dataset's own default ratio (not data.train_ratio, which belongs to the train roots)
         return self._generated_split(index)[1]
 
     # ------------------------------------------------------------------ datasets
     def _dataset(self, graphs: list[GraphRecord], train: bool):
         augment = self.augment if train else Augment()
-        if self.mode == "pairwise":
-            return PairwiseDataset(graphs, self.loader, augment, self.overlap_reduce, self.regression_target)
-        cap = self.max_pairs_per_graph if train else None
-        return MultiviewDataset(graphs, self.loader, augment, self.overlap_reduce, cap, self.regression_target)
+        hp = self.hparams
+        if hp.mode == "pairwise":
+            return PairwiseDataset(graphs, self.loader, augment, hp.overlap_reduce, hp.regression_target)
+        cap = hp.max_pairs_per_graph if train else None
+        return MultiviewDataset(graphs, self.loader, augment, hp.overlap_reduce, cap, hp.regression_target)
 
     def setup(self, stage: str | None = None) -> None:
-        if self.synthetic_if_missing:
+        if self.hparams.synthetic_if_missing:
             self._make_missing_synthetic_roots()  # no-op when prepare_data already ran
-        if stage == "predict" and self.predict_folder:
-            names = list_images(self.predict_folder)
-            check_images_decode(self.predict_folder, names)  # every photo, before any inference
-            files = [Path(self.predict_folder) / name for name in names]
-            name = folder_graph_name(self.predict_folder)  # "." is named after the real folder
-            self.datasets["predict"] = FolderDataset(files, self.loader, self.mode, name=name)
+        folder = self.predict_folder
+        if stage == "predict" and folder:
+            names = list_images(folder)
+            check_images_decode(folder, names)  # every photo, before any inference
+            files = [Path(folder) / name for name in names]
+            name = folder_graph_name(folder)  # "." is named after the real folder
+            self.datasets["predict"] = FolderDataset(files, self.loader, self.hparams.mode, name=name)
             return
         if not self.graphs:
             self.graphs = self.resolve_splits()
@@ -391,7 +403,7 @@ class CoVisionDataModule(L.LightningDataModule):
             if len(self.datasets.get(name, ())) == 0:
                 raise DataFormatError(
                     f"the {name} set is empty "
-                    f"(roots {self.train_roots}, split {self.split_file}, protocol {self.protocol})"
+                    f"(roots {self._train_roots}, split {self.split_file}, protocol {self.hparams.protocol})"
                 )
 
     # ------------------------------------------------------------------ loaders
@@ -400,9 +412,9 @@ class CoVisionDataModule(L.LightningDataModule):
             batch_size=batch_size,
             shuffle=False,
             collate_fn=collate_graphs,
-            num_workers=self.num_workers,
-            persistent_workers=self.persistent_workers and self.num_workers > 0,
-            pin_memory=self.pin_memory,
+            num_workers=self.hparams.num_workers,
+            persistent_workers=self.hparams.persistent_workers and self.hparams.num_workers > 0,
+            pin_memory=self.hparams.pin_memory,
         )
         if sampler is not None:
             return DataLoader(dataset, sampler=sampler, **common)
@@ -412,8 +424,8 @@ class CoVisionDataModule(L.LightningDataModule):
         # train: resumable mid-epoch (ResumableLoader); worker seeds from a generator of its own
         return ResumableLoader(
             dataset,
-            sampler=SeededSampler(len(dataset), self.seed, shuffle=True),
-            generator=torch.Generator().manual_seed(self.seed),
+            sampler=SeededSampler(len(dataset), self.hparams.seed, shuffle=True),
+            generator=torch.Generator().manual_seed(self.hparams.seed),
             position=self._train_position,
             **common,
         )
@@ -429,7 +441,7 @@ class CoVisionDataModule(L.LightningDataModule):
         return int(done), int(per_epoch) if per_epoch != float("inf") else 0
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.datasets["train"], self.batch_size, shuffle=True)
+        return self._loader(self.datasets["train"], self.hparams.batch_size, shuffle=True)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.datasets["val"], self.eval_batch_size, shuffle=False)

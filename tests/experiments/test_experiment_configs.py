@@ -179,7 +179,7 @@ def test_regression_rows_resolve_to_the_papers_target(mode, synthetic_root, tmp_
     set_fixture_env(monkeypatch, synthetic_root)
     config = EXPERIMENTS / f"supplement/regression_{mode}.yaml"
     cli = build_cli(["-c", str(config), *smoke_overrides(config, synthetic_root, tmp_path, index_cache)], run=False)
-    assert cli.datamodule.regression_target == "paper" and cli.model.hparams.regression_weight > 0
+    assert cli.datamodule.hparams.regression_target == "paper" and cli.model.hparams.regression_weight > 0
     cli.datamodule.setup("fit")
     assert cli.datamodule.datasets["train"].regression_target == "paper"
 
@@ -220,4 +220,4 @@ def test_zero_shot_rows_resolve_to_the_authors_recorded_pooling(name, synthetic_
     cli = build_cli(["-c", str(EXPERIMENTS / name), "--model.backbone=tiny-24", "--model.weights=null"], run=False)
     heads = cli.model.bank.values()
     assert heads and all(h.zero_shot for h in heads)
-    assert {h.spec.zero_shot_pooling for h in heads} == {_recorded_pooling(cli.datamodule.mode)}, name
+    assert {h.spec.zero_shot_pooling for h in heads} == {_recorded_pooling(cli.datamodule.hparams.mode)}, name
