@@ -16,6 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "covis_lightning"
 RANK = {
     "errors": 0,
     "notices": 0,
+    "durations": 0,  # "42 s" / "3.5 min" in progress lines (predict and sfm)
     "io": 1,
     "config_files": 1,  # -c FILE over its extends: bases (the CLI's and sfm's config files)
     "run_folder": 1,  # where a run writes (every logger): run_dir(trainer)

@@ -30,6 +30,7 @@ import torch
 
 from covis_lightning.backbone.cost import aggregator_flops, patch_stage_flops
 from covis_lightning.data.batch import Batch
+from covis_lightning.durations import format_duration
 
 log = logging.getLogger(__name__)
 
@@ -49,16 +50,6 @@ def matmul_rate(dtype: torch.dtype, n: int = 2048, repeats: int = 3) -> float:
         torch.matmul(a, b)
         seconds.append(time.perf_counter() - start)
     return 2 * n**3 / sorted(seconds)[len(seconds) // 2]
-
-
-def _format_seconds(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.1f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 class PredictProgress(L.Callback):
@@ -156,8 +147,8 @@ class PredictProgress(L.Callback):
                 "eval batch size %d on this CPU (calibrated ~%s per pair; progress every ~%s; "
                 "set data.eval_batch_size to override)",
                 chosen,
-                _format_seconds(per_pair),
-                _format_seconds(chosen * per_pair),
+                format_duration(per_pair),
+                format_duration(chosen * per_pair),
             )
             datamodule.eval_batch_size = chosen
 
@@ -181,7 +172,7 @@ class PredictProgress(L.Callback):
             "predict: %d pairs%s, estimated %s (calibrated: %.1f TFLOP at ~%.0f GFLOP/s, backbone %s)",
             self.total_pairs,
             f" on each of {trainer.world_size} ranks" if trainer.world_size > 1 else "",
-            _format_seconds(estimate),
+            format_duration(estimate),
             self.total_flops / 1e12,
             self._rate / 1e9,
             pl_module.backbone.precision,
@@ -203,9 +194,9 @@ class PredictProgress(L.Callback):
             "first batch: " if first else "",
             self.done_pairs,
             self.total_pairs,
-            _format_seconds(self.seconds),
+            format_duration(self.seconds),
             self.seconds / max(self.done_pairs, 1),
-            _format_seconds(self.eta_seconds),
+            format_duration(self.eta_seconds),
         )
 
     @property

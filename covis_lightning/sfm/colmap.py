@@ -49,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from covis_lightning.data.reader import check_images_decode
+from covis_lightning.durations import format_duration
 from covis_lightning.io import file_sha256
 from covis_lightning.pairs.pairs_file import NamePair, check_image_name, write_pairs
 
@@ -305,7 +306,7 @@ def extract_features(
     # close, the last, folds into features.db any journal pages the reader kept COLMAP's close
     # from folding in, before features.db is copied as a plain file
     keypoints = database_keypoint_counts(database_path)
-    log.info("SIFT features: %d/%d images in %s", len(keypoints), len(image_names), _format_seconds(seconds))
+    log.info("SIFT features: %d/%d images in %s", len(keypoints), len(image_names), format_duration(seconds))
     blank = [name for name in image_names if keypoints.get(name) == 0]
     if blank:
         log.warning(
@@ -329,18 +330,6 @@ def extract_features(
             f"not imported: {listed}{more} ({hint})"
         )
     return seconds
-
-
-def _format_seconds(seconds: float) -> str:
-    """Predict's style (``model.predict_progress``, not imported: it loads Lightning, whose import
-    alone took 20 s of the 2 cores the extraction runs on)."""
-    if not math.isfinite(seconds):
-        return "?"
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.1f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 # How often the extraction progress looks at the database (seconds).
@@ -420,9 +409,9 @@ class ExtractionProgress:
                 "SIFT features: %d/%d images in %s (%.1f s/image), ETA %s",
                 done,
                 self.total,
-                _format_seconds(seconds),
+                format_duration(seconds),
                 seconds / done,
-                _format_seconds(seconds / done * (self.total - done)),
+                format_duration(seconds / done * (self.total - done)),
             )
 
 
