@@ -57,6 +57,7 @@ from covis_lightning.model.predict_writer import (
     window_keys,
 )
 from covis_lightning.notices import silence_lightning_notices
+from covis_lightning.pairs import check_policy
 from covis_lightning.run_folder import run_dir
 
 log = logging.getLogger(__name__)
@@ -212,6 +213,7 @@ class CoVisModel(L.LightningModule):
         self.layers = self.bank.layers  # every layer some head reads (the single head's own)
         self.finetune_blocks = self._configure_finetuning(finetune_blocks, gradient_checkpointing)
         check_precision(backbone_precision, "model.backbone_precision")
+        check_policy(predict_policy, predict_budget, "model.predict_policy", "model.predict_budget")
         check_candidate_settings(predict_candidates, predict_candidates_per_photo)
         check_window_setting(predict_window)
         try:  # bf16 + fine-tuned blocks is refused now, not when the trainer starts

@@ -1,6 +1,6 @@
 """Image pairs: which pairs of a scene to match (selection policies) and the pairs.txt file.
 
-Plain numpy + covis_lightning.io: the predict writer (model) and the SfM experiment (sfm) both
+Plain numpy + covis_lightning.io / errors: the predict writer (model) and the SfM experiment (sfm) both
 read from here, so neither imports the other.
 """
 
@@ -10,6 +10,7 @@ from covis_lightning.pairs.selection import (
     all_pairs,
     budget_count,
     candidate_shortlist,
+    check_policy,
     is_connected,
     maximum_spanning_tree,
     num_pairs,
@@ -23,6 +24,7 @@ __all__ = [
     "all_pairs",
     "budget_count",
     "candidate_shortlist",
+    "check_policy",
     "colmap_image_name",
     "is_connected",
     "maximum_spanning_tree",

@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from covis_lightning.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 POLICIES = ("threshold", "topk_percent", "topk_per_image", "mst_budget")
@@ -29,6 +31,24 @@ Pair = tuple[int, int]
 def num_pairs(n_images: int) -> int:
     """Number of unordered pairs of ``n_images`` images."""
     return n_images * (n_images - 1) // 2
+
+
+def check_policy(policy: str, value: float, policy_key: str = "policy", value_key: str = "value") -> None:
+    """A policy and value that cannot select a meaningful pair set: one ``ConfigError`` naming the
+    setting, before any image is scored (``model.predict_budget -1`` was accepted and failed after the
+    whole inference). Fractions (``topk_percent``, ``mst_budget``) in (0, 1]; ``topk_per_image`` an
+    integer k >= 1; ``threshold`` a probability in [0, 1] (above 1 nothing is kept)."""
+    if policy not in POLICIES:
+        raise ConfigError(f"{policy_key} must be one of {', '.join(POLICIES)}, got {policy!r}")
+    number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+    if policy in ("topk_percent", "mst_budget"):
+        ok, wanted = 0.0 < number <= 1.0, "a fraction in (0, 1] (0.3 = 30% of the pairs)"
+    elif policy == "topk_per_image":
+        ok, wanted = number >= 1 and math.isfinite(number) and number == int(number), "an integer k >= 1"
+    else:
+        ok, wanted = 0.0 <= number <= 1.0, "a probability in [0, 1]"
+    if not ok:
+        raise ConfigError(f"{value_key} must be {wanted} for {policy_key}={policy!r}, got {value!r}")
 
 
 def budget_count(n_images: int, fraction: float) -> int:

@@ -209,3 +209,37 @@ def test_scored_pairs_defaults_and_an_image_reached_only_by_a_low_score():
     scores = sym(4, {(0, 1): 0.9, (0, 2): 0.5, (1, 2): 0.4, (2, 3): -5.0, (0, 3): np.nan, (1, 3): np.nan})
     assert select_scored_pairs(scores, "mst_budget", 0.5) == [(0, 1), (0, 2), (2, 3)]
     assert candidate_shortlist(sym(2, {(0, 1): 0.3}), per_image=1) == [(0, 1)]
+
+
+@pytest.mark.parametrize(
+    "policy, value, words",
+    [
+        ("mst_budget", -1, "model.predict_budget must be a fraction in (0, 1]"),
+        ("mst_budget", 0, "a fraction in (0, 1]"),
+        ("topk_percent", 1.5, "a fraction in (0, 1]"),
+        ("mst_budget", float("nan"), "got nan"),
+        ("topk_per_image", 0.3, "an integer k >= 1"),
+        ("topk_per_image", 2.5, "an integer k >= 1"),
+        ("topk_per_image", 0, "an integer k >= 1"),
+        ("threshold", 1.2, "a probability in [0, 1]"),
+        ("threshold", -0.1, "a probability in [0, 1]"),
+        ("best", 0.3, "model.predict_policy must be one of threshold, topk_percent"),
+    ],
+)
+def test_check_policy_refuses_a_value_that_selects_nothing_meaningful(policy, value, words):
+    from covis_lightning.errors import ConfigError
+    from covis_lightning.pairs import check_policy
+
+    with pytest.raises(ConfigError) as err:
+        check_policy(policy, value, "model.predict_policy", "model.predict_budget")
+    assert words in str(err.value), err.value
+
+
+@pytest.mark.parametrize(
+    "policy, value",
+    [("mst_budget", 1), ("mst_budget", 0.3), ("topk_percent", 1.0), ("topk_per_image", 3.0), ("threshold", 0)],
+)
+def test_check_policy_accepts_the_documented_ranges(policy, value):
+    from covis_lightning.pairs import check_policy
+
+    check_policy(policy, value)

@@ -758,6 +758,8 @@ MEANINGLESS_SETTINGS = [
     ("checkpoint.save_top_k", "-3", "an integer >= -1 (-1 = all)"),
     ("early_stopping.patience", "-1", "an integer >= 0"),
     ("seed_everything", "-1", "an integer >= 0 and < 4294967296"),
+    ("model.predict_budget", "-1", "a fraction in (0, 1] (0.3 = 30% of the pairs) for model.predict_policy="),
+    ("model.predict_policy", "best", "must be one of threshold, topk_percent, topk_per_image, mst_budget"),
 ]
 
 
