@@ -15,9 +15,11 @@ are resized per channel in PIL's 32-bit float mode so no precision is lost to ui
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -55,6 +57,22 @@ def to_rgb(img: Image.Image) -> Image.Image:
     return img.convert("RGB")
 
 
+@contextlib.contextmanager
+def large_photo_warning_quiet() -> Iterator[None]:
+    """PIL's two-line DecompressionBombWarning silenced while photos are opened: the folder
+    check says it once, in one line of ours (``data.reader.warn_large_photos``). PIL's limits
+    stay: a photo over twice ``Image.MAX_IMAGE_PIXELS`` is still refused (DecompressionBombError)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        yield
+
+
+def is_over_warning_limit(width: int, height: int) -> bool:
+    """Whether PIL warns on a photo of this size (more pixels than ``Image.MAX_IMAGE_PIXELS``)."""
+    limit = Image.MAX_IMAGE_PIXELS
+    return limit is not None and width * height > limit
+
+
 def load_image(path: str | os.PathLike) -> Image.Image:
     """Read an image file fully and return it as RGB.
 
@@ -72,7 +90,7 @@ def load_image(path: str | os.PathLike) -> Image.Image:
     if not os.path.isfile(path):
         raise ImageLoadError(f"image file not found: {path}")
     try:
-        with Image.open(path) as img:
+        with large_photo_warning_quiet(), Image.open(path) as img:
             img.load()  # force decoding now so truncation errors surface here, with the name
             return to_rgb(ImageOps.exif_transpose(img))
     except Image.DecompressionBombError as exc:  # a tiny file claiming gigapixels: refused before decoding
@@ -103,7 +121,7 @@ def image_problem(path: str | os.PathLike) -> str | None:
     if os.path.getsize(path) == 0:
         return "empty file (0 bytes)"
     try:
-        with Image.open(path) as img:
+        with large_photo_warning_quiet(), Image.open(path) as img:
             img.draft("RGB", _CHECK_DRAFT_SIZE)  # a no-op for formats other than JPEG
             img.load()
             to_rgb(ImageOps.exif_transpose(img))  # what load_image does next, at the small scale

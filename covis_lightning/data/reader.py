@@ -47,7 +47,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 from PIL import Image
 
-from ..backbone.preprocess import image_problem
+from ..backbone.preprocess import image_problem, is_over_warning_limit, large_photo_warning_quiet
 from ..errors import DataFormatError
 from ..io import atomic_write_json
 from ..pairs.pairs_file import image_name_problem
@@ -646,7 +646,7 @@ def _decode_key(path: Path) -> tuple[str, int, int] | None:
     return (os.fspath(path.resolve()), stat.st_size, stat.st_mtime_ns)
 
 
-def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None:
+def check_images_decode(folder: str | os.PathLike, names: Sequence[str], say_large: bool = True) -> None:
     """Decode every image of ``folder`` named in ``names``; ONE DataFormatError listing each one
     that cannot be read, with its problem, else one log line (how many, how long).
 
@@ -654,10 +654,12 @@ def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None
     work) and the SfM tool before feature extraction (COLMAP alone imports a truncated JPEG's
     grey remainder). A JPEG is decoded at 1/8 scale: about a tenth of a full decode, and the
     whole stream is still read (:func:`~covis_lightning.backbone.preprocess.image_problem`).
+    Photos over PIL's decompression-bomb warning limit are read, and named in one WARNING
+    (:func:`large_photos_line`) unless ``say_large`` is False (the SfM tool has said it already).
     """
     folder = Path(folder)
     start = time.perf_counter()
-    bad, decoded = [], 0
+    bad, decoded, sizes = [], 0, []
     for name in names:
         key = _decode_key(folder / name)
         if key is not None and key in _DECODED:
@@ -666,8 +668,12 @@ def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None
         decoded += 1
         if problem:
             bad.append(f"{name} ({problem})")
-        elif key is not None:
+            continue
+        if key is not None:
             _DECODED.add(key)
+        if say_large:
+            with large_photo_warning_quiet(), Image.open(folder / name) as image:  # the header only
+                sizes.append((name, *image.size))
     if bad:
         raise DataFormatError(
             f"image folder {folder}: {len(bad)} image(s) of {len(names)} cannot be read, "
@@ -677,3 +683,23 @@ def check_images_decode(folder: str | os.PathLike, names: Sequence[str]) -> None
         logger.info(
             "image folder %s: %d image(s) decode (checked in %.1f s)", folder, len(names), time.perf_counter() - start
         )
+    large = large_photos_line(folder, sizes)
+    if large:
+        logger.warning(large)
+
+
+def large_photos_line(folder: str | os.PathLike, sizes: Sequence[tuple[str, int, int]]) -> str | None:
+    """The one line naming the photos (name, width, height) over PIL's decompression-bomb warning
+    limit, or None. They are read anyway, as PIL reads them: a 108 MP phone photo is a photo, not
+    a bomb (docs/sfm.md); PIL's own warning is silenced where photos are opened."""
+    if Image.MAX_IMAGE_PIXELS is None:
+        return None  # the user switched PIL's check off
+    limit = Image.MAX_IMAGE_PIXELS
+    named = [f"{n} ({w}x{h}, {w * h / 1e6:.3g} MP)" for n, w, h in sizes if is_over_warning_limit(w, h)]
+    if not named:
+        return None
+    return (
+        f"{len(named)} photo(s) of {folder} have more pixels than PIL's decompression-bomb warning limit "
+        f"({limit / 1e6:.3g} MP, PIL.Image.MAX_IMAGE_PIXELS) and are read anyway: {', '.join(named)}; "
+        f"a photo over {2 * limit / 1e6:.3g} MP is refused"
+    )

@@ -26,14 +26,13 @@ stored ones). An image COLMAP fails to import is an error naming it, raised righ
 extraction.
 
 What extraction says (docs/sfm.md): photos over PIL's decompression-bomb warning limit in one
-WARNING of ours (:func:`large_photos_said`), progress per image (:class:`ExtractionProgress`), and
+WARNING of ours (``data.reader.large_photos_line``), progress per image (:class:`ExtractionProgress`), and
 the photos with no keypoints in one WARNING. The reported model has at least ``min_model_size``
 images: COLMAP's only model below it is left in ``sparse/`` and not reported as the model.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import os
@@ -42,13 +41,13 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from covis_lightning.data.reader import check_images_decode
+from covis_lightning.backbone.preprocess import large_photo_warning_quiet
+from covis_lightning.data.reader import check_images_decode, large_photos_line
 from covis_lightning.durations import format_duration
 from covis_lightning.io import file_sha256
 from covis_lightning.pairs.pairs_file import NamePair, check_image_name, write_pairs
@@ -160,7 +159,7 @@ def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
         if not path.is_file():
             raise FileNotFoundError(f"image {path} does not exist")
         try:
-            with large_photos_said(), Image.open(path) as image:
+            with large_photo_warning_quiet(), Image.open(path) as image:
                 width, height = image.size
                 exif = image.getexif()
                 focal = exif.get_ifd(_EXIF_IFD).get(_EXIF_FOCAL)
@@ -177,42 +176,10 @@ def image_facts(image_root: Path, image_names: Sequence[str]) -> list[dict]:
                 "exif_camera": camera,
             }
         )
-    _warn_large_photos(image_root, facts)
-    return facts
-
-
-@contextlib.contextmanager
-def large_photos_said() -> Iterator[None]:
-    """PIL's DecompressionBombWarning silenced while a photo is opened: :func:`image_facts`, the
-    first to open every photo, says it in one line of ours instead (:func:`_warn_large_photos`).
-    The limits themselves stay: PIL still refuses a photo over twice ``Image.MAX_IMAGE_PIXELS``."""
-    from PIL import Image
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-        yield
-
-
-def _warn_large_photos(image_root: Path, facts: Sequence[dict]) -> None:
-    """One WARNING naming the photos over PIL's decompression-bomb warning limit. They are read
-    anyway, as PIL reads them (a 108 MP phone photo is a photo, not a bomb); docs/sfm.md."""
-    from PIL import Image
-
-    limit = Image.MAX_IMAGE_PIXELS
-    if limit is None:
-        return  # the user switched PIL's check off
-    large = [f for f in facts if f["width"] * f["height"] > limit]
-    named = [f"{f['name']} ({f['width']}x{f['height']}, {f['width'] * f['height'] / 1e6:.3g} MP)" for f in large]
+    large = large_photos_line(image_root, [(f["name"], f["width"], f["height"]) for f in facts])
     if large:
-        log.warning(
-            "%d photo(s) of %s have more pixels than PIL's decompression-bomb warning limit "
-            "(%.3g MP, PIL.Image.MAX_IMAGE_PIXELS) and are read anyway: %s; a photo over %.3g MP is refused",
-            len(large),
-            image_root,
-            limit / 1e6,
-            ", ".join(named),
-            2 * limit / 1e6,
-        )
+        log.warning(large)
+    return facts
 
 
 def resolve_camera_mode(requested: str, facts: Sequence[dict]) -> tuple[str, str]:
@@ -269,8 +236,8 @@ def extract_features(
     facts = list(facts) if facts is not None else image_facts(image_root, image_names)
     mode, why = resolve_camera_mode(options.camera_mode, facts)
     log.info("camera mode %s (%s)", mode, why)
-    with large_photos_said():  # image_facts has said which photos are large
-        check_images_decode(image_root, image_names)  # the check predict runs: what predict refuses, so does this
+    # the check predict runs (what predict refuses, so does this); image_facts named the large photos
+    check_images_decode(image_root, image_names, say_large=False)
     remove_database(database_path)  # a stale database would mix in an earlier run's features
     database_path.parent.mkdir(parents=True, exist_ok=True)
 

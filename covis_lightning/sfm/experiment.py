@@ -52,7 +52,6 @@ from covis_lightning.sfm.colmap import (
     extract_features,
     feature_inputs,
     image_facts,
-    large_photos_said,
     match_and_map,
 )
 from covis_lightning.sfm.retrieval import RetrievalConfig, describe, retrieval_scores
@@ -198,8 +197,7 @@ def choose_pairs(
         if "sims" not in retrieval_cache:  # descriptors once per scene, shared by every policy
             start = time.perf_counter()
             paths = [scene.image_root / name for name in scene.image_names]
-            with large_photos_said():  # scene_features' image_facts has said which photos are large
-                retrieval_cache["sims"] = retrieval_scores(paths, config.retrieval)
+            retrieval_cache["sims"] = retrieval_scores(paths, config.retrieval)  # load_image keeps PIL's warning quiet
             retrieval_cache["seconds"] = time.perf_counter() - start
         start = time.perf_counter()
         pairs = select_pairs(retrieval_cache["sims"], policy, config.budget)

@@ -44,9 +44,11 @@ def colour_histograms(paths: Sequence[Path], bins: int = 8) -> np.ndarray:
     """[N, bins^3] Hellinger-mapped joint RGB histograms (rows L2-normalised)."""
     from PIL import Image
 
+    from covis_lightning.backbone.preprocess import large_photo_warning_quiet
+
     rows = []
     for path in paths:
-        with Image.open(path) as image:
+        with large_photo_warning_quiet(), Image.open(path) as image:
             rgb = np.asarray(image.convert("RGB"), dtype=np.int64)
         q = (rgb * bins) // 256  # [H, W, 3] in [0, bins)
         codes = (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]

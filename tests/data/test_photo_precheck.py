@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +140,26 @@ def test_the_decompression_bomb_limit_applies(tmp_path, monkeypatch):
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)  # 4096 px > 2 x 1000: a "bomb" at this limit
     with pytest.raises(DataFormatError, match=r"big\.jpg \(refused: Image size \(4096 pixels\) exceeds limit"):
         check_images_decode(tmp_path, ["big.jpg"])
+
+
+def test_a_photo_over_the_warning_limit_is_read_and_named_in_one_line_of_ours(tmp_path, monkeypatch, caplog):
+    # a 108 MP phone photo is over PIL's warning limit (89 MP) and under its refusal limit (2x):
+    # predict reads it, and the user reads one WARNING of ours, not PIL's two-line warning
+    # per open (the check, then every load of the dataset)
+    _jpeg(tmp_path / "phone.jpg", 64, 64)
+    _jpeg(tmp_path / "small.jpg", 16, 16)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 3000)  # 4096 px: over 3000, under 2 x 3000
+    with pytest.warns() as caught, caplog.at_level(logging.WARNING, logger="covis_lightning.data"):
+        check_images_decode(tmp_path, ["phone.jpg", "small.jpg"])
+        load_image(tmp_path / "phone.jpg")
+        warnings.warn("sentinel", UserWarning, stacklevel=1)  # pytest.warns needs one: only it may be there
+    assert [str(w.message) for w in caught] == ["sentinel"]
+    said = [r.getMessage() for r in caplog.records if "decompression-bomb" in r.getMessage()]
+    assert said == [
+        f"1 photo(s) of {tmp_path} have more pixels than PIL's decompression-bomb warning limit "
+        "(0.003 MP, PIL.Image.MAX_IMAGE_PIXELS) and are read anyway: phone.jpg (64x64, 0.0041 MP); "
+        "a photo over 0.006 MP is refused"
+    ]
 
 
 # --------------------------------------------------------------------------- a file is not a folder
