@@ -33,7 +33,7 @@ from lightning.pytorch.loggers import CSVLogger
 from covis_lightning.backbone import PRESETS
 from covis_lightning.backbone.precision import check_trainer_precision
 from covis_lightning.checkpoint_merge import merge_checkpoint
-from covis_lightning.config_files import expand_args
+from covis_lightning.config_files import add_extends_option, expand_args
 from covis_lightning.errors import USER_ERRORS, ConfigError, InputError
 from covis_lightning.model.module import CoVisModel
 from covis_lightning.run_callbacks import (
@@ -78,12 +78,7 @@ class CoVisCLI(LightningCLI):
         return parser
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        parser.add_argument(
-            "--extends",
-            type=list[str] | None,
-            default=None,
-            help="Base config files of this config (expanded by main(); ignored by the parser).",
-        )
+        add_extends_option(parser)
         parser.link_arguments("data.mode", "model.mode")
         parser.link_arguments("data.image_size", "model.image_size")
         parser.link_arguments("model.backbone", "data.patch_size", compute_fn=backbone_patch_size)
@@ -244,7 +239,7 @@ def build_cli(args: list[str] | None, run: bool = True) -> CoVisCLI:
                 "init_args": {"save_dir": "runs", "name": "covis"},
             }
         },
-        args=expand_args(args),
+        args=expand_args(args, tuple(LightningCLI.subcommands())),
         run=run,
     )
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import yaml
-from lightning.pytorch.cli import LightningCLI
 
 from covis_lightning.errors import ConfigError
 
@@ -58,14 +58,16 @@ def expand_config_file(path: str | os.PathLike) -> list[str]:
     return order
 
 
-def expand_args(args: list[str]) -> list[str]:
+def expand_args(args: list[str], subcommands: tuple[str, ...] | None = None) -> list[str]:
     """Replace every ``-c FILE`` / ``--config FILE`` / ``--config=FILE`` by its expansion.
 
     After the files ``--extends=null`` is added so the printed / saved config carries no
-    stale relative paths (only for -c given after the subcommand, where --extends exists).
+    stale relative paths; the parser must have an ``--extends`` option to take it. With
+    ``subcommands`` (a parser whose options follow a subcommand, as LightningCLI's) only a -c
+    given after one of them is followed by it.
     """
     out: list[str] = []
-    after_subcommand = False
+    after_subcommand = subcommands is None
     i = 0
     while i < len(args):
         arg = args[i]
@@ -75,7 +77,7 @@ def expand_args(args: list[str]) -> list[str]:
         elif arg.startswith("--config="):
             value, i = arg.split("=", 1)[1], i + 1
         else:
-            if arg in LightningCLI.subcommands():
+            if subcommands is not None and arg in subcommands:
                 after_subcommand = True
             out.append(arg)
             i += 1
@@ -91,4 +93,15 @@ def expand_args(args: list[str]) -> list[str]:
     return out
 
 
-__all__ = ["expand_config_file", "expand_args"]
+def add_extends_option(parser: Any) -> None:
+    """The ``extends`` key of a config file as a (jsonargparse) parser option: its files are already
+    loaded (``expand_args`` puts them first, then sets the key to null), so the parser ignores it."""
+    parser.add_argument(
+        "--extends",
+        type=str | list[str] | None,  # one path, as _read_extends accepts, or a list
+        default=None,
+        help="Base config files of this config (expanded before parsing; ignored by the parser).",
+    )
+
+
+__all__ = ["expand_config_file", "expand_args", "add_extends_option"]

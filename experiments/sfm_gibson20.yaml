@@ -10,7 +10,7 @@
 #       --data.predict_folder "$d" --model.predict_dir runs/predict_gibson20; done
 #   python -m covis_lightning.sfm compare --config experiments/sfm_gibson20.yaml \
 #       --scenes runs/sfm_gibson20/scenes/*/ --scene-grouping graph --scores runs/predict_gibson20
-# Options on the command line override the values below (keys = the tool's long options).
+# Options after --config override the values below (keys = the tool's long options, as -c in the main CLI).
 #
 # Which 20 scenes: the paper does not list them. We take the benchmark's own Gibson TEST
 # base scenes (covis_lightning.data.splits.BENCHMARK_GIBSON_TEST_SCENES), floor 0 of each. 17 are

@@ -11,9 +11,11 @@ retrieval at one budget and policy)::
     python -m covis_lightning.sfm compare --config experiments/sfm_gibson20.yaml --scores runs/predict
 
 Without a subcommand the options are those of ``compare`` (the tool's earlier form).
-``--config`` takes a YAML file whose keys are the long option names (underscores or dashes);
-options given on the command line override it. This is a plain argparse tool, not a
-LightningCLI.
+Both parsers are jsonargparse parsers, with the main CLI's habits: ``-c`` / ``--config`` takes a
+YAML file whose keys are the long option names (underscores or dashes; ``extends: [base.yaml]``
+as in the main CLI), options after it override it, ``--print_config`` shows the result; a
+problem with an option is jsonargparse's usage and ``error:`` line (exit status 2), and bad
+input found while running is one ``covis_lightning.sfm: error:`` line (exit status 2).
 """
 
 from __future__ import annotations
@@ -22,7 +24,11 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
+from jsonargparse import ActionConfigFile, ArgumentParser, DefaultHelpFormatter
+
+from covis_lightning.config_files import add_extends_option, expand_args
 from covis_lightning.errors import OutputWriteError
 from covis_lightning.sfm.colmap import CAMERA_MODES, ColmapOptions
 from covis_lightning.sfm.experiment import COMPARE_POLICIES, METHODS, ExperimentConfig, run_experiment
@@ -30,9 +36,24 @@ from covis_lightning.sfm.retrieval import DESCRIPTORS, RetrievalConfig
 from covis_lightning.sfm.scenes import SCENE_GROUPINGS
 
 SUBCOMMANDS = ("reconstruct", "compare")
+PROG = "python -m covis_lightning.sfm"
 
 
-def _add_colmap_options(p: argparse.ArgumentParser, hfov_help: str) -> None:
+class _HelpFormatter(DefaultHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """jsonargparse's help (types and defaults) with the description's own line breaks."""
+
+
+def _parser(subcommand: str, description: str) -> ArgumentParser:
+    """A parser taking ``-c FILE`` (keys = the long option names) like the main CLI."""
+    p = ArgumentParser(prog=f"{PROG} {subcommand}", description=description, formatter_class=_HelpFormatter)
+    p.add_argument(
+        "-c", "--config", action=ActionConfigFile, help="YAML file of the options below (options after it win)"
+    )
+    add_extends_option(p)
+    return p
+
+
+def _add_colmap_options(p: ArgumentParser, hfov_help: str) -> None:
     g = p.add_argument_group("COLMAP")
     g.add_argument(
         "--camera-mode",
@@ -49,7 +70,7 @@ def _add_colmap_options(p: argparse.ArgumentParser, hfov_help: str) -> None:
     g.add_argument("--num-threads", type=int, default=-1)
 
 
-def _colmap_options(args: argparse.Namespace) -> ColmapOptions:
+def _colmap_options(args: Any) -> ColmapOptions:
     return ColmapOptions(
         camera_mode=args.camera_mode,
         camera_model=args.camera_model,
@@ -63,11 +84,8 @@ def _colmap_options(args: argparse.Namespace) -> ColmapOptions:
     )
 
 
-def build_reconstruct_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m covis_lightning.sfm reconstruct",
-        description="One COLMAP model from a folder of photos, matching only the pairs of a pairs file.",
-    )
+def build_reconstruct_parser() -> ArgumentParser:
+    p = _parser("reconstruct", "One COLMAP model from a folder of photos, matching only the pairs of a pairs file.")
     p.add_argument("--images", required=True, help="the photo folder (top level; the same one predict scored)")
     p.add_argument("--pairs", help="pairs.txt (predict writes one per folder); default: all pairs")
     p.add_argument("--out", required=True, help="output directory")
@@ -78,14 +96,9 @@ def build_reconstruct_parser() -> argparse.ArgumentParser:
     return p
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> ArgumentParser:
     """The ``compare`` subcommand's options."""
-    p = argparse.ArgumentParser(
-        prog="python -m covis_lightning.sfm compare",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--config", help="YAML file with defaults for the options below")
+    p = _parser("compare", __doc__ or "")
     p.add_argument("--scenes", nargs="+", help="Co-VisiON roots, saved_obs folders or photo folders")
     p.add_argument("--scores", help="predict output dir holding {scene}/scores.npy")
     p.add_argument("--out", help="output directory")
@@ -94,10 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=["topk_percent"],
-        choices=COMPARE_POLICIES,
-        help="selection policy of every method but exhaustive; several give one row each",
+        help=f"selection policy of every method but exhaustive (any of {', '.join(COMPARE_POLICIES)}); "
+        "several give one row each",
     )
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), help=f"any of {', '.join(METHODS)}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-scenes", type=int)
     p.add_argument("--scene-filter", nargs="+", help="base scene names (e.g. Sumas) or scene names")
@@ -134,21 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _apply_config_file(parser: argparse.ArgumentParser, path: str) -> None:
-    import yaml
-
-    with open(path, encoding="utf-8") as handle:
-        data = yaml.safe_load(handle) or {}
-    if not isinstance(data, dict):
-        raise SystemExit(f"error: {path}: expected a mapping of option names to values")
-    known = {a.dest for a in parser._actions}
-    defaults = {}
-    for key, value in data.items():
-        dest = str(key).replace("-", "_")
-        if dest not in known or dest == "config":
-            raise SystemExit(f"error: {path}: unknown option {key!r}")
-        defaults[dest] = value
-    parser.set_defaults(**defaults)
+def _listed(parser: ArgumentParser, args: Any, key: str, choices: tuple[str, ...] | None = None) -> list[str]:
+    """A several-valued option as a list (in a YAML file one value may stand alone), each one checked."""
+    value = args[key]
+    values = [value] if isinstance(value, str) else list(value)
+    bad = [v for v in values if choices is not None and v not in choices]
+    if bad:
+        parser.error(f"--{key.replace('_', '-')}: invalid choice {bad[0]!r} (choose from {', '.join(choices or ())})")
+    return values
 
 
 def parse_config(argv: list[str] | None = None) -> tuple[ExperimentConfig, bool]:
@@ -156,12 +162,9 @@ def parse_config(argv: list[str] | None = None) -> tuple[ExperimentConfig, bool]
     return config, args.verbose
 
 
-def _parse_compare(argv: list[str] | None) -> tuple[ExperimentConfig, argparse.Namespace]:
+def _parse_compare(argv: list[str] | None) -> tuple[ExperimentConfig, Any]:
     parser = build_parser()
-    first, _ = parser.parse_known_args(argv)
-    if first.config:
-        _apply_config_file(parser, first.config)
-    args = parser.parse_args(argv)
+    args = parser.parse_args(expand_args(list(sys.argv[1:] if argv is None else argv)))
     if not args.scenes or not args.out:
         parser.error("--scenes and --out are required (on the command line or in --config)")
     colmap = _colmap_options(args)
@@ -172,19 +175,18 @@ def _parse_compare(argv: list[str] | None) -> tuple[ExperimentConfig, argparse.N
         backbone_layer=args.backbone_layer,
         image_size=args.retrieval_image_size,
     )
-    scenes = [args.scenes] if isinstance(args.scenes, str) else list(args.scenes)
     if args.export_scenes and not args.dry_run:
         parser.error("--export-scenes is a --dry-run option")
     config = ExperimentConfig(
-        scenes=scenes,
+        scenes=_listed(parser, args, "scenes"),
         out=args.out,
         scores=args.scores,
         budget=args.budget,
-        policies=[args.policy] if isinstance(args.policy, str) else list(args.policy),
-        methods=list(args.methods),
+        policies=_listed(parser, args, "policy", COMPARE_POLICIES),
+        methods=_listed(parser, args, "methods", METHODS),
         seed=args.seed,
         max_scenes=args.max_scenes,
-        scene_filter=args.scene_filter,
+        scene_filter=_listed(parser, args, "scene_filter") if args.scene_filter else None,
         scene_grouping=args.scene_grouping,
         resume=args.resume,
         colmap=colmap,
@@ -202,7 +204,7 @@ def _dry_run(config: ExperimentConfig, export: str | None) -> int:
     try:
         scenes = select_scenes(config)
     except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        _print_error(err)
         return 2
     print(f"scene grouping: {config.scene_grouping}")
     print(scene_table(scenes))
@@ -222,7 +224,7 @@ def _setup(verbose: bool) -> int | None:
     try:
         pycolmap = import_pycolmap()
     except ImportError as err:
-        print(f"error: {err}", file=sys.stderr)
+        _print_error(err)
         return 2
     if not verbose:
         pycolmap.logging.minloglevel = 2  # COLMAP's INFO chatter drowns the progress logs
@@ -232,14 +234,14 @@ def _setup(verbose: bool) -> int | None:
 def _main_reconstruct(argv: list[str]) -> int:
     from covis_lightning.sfm.reconstruct import format_summary, reconstruct
 
-    args = build_reconstruct_parser().parse_args(argv)
+    args = build_reconstruct_parser().parse_args(expand_args(argv))
     failed = _setup(args.verbose)
     if failed is not None:
         return failed
     try:
         summary = reconstruct(args.images, args.out, args.pairs, _colmap_options(args), resume=args.resume)
     except (ValueError, FileNotFoundError, OutputWriteError) as err:  # bad input / full disk: one line, no traceback
-        print(f"error: {err}", file=sys.stderr)
+        _print_error(err)
         return 2
     print(format_summary(summary))
     return 0 if summary["model"] else 1
@@ -256,12 +258,17 @@ def _main_compare(argv: list[str]) -> int:
     try:
         run_experiment(config)
     except (ValueError, FileNotFoundError, OutputWriteError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        _print_error(err)
         return 2
     out = Path(config.out)
     print((out / "results.md").read_text())
     print(f"wrote {out / 'results.csv'} and {out / 'results.md'}")
     return 0
+
+
+def _print_error(err: BaseException) -> None:
+    """Bad input found while running: one line naming it, as ``python -m covis_lightning`` prints it."""
+    print(f"covis_lightning.sfm: error: {err}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -271,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "compare":
         return _main_compare(argv[1:])
     if argv and not argv[0].startswith("-"):
-        print(f"error: unknown subcommand {argv[0]!r}; choose from {', '.join(SUBCOMMANDS)}", file=sys.stderr)
+        _print_error(ValueError(f"unknown subcommand {argv[0]!r}; choose from {', '.join(SUBCOMMANDS)}"))
         return 2
     return _main_compare(argv)  # the earlier form: compare's options without a subcommand
 

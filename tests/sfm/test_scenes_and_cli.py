@@ -89,15 +89,32 @@ def test_colour_histogram_retrieval_prefers_similar_colours(tmp_path):
     assert sims[0, 2] > sims[0, 1] and np.allclose(np.diag(sims), 1.0)
 
 
-def test_yaml_config_defaults_and_overrides(tmp_path):
+def test_yaml_config_defaults_and_overrides(tmp_path, capsys):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("scenes: [/data/gvgg]\nout: /tmp/o\nbudget: 0.3\nhfov_deg: 90\nscene-filter: [Sumas]\n")
     config, _ = parse_config(["--config", str(cfg), "--budget", "0.5"])
     assert config.scenes == ["/data/gvgg"] and config.budget == 0.5
     assert config.colmap.hfov_deg == 90 and config.scene_filter == ["Sumas"]
     cfg.write_text("scenes: [x]\nbugdet: 0.3\n")
-    with pytest.raises(SystemExit, match="unknown option 'bugdet'"):
+    with pytest.raises(SystemExit) as stop:
         parse_config(["--config", str(cfg)])
+    assert stop.value.code == 2 and "'bugdet' is not accepted" in capsys.readouterr().err
+
+
+def test_config_files_extend_bases_and_take_one_value_for_a_list_option(tmp_path, capsys):
+    """The main CLI's -c habits: ``extends`` (one path or a list) loads the bases first, options after
+    -c override it, and a list option may be one YAML value; its values are checked all the same."""
+    (tmp_path / "base.yaml").write_text("scenes: /data/gvgg\nbudget: 0.5\npolicy: mst_budget\n")
+    (tmp_path / "list.yaml").write_text("extends: [base.yaml]\nout: /tmp/o\n")
+    (tmp_path / "one.yaml").write_text("extends: base.yaml\nout: /tmp/o\nbudget: 0.2\n")
+    config, _ = parse_config(["-c", str(tmp_path / "list.yaml"), "--seed", "3"])
+    assert (config.scenes, config.budget, config.policies, config.seed) == (["/data/gvgg"], 0.5, ["mst_budget"], 3)
+    config, _ = parse_config(["--config", str(tmp_path / "one.yaml")])
+    assert config.budget == 0.2 and config.out == "/tmp/o"
+    (tmp_path / "bad.yaml").write_text("extends: base.yaml\nout: /tmp/o\npolicy: top\n")
+    with pytest.raises(SystemExit) as stop:
+        parse_config(["-c", str(tmp_path / "bad.yaml")])
+    assert stop.value.code == 2 and "--policy: invalid choice 'top'" in capsys.readouterr().err
 
 
 def test_summary_mean_std_and_nan_reprojection():
