@@ -69,3 +69,18 @@ def test_the_docs_hold_the_markers():
     text = (REPO / "docs" / "reliability.md").read_text()
     begin, end = load_tool().MARKERS
     assert text.count(begin) == 1 and text.count(end) == 1 and text.index(begin) < text.index(end)
+
+
+def test_an_interrupted_run_leaves_the_table_alone(tmp_path, monkeypatch):
+    tool = load_tool()
+    doc = tmp_path / "doc.md"
+    begin, end = tool.MARKERS
+    doc.write_text(f"{begin}\nold table\n{end}\n")
+
+    def interrupted(junit, extra):  # pytest stopped by Ctrl-C writes the cases it had run
+        junit.write_text(JUNIT)
+        return 2
+
+    monkeypatch.setattr(tool, "run_corpus", interrupted)
+    assert tool.main(["--doc", str(doc)]) == 2
+    assert "old table" in doc.read_text()

@@ -127,8 +127,12 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as folder:
             junit = Path(folder) / "corpus.xml"
             status = run_corpus(junit, extra)
-            if not junit.is_file():
-                print("pytest wrote no report: nothing to write", file=sys.stderr)
+            # 0 / 1: every case ran (a failure is a verdict); 2 and up: interrupted or not run, a partial table
+            if status > 1 or not junit.is_file():
+                print(
+                    f"pytest exited {status} (interrupted?) or wrote no report: the table is left as it is",
+                    file=sys.stderr,
+                )
                 return status or 1
             run = read_junit(junit)
     else:
