@@ -6,9 +6,10 @@ must therefore describe the checkpoint's architecture. ``merge_checkpoint``:
 - resolves ``last`` (an earlier run of this experiment, ``identity.resolve_last_checkpoint``);
 - refuses, in one line naming the file, a missing, unreadable or non-Lightning file, and one
   trained on other images than the config's (before the weights download);
-- takes every architecture field (``identity.ARCHITECTURE_FIELDS``, plus ``regression_weight``)
-  from the checkpoint; an explicit config value that disagrees is an error naming the field
-  (compared by ``identity.same_value``: "all" == "1-24" on a 24-layer backbone);
+- takes every field a checkpoint binds (``identity.CHECKPOINT_FIELDS``: the architecture fields and
+  ``regression_weight``) from the checkpoint; an explicit config value that disagrees is an error
+  naming the field (``identity.contradicts_checkpoint``, the comparison the model's load check
+  uses too: "all" == "1-24" on a 24-layer backbone);
 - keeps an explicit config value of a run-time field (lr, predict_*, weights path, ...), else
   takes the checkpoint's; ``mode`` and ``image_size`` always follow the data (linked).
 """
@@ -22,7 +23,7 @@ from typing import Any
 
 from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.errors import ConfigError, UnsafeCheckpointError
-from covis_lightning.identity import ARCHITECTURE_FIELDS, resolve_last_checkpoint, same_value
+from covis_lightning.identity import CHECKPOINT_FIELDS, contradicts_checkpoint, resolve_last_checkpoint, same_value
 from covis_lightning.model.checkpoint_fit import check_backbone_identity
 from covis_lightning.training import continue_wandb_run, remove_leftovers
 from covis_lightning.training.run_lock import lock_holder
@@ -30,8 +31,6 @@ from covis_lightning.training.run_lock import lock_holder
 log = logging.getLogger(__name__)
 
 LINKED_FROM_DATA = ("mode", "image_size")  # model fields the data decides, even with --ckpt_path
-# Fields the checkpoint decides: an explicit config value must agree with it.
-CHECKPOINT_DECIDES = (*ARCHITECTURE_FIELDS, "regression_weight")
 
 
 def merge_checkpoint(cfg: Any, subcommand: str, model_defaults: Mapping[str, Any]) -> str | None:
@@ -140,14 +139,14 @@ def _merge_hparams(model_cfg: Any, saved: Mapping[str, Any], defaults: Mapping[s
             continue
         current, default = model_cfg[field], defaults[field]
         explicit = not same_value(field, current, default, backbone)
-        if field in CHECKPOINT_DECIDES:
-            agrees = same_value(field, current, value, backbone)
-            if explicit and not agrees:
+        if field in CHECKPOINT_FIELDS:  # the checkpoint decides: an explicit config value must agree
+            contradicts = contradicts_checkpoint(field, value, current, backbone)
+            if explicit and contradicts:
                 raise ConfigError(
                     f"--ckpt_path {ckpt_path} was trained with model.{field}={value!r}, but the config "
                     f"sets model.{field}={current!r}; drop it from the config or use a matching checkpoint"
                 )
-            if not agrees:
+            if contradicts:
                 log.warning(
                     "--ckpt_path %s: model.%s=%r from the checkpoint (the config's default was %r)",
                     ckpt_path,
@@ -160,4 +159,4 @@ def _merge_hparams(model_cfg: Any, saved: Mapping[str, Any], defaults: Mapping[s
             model_cfg[field] = value
 
 
-__all__ = ["merge_checkpoint", "LINKED_FROM_DATA", "CHECKPOINT_DECIDES"]
+__all__ = ["merge_checkpoint", "LINKED_FROM_DATA"]

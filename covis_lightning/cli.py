@@ -131,11 +131,7 @@ class CoVisCLI(LightningCLI):
             check_trainer_precision(cfg.trainer.get("precision"))
         except ValueError as err:
             raise ConfigError(str(err)) from None
-        bank = cfg.model.get("bank")
-        if bank is None and subcommand == "fit" and cfg.model.head == "zero_shot":
-            raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
-        if bank is not None:
-            check_bank_run(subcommand, cfg)
+        check_head_run(subcommand, cfg)
         check_inputs_exist(subcommand, cfg.data, cfg.model)  # before the (minutes-long) weights load
 
     def _predicts_to_own_dir(self) -> bool:
@@ -161,21 +157,20 @@ class CoVisCLI(LightningCLI):
 
 
 # --------------------------------------------------------------------------- checks before the model is built
-def check_bank_run(subcommand: str, cfg: Any) -> None:
-    """What a head bank cannot do, as one line each (the heads themselves are checked by the model)."""
-    from covis_lightning.model.bank import resolve_bank
+def check_head_run(subcommand: str, cfg: Any) -> None:
+    """What the configured heads cannot do, as one line each, before the weights load (the rules
+    live in model/bank.py; the model asks them again for API users)."""
+    from covis_lightning.model.bank import check_bank_limits, check_trains_something, resolve_bank
 
+    bank = cfg.model.get("bank")
     try:
-        specs = resolve_bank(cfg.model.bank, cfg.model)
+        specs = resolve_bank(bank, cfg.model)
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    if subcommand == "predict":
-        raise ConfigError(
-            "model.bank: predict scores one head; run predict with the head's row config and "
-            "--ckpt_path <run>/checkpoints/heads/<name>/best.ckpt"
-        )
-    if subcommand == "fit" and all(spec.zero_shot for spec in specs.values()):
-        raise ConfigError("model.bank has only zero-shot heads (nothing to train): run validate or test, not fit")
+    if bank is not None:
+        check_bank_limits(subcommand, cfg.model.get("finetune_blocks", 0))
+    if subcommand == "fit":
+        check_trains_something(specs, single=bank is None)
 
 
 def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:

@@ -6,9 +6,9 @@ mean the same thing. Values are compared after normalising them the way a config
 them: a layer spec as its layer list on the backbone's depth ("all" == "1-24" == "1-24" on a
 24-layer backbone), a digit string as its number (finetune_blocks "2" == 2), lists and dicts
 element by element (a head bank's specs included). The same rule serves the three places that
-ask: a checkpoint loaded into the model (``CoVisModel.on_load_checkpoint``), a checkpoint's
-hparams merged into the CLI config (``--ckpt_path``), and ``--ckpt_path last`` choosing among
-the runs of a shared logger folder.
+ask: a checkpoint loaded into the model (``CoVisModel.on_load_checkpoint``) and a checkpoint's
+hparams merged into the CLI config (``--ckpt_path``), both through ``contradicts_checkpoint`` on
+``CHECKPOINT_FIELDS``, and ``--ckpt_path last`` choosing among the runs of a shared logger folder.
 """
 
 from __future__ import annotations
@@ -42,6 +42,10 @@ ARCHITECTURE_FIELDS = (
 # regression_target: the strength branch's target (paper: 0 for label-0 pairs; authors_code: rel_mat
 # for every pair) shapes what a regression head learns, so runs with different targets never resume each other.
 DATA_FIELDS = ("mode", "train_roots", "val_roots", "test_roots", "split_file", "protocol", "regression_target")
+# What a checkpoint binds the config it is loaded under to: the architecture, and the strength branch's
+# loss weight (whether it is > 0 shapes the tensors; its value is what they were trained for, so a
+# resumed fit or an evaluation's val/loss under another weight would be another experiment).
+CHECKPOINT_FIELDS = (*ARCHITECTURE_FIELDS, "regression_weight")
 
 
 def normalised(field: str, value: Any, backbone: str | None = None) -> Any:
@@ -65,6 +69,13 @@ def normalised(field: str, value: Any, backbone: str | None = None) -> Any:
 def same_value(field: str, a: Any, b: Any, backbone: str | None = None) -> bool:
     """Whether two values of ``field`` mean the same experiment."""
     return normalised(field, a, backbone) == normalised(field, b, backbone)
+
+
+def contradicts_checkpoint(field: str, saved: Any, current: Any, backbone: str | None = None) -> bool:
+    """Whether the config's ``current`` value of ``field`` contradicts the checkpoint's ``saved`` one:
+    the ONE comparison behind the model's load check (``CoVisModel.on_load_checkpoint``) and the CLI's
+    ``--ckpt_path`` merge. Only ``CHECKPOINT_FIELDS`` bind; run-time settings (lr, predict_*) never do."""
+    return field in CHECKPOINT_FIELDS and not same_value(field, saved, current, backbone)
 
 
 def mismatch(saved: Mapping[str, Any], current: Any, fields: tuple[str, ...], backbone: str | None) -> str | None:
@@ -166,4 +177,13 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
     return None
 
 
-__all__ = ["ARCHITECTURE_FIELDS", "DATA_FIELDS", "mismatch", "normalised", "resolve_last_checkpoint", "same_value"]
+__all__ = [
+    "ARCHITECTURE_FIELDS",
+    "CHECKPOINT_FIELDS",
+    "DATA_FIELDS",
+    "contradicts_checkpoint",
+    "mismatch",
+    "normalised",
+    "resolve_last_checkpoint",
+    "same_value",
+]

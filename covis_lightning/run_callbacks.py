@@ -17,8 +17,8 @@ from lightning.pytorch.callbacks.progress import ProgressBar
 from lightning.pytorch.cli import LightningArgumentParser
 
 from covis_lightning.analysis.callback import AnalysisReport
-from covis_lightning.errors import ConfigError
 from covis_lightning.metrics.collection import MONITOR
+from covis_lightning.model.bank import check_bank_limits
 from covis_lightning.model.predict_progress import PredictProgress
 from covis_lightning.training import (
     CovisCheckpoint,
@@ -79,11 +79,8 @@ def run_callbacks(
         callbacks.append(RichProgressBar())
     banked = getattr(model, "is_bank", False)
     patience = early_stopping.get("patience") if early_stopping is not None else None
-    if banked and patience is not None:
-        raise ConfigError(
-            "early_stopping.patience with model.bank: the heads share every epoch, so one head cannot stop "
-            "early; each head's best epoch is kept (checkpoints/heads/<name>/best.ckpt). Drop early_stopping."
-        )
+    if banked:
+        check_bank_limits(early_stopping_patience=patience)
     if patience is not None:
         callbacks.append(
             EarlyStopping(

@@ -12,7 +12,9 @@ import torch
 from covis_lightning.errors import ConfigError
 from covis_lightning.identity import (
     ARCHITECTURE_FIELDS,
+    CHECKPOINT_FIELDS,
     DATA_FIELDS,
+    contradicts_checkpoint,
     mismatch,
     normalised,
     resolve_last_checkpoint,
@@ -105,6 +107,18 @@ def test_the_identity_field_lists_in_full():
     """Dropping a field would let `--ckpt_path last` resume a run of other data or another head."""
     assert ARCHITECTURE_FIELDS == tuple(SAVED_MODEL)
     assert DATA_FIELDS == tuple(SAVED_DATA)
+
+
+def test_a_checkpoint_binds_the_architecture_and_the_regression_weight_exactly():
+    """The one comparison of the model's load check and the CLI's --ckpt_path merge."""
+    assert CHECKPOINT_FIELDS == (*ARCHITECTURE_FIELDS, "regression_weight")
+    assert contradicts_checkpoint("regression_weight", 0.5, 1.0) and not contradicts_checkpoint(
+        "regression_weight", 0.5, 0.5
+    )
+    assert not contradicts_checkpoint("layers", "all", "1-4", "tiny") and contradicts_checkpoint(
+        "layers", "all", "2-4", "tiny"
+    )
+    assert not contradicts_checkpoint("lr", 1e-4, 1e-5)  # a run-time setting never binds
 
 
 def _last_ckpt_for(tmp_path, model: dict, data: dict):

@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from covis_lightning.errors import ConfigError
 from covis_lightning.model.head import HEAD_FIELDS, CoVisOutput, Head, HeadSpec, head_seed
 
 SINGLE_HEAD = "main"  # the name of the single-head config's one head
@@ -87,6 +88,40 @@ def resolve_bank(bank: Mapping[str, Any] | list[Any] | None, defaults: Mapping[s
     return specs
 
 
+# --------------------------------------------------------------------------- what a run may do
+# Each refusal is defined here once; the CLI asks before the (minutes-long) weights load, the model
+# asks again where an API user reaches the same point (construction, fit start, predict start).
+def check_trains_something(specs: Mapping[str, HeadSpec], single: bool) -> None:
+    """A fit needs a head with parameters: one line when every head is zero-shot."""
+    if not all(spec.zero_shot for spec in specs.values()):
+        return
+    if single:
+        raise ConfigError("model.head=zero_shot has no trainable parameters: run validate/test/predict, not fit")
+    raise ConfigError("model.bank has only zero-shot heads (nothing to train): run validate or test, not fit")
+
+
+def check_bank_limits(
+    stage: str | None = None, finetune_blocks: int | str = 0, early_stopping_patience: int | None = None
+) -> None:
+    """What a head bank cannot do, one line each: predict (it scores one head), fine-tune the shared
+    backbone, stop early (the heads share every epoch). Called for bank runs only."""
+    if stage == "predict":
+        raise ConfigError(
+            "model.bank: predict scores one head; run predict with the head's row config and "
+            "--ckpt_path <run>/checkpoints/heads/<name>/best.ckpt"
+        )
+    if finetune_blocks not in (0, "0"):
+        raise ConfigError(
+            f"model.bank shares one frozen backbone pass between its heads; model.finetune_blocks="
+            f"{finetune_blocks!r} would train the backbone for all of them. Run fine-tuning rows one at a time."
+        )
+    if early_stopping_patience is not None:
+        raise ConfigError(
+            "early_stopping.patience with model.bank: the heads share every epoch, so one head cannot stop "
+            "early; each head's best epoch is kept (checkpoints/heads/<name>/best.ckpt). Drop early_stopping."
+        )
+
+
 def _head_name(name: Any, where: str) -> str:
     """A head name is a string as written. YAML reads an unquoted 1, 01, 1.0 or yes as a number or a
     boolean, and 1 and 01 are then the SAME key: one head silently disappears. So a key that is not
@@ -130,7 +165,6 @@ class HeadBank(nn.Module):
             }
         )
         self.layers = sorted({layer for head in self.values() for layer in head.layers})
-        self.deepest = self.layers[-1]
         # Which heads read each layer (a layer may feed several heads or just one).
         self._readers = {layer: [h for h in self.values() if layer in h.layers] for layer in self.layers}
         self.drop_in_backbone = all(h.spec.drop_special_tokens for h in self.values())
@@ -141,6 +175,9 @@ class HeadBank(nn.Module):
 
     def names(self) -> list[str]:
         return list(self.heads.keys())
+
+    def specs(self) -> dict[str, HeadSpec]:
+        return {head.name: head.spec for head in self.values()}
 
     def __getitem__(self, name: str) -> Head:
         head = self.heads[name]
@@ -196,4 +233,4 @@ class HeadBank(nn.Module):
         return {name: self[name].output(values[name]) for name in self.names()}
 
 
-__all__ = ["HeadBank", "resolve_bank", "SINGLE_HEAD"]
+__all__ = ["HeadBank", "resolve_bank", "check_bank_limits", "check_trains_something", "SINGLE_HEAD"]

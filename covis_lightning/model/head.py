@@ -18,7 +18,7 @@ import hashlib
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Any, Literal, get_args
 
 import torch
 import torch.nn.functional as F
@@ -28,12 +28,13 @@ from torch.utils.checkpoint import checkpoint
 from covis_lightning.backbone import parse_layers
 from covis_lightning.errors import ConfigError, check_number
 from covis_lightning.model.embedder import ViewEmbedder
-from covis_lightning.model.heads import CoVisHead, HeadDropout
+from covis_lightning.model.heads import CoVisHead, HeadDropout, HeadKind
 from covis_lightning.model.pair_features import gather_pair_features, pair_feature_dim
 from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
 
 LOGIT_EPS = 1e-6
-HEAD_TYPES = ("moe", "standard", "single", "zero_shot")
+HeadType = Literal[HeadKind, "zero_shot"]  # the trained kinds (model/heads.py) and the parameter-free scorer
+HEAD_TYPES: tuple[str, ...] = get_args(HeadType)
 
 
 @dataclass
@@ -79,6 +80,8 @@ class HeadSpec:
         if self.head not in HEAD_TYPES:
             raise ConfigError(f"{where}.head must be one of {', '.join(HEAD_TYPES)}, got {self.head!r}")
         check_number(f"{where}.regression_weight", self.regression_weight, low=0)
+        if self.zero_shot and self.regression_weight > 0:
+            raise ConfigError(f"{where}.head='zero_shot' has no parameters: regression_weight must be 0")
         for key in ("proj_dim", "num_queries", "summary_heads"):
             check_number(f"{where}.{key}", getattr(self, key), low=1, integer=True)
         if self.proj_dim % self.summary_heads:
@@ -120,8 +123,6 @@ class Head(nn.Module):
                 f"{where}.head='single' needs exactly one layer, {where}.layers={spec.layers!r} "
                 f"selects {len(self.layers)}"
             )
-        if spec.zero_shot and spec.regression_weight > 0:
-            raise ValueError(f"{where}.head='zero_shot' has no parameters: regression_weight must be 0")
         if spec.zero_shot:
             pool_tokens(torch.zeros(1, 1, 1, 1), spec.zero_shot_pooling)  # names a bad pooling now, not mid-run
             self.embedder: ViewEmbedder | None = None
@@ -149,6 +150,11 @@ class Head(nn.Module):
     @property
     def gated(self) -> bool:
         return self.head is not None and self.head.gate is not None
+
+    @property
+    def uniform_top(self) -> bool:
+        """An ungated mixture of several layers: its "top layer" means nothing (predict writes -1)."""
+        return not self.gated and len(self.layers) > 1
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -248,4 +254,4 @@ class Head(nn.Module):
         return losses
 
 
-__all__ = ["CoVisOutput", "Head", "HeadSpec", "HEAD_FIELDS", "HEAD_TYPES", "head_seed", "LOGIT_EPS"]
+__all__ = ["CoVisOutput", "Head", "HeadSpec", "HeadType", "HEAD_FIELDS", "HEAD_TYPES", "head_seed", "LOGIT_EPS"]

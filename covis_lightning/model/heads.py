@@ -11,12 +11,13 @@ it with the same alpha.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import nn
 
 HeadKind = Literal["moe", "standard", "single"]
+HEAD_KINDS: tuple[str, ...] = get_args(HeadKind)  # the trained head types (model/head.py adds zero-shot)
 
 
 @dataclass
@@ -71,8 +72,8 @@ class CoVisHead(nn.Module):
         dropout: float = 0.2,
     ) -> None:
         super().__init__()
-        if kind not in ("moe", "standard", "single"):
-            raise ValueError(f"head must be 'moe', 'standard' or 'single', got {kind!r}")
+        if kind not in HEAD_KINDS:
+            raise ValueError(f"head must be one of {', '.join(HEAD_KINDS)}, got {kind!r}")
         if kind == "single" and num_layers != 1:
             raise ValueError(f"head='single' needs exactly one layer, got {num_layers} layers")
         self.kind, self.num_layers = kind, num_layers

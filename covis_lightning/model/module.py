@@ -33,10 +33,10 @@ from covis_lightning.backbone.precision import (
 from covis_lightning.data.batch import Batch
 from covis_lightning.data.datasets import FolderDataset
 from covis_lightning.errors import CheckpointError, ConfigError, check_number
-from covis_lightning.identity import ARCHITECTURE_FIELDS, same_value
+from covis_lightning.identity import ARCHITECTURE_FIELDS, CHECKPOINT_FIELDS, contradicts_checkpoint
 from covis_lightning.io import file_sha256
 from covis_lightning.metrics.collection import MONITORED_METRIC, EvalMetrics, build_eval_metrics
-from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, resolve_bank
+from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, check_bank_limits, check_trains_something, resolve_bank
 from covis_lightning.model.bank_outputs import BankRecorder, Plateau
 from covis_lightning.model.checkpoint_fit import (
     check_backbone_identity,
@@ -178,22 +178,13 @@ class CoVisModel(L.LightningModule):
         if mode not in ("pairwise", "multiview"):
             raise ValueError(f"model.mode must be 'pairwise' or 'multiview', got {mode!r}")
         check_optimizer_settings(lr, weight_decay, scheduler, plateau_patience, plateau_factor)
-        if head == "zero_shot" and (regression_weight > 0 or finetune_blocks not in (0, "0")):
-            raise ValueError(
-                "model.head='zero_shot' has no parameters: regression_weight and finetune_blocks must be 0"
-            )
 
         self.is_bank = bank is not None
-        specs = resolve_bank(bank, self.hparams)
-        if self.is_bank and finetune_blocks not in (0, "0"):
-            raise ValueError(
-                f"model.bank shares one frozen backbone pass between its heads; model.finetune_blocks="
-                f"{finetune_blocks!r} would train the backbone for all of them. Run fine-tuning rows one at a time."
-            )
-        if not self.is_bank and head == "zero_shot" and finetune_blocks not in (0, "0"):
-            raise ValueError(
-                "model.head='zero_shot' has no parameters: regression_weight and finetune_blocks must be 0"
-            )
+        specs = resolve_bank(bank, self.hparams)  # each head's settings checked (HeadSpec.check)
+        if self.is_bank:
+            check_bank_limits(finetune_blocks=finetune_blocks)
+        elif specs[SINGLE_HEAD].zero_shot and finetune_blocks not in (0, "0"):
+            raise ConfigError("model.head='zero_shot' has no parameters: finetune_blocks must be 0")
 
         self.backbone = self._build_backbone(backbone, weights)
         # what a head checkpoint records and is checked against (covis_lightning.model.checkpoint_fit)
@@ -221,7 +212,6 @@ class CoVisModel(L.LightningModule):
         except ValueError as err:
             raise ValueError(f"model.{err}") from None
 
-        self.zero_shot = all(h.zero_shot for h in self.bank.values())
         self.val_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("val", n)) for n in self.bank.names()})
         self.test_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("test", n)) for n in self.bank.names()})
         self._gate_stats: dict[str, torch.Tensor] = {}
@@ -520,8 +510,7 @@ class CoVisModel(L.LightningModule):
 
     # ----------------------------------------------------------------- fit
     def on_fit_start(self) -> None:
-        if self.zero_shot:
-            raise ValueError("model.head='zero_shot' has no trainable parameters: use validate/test/predict, not fit")
+        check_trains_something(self.bank.specs(), single=not self.is_bank)
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         _, loss = self._step(batch, "train")
@@ -531,6 +520,7 @@ class CoVisModel(L.LightningModule):
         # One AdamW with one parameter group per head: AdamW updates every tensor from its own
         # gradient and state, so the heads stay independent; the groups let each head's plateau
         # scheduler lower only its own learning rate.
+        check_trains_something(self.bank.specs(), single=not self.is_bank)  # Lightning asks before on_fit_start
         groups = []
         for head in self.bank.values():
             params = [p for p in head.parameters() if p.requires_grad]
@@ -539,8 +529,6 @@ class CoVisModel(L.LightningModule):
         backbone = [p for p in self.backbone.parameters() if p.requires_grad]
         if backbone:  # fine-tuning (single-head config only): the backbone shares the head's schedule
             groups.append({"params": backbone, "name": "backbone"})
-        if not groups:
-            raise ValueError("model has no trainable parameters (zero-shot head?); nothing to optimise")
         return torch.optim.AdamW(groups, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
 
     def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None) -> None:
@@ -721,11 +709,8 @@ class CoVisModel(L.LightningModule):
         return [PredictScoreWriter()]
 
     def on_predict_epoch_start(self) -> None:
-        if len(self.bank) != 1:
-            raise ValueError(
-                "model.bank: predict scores one head; use a head's exported checkpoint "
-                "(checkpoints/heads/<name>/best.ckpt) with its row config"
-            )
+        if self.is_bank:
+            check_bank_limits(stage="predict")
         # the patch cache is NOT cleared here: setup's candidate stage filled it (and cleared it first)
 
     def predict_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> dict:
@@ -742,11 +727,10 @@ class CoVisModel(L.LightningModule):
         patch_tokens = self._cached_patch_tokens(batch) if reuse else None
         out = self.forward_batch(batch, patch_tokens=patch_tokens)
         self._check_finite(batch, {self._single().name: out})
-        gated = self._single().gated
         rows = pair_rows(batch, out, self.layers)
         if self.hparams.mode == "multiview":  # a pair may sit in several windows (model/predict_windows.py)
             rows["window"] = window_keys(batch)
-        return {"rows": rows, "uniform_top": not gated and len(self.layers) > 1}
+        return {"rows": rows, "uniform_top": self._single().uniform_top}
 
     def _cached_patch_tokens(self, batch: Batch) -> torch.Tensor:
         """Reuse the per-view patch stage across the pairs of one scene (PatchTokenCache,
@@ -812,9 +796,6 @@ class CoVisModel(L.LightningModule):
         ckpt["covis_bank_head"] = name
         return ckpt
 
-    def _same_setting(self, field: str, saved: Any) -> bool:
-        return same_value(field, saved, self.hparams.get(field), self.hparams.backbone)
-
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if self._trainer is not None and self.trainer.state.fn != "fit":
             # validate / test / predict restore the model only: the training callbacks' states would
@@ -829,17 +810,13 @@ class CoVisModel(L.LightningModule):
             source,
         )
         saved = checkpoint.get("hyper_parameters", {}) or {}
-        for field in ARCHITECTURE_FIELDS:
-            if field in saved and not self._same_setting(field, saved[field]):
+        for field in CHECKPOINT_FIELDS:
+            current = self.hparams.get(field)
+            if field in saved and contradicts_checkpoint(field, saved[field], current, self.hparams.backbone):
                 raise CheckpointError(
                     f"checkpoint was trained with model.{field}={saved[field]!r} but the config says "
-                    f"model.{field}={self.hparams.get(field)!r}; use the checkpoint's value or another checkpoint"
+                    f"model.{field}={current!r}; use the checkpoint's value or another checkpoint"
                 )
-        if bool(saved.get("regression_weight", 0) > 0) != bool(self.hparams.regression_weight > 0):
-            raise CheckpointError(
-                f"checkpoint has model.regression_weight={saved.get('regression_weight')!r} and the config "
-                f"{self.hparams.regression_weight!r}: the regression branch must be on (or off) in both"
-            )
         prefix = self._single_prefix()
         own = self.state_dict()
         state = checked_state(checkpoint, own, source)

@@ -182,13 +182,10 @@ class GraphScoreCollector:
     def __init__(self) -> None:
         self.graphs: dict[str, dict[str, Any]] = {}
 
-    def add(self, batch: Batch, out: Any, layers: list[int], gated: bool) -> None:
-        self.add_rows(pair_rows(batch, out, layers), uniform_top=not gated and len(layers) > 1)
-
     def add_rows(self, rows: dict[str, np.ndarray], uniform_top: bool) -> None:
-        """Rows of one batch (``pair_rows``). ``uniform_top``: an ungated mixture of several
-        layers, whose "top layer" is meaningless (written as -1). A pair already held keeps
-        its first row; with a ``window`` column (multiview windows) a pair gets the mean over its windows."""
+        """Rows of one batch (``pair_rows``). ``uniform_top``: the head's "top layer" means nothing
+        (``Head.uniform_top``: an ungated mixture of several layers), written as -1. A pair already
+        held keeps its first row; with a ``window`` column (multiview windows) a pair gets the mean over its windows."""
         windows = rows.get("window")
         for k in range(len(rows["prob"])):
             graph = self.graphs.setdefault(str(rows["graph_name"][k]), {"names": {}, "edges": {}})

@@ -144,7 +144,7 @@ def test_layers_are_consumed_one_at_a_time_up_to_the_deepest_needed():
     with torch.no_grad():
         outs = bank(fake, torch.zeros(2, 3, 3, 4, 4), PAIRS)
     assert fake.requested == [1, 2, 3]  # early exit: layers 4-6 are never asked for
-    assert bank.deepest == 3
+    assert bank.layers == [1, 2, 3]  # the layers the forward asks the backbone for, deepest last
     assert fake.alive_at_yield == [0, 0, 0], "an earlier layer's tokens were still held"
     assert set(outs) == {"a", "b", "c"}
 

@@ -152,6 +152,17 @@ def test_checkpoint_with_other_architecture_names_the_field(field, value):
         other.on_load_checkpoint(ckpt)
 
 
+def test_checkpoint_regression_weight_must_match_exactly_as_in_the_cli_merge():
+    """identity.contradicts_checkpoint is the one rule: 0.5 vs 1.0 is another experiment, not just
+    "regression branch on in both" (the CLI's --ckpt_path merge refuses the same pair)."""
+    ckpt = _checkpoint(CoVisModel(backbone="tiny", layers="all", regression_weight=0.5))
+    CoVisModel(backbone="tiny", layers="all", regression_weight=0.5).on_load_checkpoint(ckpt)  # no error
+    with pytest.raises(
+        ValueError, match=r"model.regression_weight=0.5 but the config says model.regression_weight=1.0"
+    ):
+        CoVisModel(backbone="tiny", layers="all", regression_weight=1.0).on_load_checkpoint(ckpt)
+
+
 def test_checkpoint_missing_head_tensors_is_an_error():
     ckpt = _checkpoint(CoVisModel(backbone="tiny", layers="all"))
     del ckpt["state_dict"]["head.gate.0.weight"]
