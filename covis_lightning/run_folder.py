@@ -40,4 +40,10 @@ def run_dir(trainer: Any) -> Path:
     return Path(trainer.strategy.broadcast(folder))
 
 
-__all__ = ["run_dir"]
+def is_fast_dev_run(trainer: Any) -> bool:
+    """Lightning's smoke run, which writes no outputs (``fast_dev_run`` is set by Trainer.__init__,
+    not declared on the class)."""
+    return bool(getattr(trainer, "fast_dev_run", False))
+
+
+__all__ = ["is_fast_dev_run", "run_dir"]

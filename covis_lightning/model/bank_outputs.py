@@ -19,15 +19,21 @@ import logging
 import math
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from covis_lightning.io import atomic_save, atomic_write_text, save_torch_file
 from covis_lightning.metrics.collection import MONITORED_METRIC
-from covis_lightning.run_folder import run_dir
+from covis_lightning.run_folder import is_fast_dev_run, run_dir
 
 if TYPE_CHECKING:
+    from lightning.pytorch import Trainer
+
     from covis_lightning.model.bank import HeadBank
+
+# head name -> that head as an ordinary head checkpoint (CoVisModel.export_head_checkpoint)
+ExportHead = Callable[[str], dict[str, Any]]
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +82,11 @@ class Plateau:
 
 
 class BankRecorder:
-    """Per-head best epoch, exported checkpoints and summary tables of a bank run (module doc)."""
+    """Per-head best epoch, exported checkpoints and summary tables of a bank run (module doc).
+
+    It reads the model through narrow arguments only: the trainer (run folder, loggers, ranks), a
+    bank head's metrics, the fit epoch, and the function exporting one head's checkpoint.
+    """
 
     def __init__(self, bank: HeadBank) -> None:
         self.bank = bank
@@ -98,11 +108,20 @@ class BankRecorder:
         return 1000.0 * self._seconds.get(stage, {}).get(name, 0.0) / steps if steps else math.nan
 
     # ----------------------------------------------------------------- eval / fit ends
-    def end_eval(self, model: Any, stage: str, computed: dict[str, dict[str, float]]) -> None:
-        trainer = model.trainer
-        short = {name: _short(values, model._prefix(stage, name)) for name, values in computed.items()}
-        if stage == "val" and model.fitting:
-            epoch = int(model.current_epoch)
+    def end_eval(
+        self,
+        trainer: Trainer,
+        stage: str,
+        computed: dict[str, dict[str, float]],
+        fit_epoch: int | None,
+        export: ExportHead,
+    ) -> None:
+        """One evaluation's metrics per head (``{stage}/<head>/<metric>`` keys). ``fit_epoch``: the
+        epoch of a validation inside a fit (best epochs, exported checkpoints), None for validate /
+        test (a summary table)."""
+        short = {name: _short(values, f"{stage}/{name}") for name, values in computed.items()}
+        if stage == "val" and fit_epoch is not None:
+            epoch = int(fit_epoch)
             improved = []
             for name, values in short.items():
                 value = values.get(MONITORED_METRIC, math.nan)
@@ -110,27 +129,27 @@ class BankRecorder:
                 if math.isfinite(value) and (best is None or value > best["metrics"][MONITORED_METRIC]):
                     self.best[name] = {"epoch": epoch, "metrics": values}
                     improved.append(name)
-            self._export(model, improved)
+            self._export(trainer, improved, export)
             heads = {name: {k: values.get(k, math.nan) for k in SUMMARY_METRICS} for name, values in short.items()}
             self.epochs = [e for e in self.epochs if e["epoch"] != epoch] + [{"epoch": epoch, "heads": heads}]
             return
-        if not trainer.fast_dev_run:  # validate / test of a bank (e.g. all zero-shot layer ranges)
+        if not is_fast_dev_run(trainer):  # validate / test of a bank (e.g. all zero-shot layer ranges)
             rows = {name: {"epoch": None, "metrics": values} for name, values in short.items()}
-            self._write_summary(model, "validate" if stage == "val" else stage, rows, time_stage=stage)
+            self._write_summary(trainer, "validate" if stage == "val" else stage, rows, time_stage=stage)
 
-    def end_fit(self, model: Any) -> None:
-        if model.trainer.fast_dev_run:
+    def end_fit(self, trainer: Trainer) -> None:
+        if is_fast_dev_run(trainer):
             return
-        self._write_summary(model, "fit", self.best, time_stage="train")
-        if model.trainer.is_global_zero:
-            self._log_head_curves(model)
+        self._write_summary(trainer, "fit", self.best, time_stage="train")
+        if trainer.is_global_zero:
+            self._log_head_curves(trainer)
 
-    def _log_head_curves(self, model: Any) -> None:
+    def _log_head_curves(self, trainer: Trainer) -> None:
         """One W&B chart per summary metric, a line per head over the fit's epochs
         (``bank/val_<metric>``). W&B draws one panel per logged KEY, so the per-head keys
         ``val/<head>/<metric>`` give a panel per head and metric; these charts put the heads of one
         metric side by side, the comparison a bank is run for."""
-        wandb_loggers = [lg for lg in model.trainer.loggers if type(lg).__name__ == "WandbLogger"]
+        wandb_loggers = _wandb_loggers(trainer)
         if not wandb_loggers or not self.epochs:
             return
         import wandb
@@ -151,17 +170,16 @@ class BankRecorder:
             logger.experiment.log(charts)
 
     # ----------------------------------------------------------------- checkpoints
-    def checkpoint_dir(self, model: Any) -> Path:
-        callback = getattr(model.trainer, "checkpoint_callback", None)
+    def checkpoint_dir(self, trainer: Trainer) -> Path:
+        callback = getattr(trainer, "checkpoint_callback", None)
         dirpath = getattr(callback, "dirpath", None)
-        root = Path(dirpath) if dirpath else run_dir(model.trainer) / "checkpoints"
+        root = Path(dirpath) if dirpath else run_dir(trainer) / "checkpoints"
         return root / "heads"
 
-    def _export(self, model: Any, improved: list[str]) -> None:
-        trainer = model.trainer
-        if trainer.fast_dev_run or trainer.sanity_checking:
+    def _export(self, trainer: Trainer, improved: list[str], export: ExportHead) -> None:
+        if is_fast_dev_run(trainer) or trainer.sanity_checking:
             return
-        folder = self.checkpoint_dir(model)  # collective: every rank resolves it
+        folder = self.checkpoint_dir(trainer)  # collective: every rank resolves it
         if not trainer.is_global_zero:
             return
 
@@ -169,7 +187,7 @@ class BankRecorder:
             for name in self.bank.names():
                 if self.bank[name].zero_shot:
                     continue
-                ckpt = model.export_head_checkpoint(name)
+                ckpt = export(name)
                 (staging / name).mkdir(parents=True)
                 save_torch_file(ckpt, staging / name / "last.ckpt", shown_as=folder / name / "last.ckpt")
                 if name in improved:
@@ -206,9 +224,9 @@ class BankRecorder:
             )
         return out
 
-    def _write_summary(self, model: Any, stage: str, records: dict[str, dict[str, Any]], time_stage: str) -> None:
-        root = run_dir(model.trainer)  # collective
-        if not model.trainer.is_global_zero:
+    def _write_summary(self, trainer: Trainer, stage: str, records: dict[str, dict[str, Any]], time_stage: str) -> None:
+        root = run_dir(trainer)  # collective
+        if not trainer.is_global_zero:
             return
         rows = self.rows(records, time_stage)
         metric_stage = "test" if stage == "test" else "val"
@@ -234,13 +252,12 @@ class BankRecorder:
         atomic_write_text(root / f"bank_summary_{stage}.md", "\n".join(md) + "\n")
         atomic_write_text(root / f"bank_summary_{stage}.csv", buffer.getvalue())
         log.info("head bank summary written to %s", root / f"bank_summary_{stage}.md")
-        for logger in model.trainer.loggers:
-            if type(logger).__name__ == "WandbLogger":
-                logger.log_table(
-                    key=f"bank_summary/{stage}",
-                    columns=list(SUMMARY_COLUMNS),
-                    data=[[row[c] for c in SUMMARY_COLUMNS] for row in rows],
-                )
+        for logger in _wandb_loggers(trainer):
+            logger.log_table(
+                key=f"bank_summary/{stage}",
+                columns=list(SUMMARY_COLUMNS),
+                data=[[row[c] for c in SUMMARY_COLUMNS] for row in rows],
+            )
 
     # ----------------------------------------------------------------- resume
     def state_dict(self) -> dict[str, Any]:
@@ -257,6 +274,11 @@ def _link_or_copy(source: Path, target: Path) -> None:
         os.link(source, target)
     except OSError:
         shutil.copy2(source, target)
+
+
+def _wandb_loggers(trainer: Trainer) -> list[Any]:
+    """The trainer's WandbLoggers, matched by class name (wandb is never imported to check)."""
+    return [logger for logger in trainer.loggers if type(logger).__name__ == "WandbLogger"]
 
 
 def _short(values: dict[str, float], prefix: str) -> dict[str, float]:

@@ -45,7 +45,7 @@ from covis_lightning.model.checkpoint_fit import (
     random_backbone_fingerprint,
 )
 from covis_lightning.model.finite import check_finite_outputs, check_finite_state, first_non_finite_module
-from covis_lightning.model.head import CoVisOutput, Head
+from covis_lightning.model.head import CoVisOutput, Head, HeadSpec
 from covis_lightning.model.predict_candidates import FolderPlan, check_candidate_settings, plan_folder
 from covis_lightning.model.predict_journal import PredictJournal, journal_dir
 from covis_lightning.model.predict_windows import check_window_setting, plan_windows
@@ -58,7 +58,7 @@ from covis_lightning.model.predict_writer import (
 )
 from covis_lightning.notices import silence_lightning_notices
 from covis_lightning.pairs import check_policy
-from covis_lightning.run_folder import run_dir
+from covis_lightning.run_folder import is_fast_dev_run, run_dir
 
 log = logging.getLogger(__name__)
 
@@ -174,55 +174,13 @@ class CoVisModel(L.LightningModule):
         # Heads draw their init / dropout streams from (run seed, head name); read the run seed
         # (seed_everything's, else the global generator's) before anything draws from it.
         run_seed = int(os.environ.get("PL_GLOBAL_SEED", torch.initial_seed()))
-
-        if mode not in ("pairwise", "multiview"):
-            raise ValueError(f"model.mode must be 'pairwise' or 'multiview', got {mode!r}")
-        check_optimizer_settings(lr, weight_decay, scheduler, plateau_patience, plateau_factor)
-
-        self.is_bank = bank is not None
-        specs = resolve_bank(bank, self.hparams)  # each head's settings checked (HeadSpec.check)
-        if self.is_bank:
-            check_bank_limits(finetune_blocks=finetune_blocks)
-        elif specs[SINGLE_HEAD].zero_shot and finetune_blocks not in (0, "0"):
-            raise ConfigError("model.head='zero_shot' has no parameters: finetune_blocks must be 0")
-
-        self.backbone = self._build_backbone(backbone, weights)
-        # what a head checkpoint records and is checked against (covis_lightning.model.checkpoint_fit)
-        self.weights_fingerprint = (
-            random_backbone_fingerprint(backbone, RANDOM_BACKBONE_SEED)
-            if weights is None
-            else getattr(self.backbone, "weights_report", {}).get("fingerprint")
-        )
-        self.bank = HeadBank(
-            specs,
-            depth=self.backbone.depth,
-            token_dim=self.backbone.out_dim,
-            num_special_tokens=self.backbone.num_special_tokens,
-            run_seed=run_seed,
-            single=not self.is_bank,
-        )
-        self.layers = self.bank.layers  # every layer some head reads (the single head's own)
-        self.finetune_blocks = self._configure_finetuning(finetune_blocks, gradient_checkpointing)
-        check_precision(backbone_precision, "model.backbone_precision")
-        check_policy(predict_policy, predict_budget, "model.predict_policy", "model.predict_budget")
-        check_candidate_settings(predict_candidates, predict_candidates_per_photo)
-        check_window_setting(predict_window)
-        try:  # bf16 + fine-tuned blocks is refused now, not when the trainer starts
-            resolve_precision(backbone_precision, "cpu", trainable=not self.backbone_frozen)
-        except ValueError as err:
-            raise ValueError(f"model.{err}") from None
-
-        self.val_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("val", n)) for n in self.bank.names()})
-        self.test_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("test", n)) for n in self.bank.names()})
-        self._gate_stats: dict[str, torch.Tensor] = {}
-        self._eval_rows = {n: PredictionCollector() for n in self.bank.names()}
-        self._patch_cache = PatchTokenCache(self.backbone)
-        self.predict_plans: dict[str, FolderPlan] = {}  # graph name -> what predict scores there
-        self.predict_journal: PredictJournal | None = None  # a photo folder's scored pairs, for a resume
-        self._predict_windows = False  # a multiview folder in several windows: they share photos' patch stage
-        self.plateaus = {n: Plateau(plateau_patience, plateau_factor) for n in self.bank.names()}
-        self.recorder = BankRecorder(self.bank)
-        self._head_seconds: dict[str, float] = {}
+        # Built in the order torchgeo's Tasks use, each part from self.hparams: settings first (a bad
+        # key fails before a 5 GB weights load), then the backbone, the heads that read it, the metrics.
+        specs = self.configure_settings()
+        self.configure_backbone()
+        self.configure_heads(specs, run_seed)
+        self.configure_metrics()
+        self.configure_run_state()
 
     # ----------------------------------------------------------------- heads
     def _prefix(self, stage: str, name: str) -> str:
@@ -252,6 +210,73 @@ class CoVisModel(L.LightningModule):
         return self._single().head
 
     # ----------------------------------------------------------------- construction
+    def configure_settings(self) -> dict[str, HeadSpec]:
+        """The settings that cannot give a meaningful run, one line naming the key, before anything
+        is built; returns the heads' specs (model/bank.py: the single-head config is a bank of one)."""
+        hp = self.hparams
+        if hp.mode not in ("pairwise", "multiview"):
+            raise ValueError(f"model.mode must be 'pairwise' or 'multiview', got {hp.mode!r}")
+        check_optimizer_settings(hp.lr, hp.weight_decay, hp.scheduler, hp.plateau_patience, hp.plateau_factor)
+        self.is_bank = hp.bank is not None
+        specs = resolve_bank(hp.bank, hp)  # each head's settings checked (HeadSpec.check)
+        if self.is_bank:
+            check_bank_limits(finetune_blocks=hp.finetune_blocks)
+        elif specs[SINGLE_HEAD].zero_shot and hp.finetune_blocks not in (0, "0"):
+            raise ConfigError("model.head='zero_shot' has no parameters: finetune_blocks must be 0")
+        check_precision(hp.backbone_precision, "model.backbone_precision")
+        check_policy(hp.predict_policy, hp.predict_budget, "model.predict_policy", "model.predict_budget")
+        check_candidate_settings(hp.predict_candidates, hp.predict_candidates_per_photo)
+        check_window_setting(hp.predict_window)
+        return specs
+
+    def configure_backbone(self) -> None:
+        """The aggregator, the fingerprint a head checkpoint records, and which of its blocks train."""
+        hp = self.hparams
+        self.backbone = self._build_backbone(hp.backbone, hp.weights)
+        # what a head checkpoint records and is checked against (covis_lightning.model.checkpoint_fit)
+        self.weights_fingerprint = (
+            random_backbone_fingerprint(hp.backbone, RANDOM_BACKBONE_SEED)
+            if hp.weights is None
+            else getattr(self.backbone, "weights_report", {}).get("fingerprint")
+        )
+        self.finetune_blocks = self._configure_finetuning(hp.finetune_blocks, hp.gradient_checkpointing)
+        try:  # bf16 + fine-tuned blocks is refused now, not when the trainer starts
+            resolve_precision(hp.backbone_precision, "cpu", trainable=not self.backbone_frozen)
+        except ValueError as err:
+            raise ValueError(f"model.{err}") from None
+        self._patch_cache = PatchTokenCache(self.backbone)
+
+    def configure_heads(self, specs: dict[str, HeadSpec], run_seed: int) -> None:
+        """The head bank over the backbone, each head's plateau schedule, and (a bank only) the
+        recorder of its per-head best epochs, exported checkpoints and summary."""
+        self.bank = HeadBank(
+            specs,
+            depth=self.backbone.depth,
+            token_dim=self.backbone.out_dim,
+            num_special_tokens=self.backbone.num_special_tokens,
+            run_seed=run_seed,
+            single=not self.is_bank,
+        )
+        self.layers = self.bank.layers  # every layer some head reads (the single head's own)
+        hp = self.hparams
+        self.plateaus = {n: Plateau(hp.plateau_patience, hp.plateau_factor) for n in self.bank.names()}
+        self.recorder = BankRecorder(self.bank) if self.is_bank else None
+
+    def configure_metrics(self) -> None:
+        """Each head's validation and test metrics (metrics/collection.py), logged under its prefix."""
+        self.val_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("val", n)) for n in self.bank.names()})
+        self.test_metrics = nn.ModuleDict({n: build_eval_metrics(self._prefix("test", n)) for n in self.bank.names()})
+
+    def configure_run_state(self) -> None:
+        """What a stage accumulates and resets: gate statistics, prediction rows, head timings,
+        predict's plan and journal."""
+        self._gate_stats: dict[str, torch.Tensor] = {}
+        self._eval_rows = {n: PredictionCollector() for n in self.bank.names()}
+        self._head_seconds: dict[str, float] = {}
+        self.predict_plans: dict[str, FolderPlan] = {}  # graph name -> what predict scores there
+        self.predict_journal: PredictJournal | None = None  # a photo folder's scored pairs, for a resume
+        self._predict_windows = False  # a multiview folder in several windows: they share photos' patch stage
+
     @staticmethod
     def _build_backbone(preset: str, weights: str | None) -> Aggregator:
         # The backbone is always built at its preset size (the released pos_embed shape) and
@@ -359,7 +384,7 @@ class CoVisModel(L.LightningModule):
         depend on; None where predict writes nothing and on every rank but 0 (under DDP the writer
         gathers each batch on rank 0, which journals it)."""
         trainer = self.trainer
-        if not trainer.is_global_zero or (_fast_dev_run(trainer) and not self.hparams.get("predict_dir")):
+        if not trainer.is_global_zero or (is_fast_dev_run(trainer) and not self.hparams.get("predict_dir")):
             return None
         hp = self.hparams
         checkpoint = trainer.ckpt_path
@@ -503,7 +528,8 @@ class CoVisModel(L.LightningModule):
                     on_epoch=True,
                     prog_bar=key == "loss" and not self.is_bank,
                 )
-        self.recorder.add_step_time(stage, self._head_seconds)
+        if self.recorder is not None:  # a bank's summary reports each head's own forward time
+            self.recorder.add_step_time(stage, self._head_seconds)
         if total is None:  # only zero-shot heads: nothing to train
             total = next(iter(outs.values())).logit.sum() * 0.0
         return outs, total
@@ -630,7 +656,7 @@ class CoVisModel(L.LightningModule):
                     )
             _eval_metrics(metrics, name).reset()
             self._log_gate_stats(stage, name)
-        if self.hparams.save_predictions and _fast_dev_run(self.trainer):
+        if self.hparams.save_predictions and is_fast_dev_run(self.trainer):
             log.info("fast_dev_run: %s predictions not written (fast_dev_run writes no outputs)", stage)
         if self._keeps_eval_predictions():
             for name in self.bank.names():
@@ -639,8 +665,9 @@ class CoVisModel(L.LightningModule):
         if self.trainer.sanity_checking:
             return
         self._step_plateaus(computed if stage == "val" else {})
-        if self.is_bank:
-            self.recorder.end_eval(self, stage, computed)
+        if self.recorder is not None:
+            fit_epoch = int(self.current_epoch) if stage == "val" and self.fitting else None
+            self.recorder.end_eval(self.trainer, stage, computed, fit_epoch, self.export_head_checkpoint)
 
     def _write_eval_predictions(self, stage: str, name: str) -> None:
         head = self.bank[name]
@@ -663,7 +690,7 @@ class CoVisModel(L.LightningModule):
         Lightning's logs and checkpoints, a smoke run writes nothing (its run folder would
         be the working directory)."""
         trainer = self.trainer
-        return bool(self.hparams.save_predictions) and not trainer.sanity_checking and not _fast_dev_run(trainer)
+        return bool(self.hparams.save_predictions) and not trainer.sanity_checking and not is_fast_dev_run(trainer)
 
     def _log_gate_stats(self, stage: str, name: str) -> None:
         """Mean gate weight per layer for positive and negative pairs (summed over ranks)."""
@@ -683,8 +710,8 @@ class CoVisModel(L.LightningModule):
                 )
 
     def on_fit_end(self) -> None:
-        if self.is_bank:
-            self.recorder.end_fit(self)
+        if self.recorder is not None:
+            self.recorder.end_fit(self.trainer)
 
     def _check_finite(self, batch: Batch, outs: dict[str, CoVisOutput]) -> None:
         """NaN/inf scores stop validate / test / predict (model/finite.py), naming the model and the
@@ -773,7 +800,7 @@ class CoVisModel(L.LightningModule):
             name: {"rng": self.bank[name].rng_state(), "plateau": self.plateaus[name].state_dict()}
             for name in self.bank.names()
         }
-        if self.is_bank:
+        if self.recorder is not None:
             checkpoint["covis_bank_record"] = self.recorder.state_dict()
 
     def export_head_checkpoint(self, name: str) -> dict:
@@ -845,16 +872,12 @@ class CoVisModel(L.LightningModule):
             if name in self.bank.heads:
                 self.bank[name].set_rng_state(extra.get("rng") or {})
                 self.plateaus[name].load_state_dict(extra.get("plateau") or {})
-        if self.is_bank and checkpoint.get("covis_bank_record"):
+        if self.recorder is not None and checkpoint.get("covis_bank_record"):
             self.recorder.load_state_dict(checkpoint["covis_bank_record"])
 
 
 def _eval_metrics(metrics: nn.ModuleDict, name: str) -> EvalMetrics:
     return cast(EvalMetrics, metrics[name])
-
-
-def _fast_dev_run(trainer: L.Trainer) -> bool:
-    return bool(getattr(trainer, "fast_dev_run", False))  # set by Trainer.__init__, not declared on the class
 
 
 __all__ = ["CoVisModel", "CoVisOutput", "ARCHITECTURE_FIELDS"]

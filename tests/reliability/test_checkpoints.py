@@ -211,9 +211,9 @@ def test_bank_export_swaps_all_heads_and_keeps_an_unimproved_heads_best(tmp_path
 
     recorder = BankRecorder(Bank())  # type: ignore[arg-type]
     model.step = 1
-    recorder._export(model, improved=["a", "b"])
+    recorder._export(trainer, ["a", "b"], model.export_head_checkpoint)
     model.step = 2
-    recorder._export(model, improved=["b"])
+    recorder._export(trainer, ["b"], model.export_head_checkpoint)
     folder = tmp_path / "checkpoints" / "heads"
     saved = {p.relative_to(folder).as_posix(): _load(p)["global_step"] for p in folder.rglob("*.ckpt")}
     assert saved == {"a/last.ckpt": 2, "a/best.ckpt": 1, "b/last.ckpt": 2, "b/best.ckpt": 2}  # z: zero-shot
