@@ -35,6 +35,8 @@ from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_
 LOGIT_EPS = 1e-6
 HeadType = Literal[HeadKind, "zero_shot"]  # the trained kinds (model/heads.py) and the parameter-free scorer
 HEAD_TYPES: tuple[str, ...] = get_args(HeadType)
+PairFeatures = Literal["full", "simple", "product", "absolute"]  # model/pair_features.py
+ZeroShotPooling = Literal["mean", "mean_max"]  # model/zero_shot.py
 
 
 @dataclass
@@ -57,17 +59,29 @@ class CoVisOutput:
 
 @dataclass(frozen=True)
 class HeadSpec:
-    """What one head is. The field names are the single-head ``model.*`` keys of the same meaning."""
+    """What one head is, and the ONE default of every head setting. The field names are the
+    single-head ``model.*`` keys (``CoVisModel`` takes its defaults from here) and the keys of a
+    ``model.bank`` entry (omitted ones take the single-head values)."""
 
+    # The backbone layers the head reads, a 1-based inclusive spec: "1-24", "14-24", "24", "all".
     layers: str = "1-24"
-    head: str = "moe"
-    pair_features: str = "full"
+    # "moe": a gate mixes the layers; "standard": layer logits averaged; "single": exactly one layer;
+    # "zero_shot": the parameter-free pooled-cosine scorer (validate / test / predict only).
+    head: HeadType = "moe"
+    # How two view embeddings become a pair feature: "full" | "simple" | "product" | "absolute".
+    pair_features: PairFeatures = "full"
+    # ViewEmbedder width (divisible by summary_heads; paper 256).
     proj_dim: int = 256
+    # ViewEmbedder learned queries per view (paper 8).
     num_queries: int = 8
+    # ViewEmbedder attention heads (paper 4).
     summary_heads: int = 4
+    # Drop the backbone's 5 camera / register tokens before embedding.
     drop_special_tokens: bool = False
+    # > 0 adds the strength regression branch with this MSE weight (0 for zero-shot).
     regression_weight: float = 0.0
-    zero_shot_pooling: str = "mean"
+    # Token pooling of the zero-shot scorer: "mean" | "mean_max".
+    zero_shot_pooling: ZeroShotPooling = "mean"
 
     @property
     def zero_shot(self) -> bool:
@@ -254,4 +268,15 @@ class Head(nn.Module):
         return losses
 
 
-__all__ = ["CoVisOutput", "Head", "HeadSpec", "HeadType", "HEAD_FIELDS", "HEAD_TYPES", "head_seed", "LOGIT_EPS"]
+__all__ = [
+    "CoVisOutput",
+    "Head",
+    "HeadSpec",
+    "HeadType",
+    "PairFeatures",
+    "ZeroShotPooling",
+    "HEAD_FIELDS",
+    "HEAD_TYPES",
+    "head_seed",
+    "LOGIT_EPS",
+]

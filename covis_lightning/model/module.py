@@ -45,7 +45,7 @@ from covis_lightning.model.checkpoint_fit import (
     random_backbone_fingerprint,
 )
 from covis_lightning.model.finite import check_finite_outputs, check_finite_state, first_non_finite_module
-from covis_lightning.model.head import CoVisOutput, Head, HeadSpec
+from covis_lightning.model.head import CoVisOutput, Head, HeadSpec, HeadType, PairFeatures, ZeroShotPooling
 from covis_lightning.model.predict_candidates import FolderPlan, check_candidate_settings, plan_folder
 from covis_lightning.model.predict_journal import PredictJournal, journal_dir
 from covis_lightning.model.predict_windows import check_window_setting, plan_windows
@@ -95,13 +95,9 @@ class CoVisModel(L.LightningModule):
             presets and tests; a loud warning for vggt-1b).
         image_size: input size the data delivers (linked from ``data.image_size`` by the CLI);
             batches of another size are an error. None = no check.
-        layers: 1-based inclusive layer spec ("1-24", "14-24", "24", "all").
-        head: "moe" | "standard" | "single" (exactly one layer) | "zero_shot" (no parameters).
-        pair_features: "full" | "simple" | "product" | "absolute".
-        proj_dim, num_queries, summary_heads: ViewEmbedder sizes (256, 8, 4 in the paper).
-        drop_special_tokens: drop the 5 camera/register tokens before embedding.
-        regression_weight: > 0 adds the strength regression branch with this MSE weight.
-        zero_shot_pooling: "mean" | "mean_max" token pooling of the zero-shot scorer.
+        layers, head, pair_features, proj_dim, num_queries, summary_heads, drop_special_tokens,
+            regression_weight, zero_shot_pooling: the single head's settings; the meaning and the
+            default of each are in ``HeadSpec`` (model/head.py), the one place they are written.
         finetune_blocks: 0 = frozen backbone; k = train the last k blocks; "all" = everything.
         gradient_checkpointing: recompute backbone blocks / embedder in backward (saves memory).
         backbone_precision: "auto" | "fp32" | "bf16": the frozen backbone's arithmetic
@@ -129,9 +125,8 @@ class CoVisModel(L.LightningModule):
         allow_backbone_mismatch: load a head checkpoint trained on other backbone weights or at
             another image size (a WARNING instead of an error; covis_lightning.model.checkpoint_fit).
         bank: a head bank over one frozen backbone pass, ``{name: {layers: "14-24", ...}}`` (or a
-            list of ``{name: ..., layers: ...}``); each head takes the head keys above (layers, head,
-            pair_features, proj_dim, num_queries, summary_heads, drop_special_tokens,
-            regression_weight, zero_shot_pooling), omitted keys default to the single-head values.
+            list of ``{name: ..., layers: ...}``); each head takes the ``HeadSpec`` keys above,
+            omitted keys default to the single-head values.
             None = the single-head config (a bank of one). Metrics are logged per head under
             ``{stage}/<name>/...``; see model/bank.py and docs/architecture.md.
     """
@@ -142,15 +137,16 @@ class CoVisModel(L.LightningModule):
         backbone: str = "vggt-1b",
         weights: str | None = None,
         image_size: int | None = None,
-        layers: str = "1-24",
-        head: Literal["moe", "standard", "single", "zero_shot"] = "moe",
-        pair_features: Literal["full", "simple", "product", "absolute"] = "full",
-        proj_dim: int = 256,
-        num_queries: int = 8,
-        summary_heads: int = 4,
-        drop_special_tokens: bool = False,
-        regression_weight: float = 0.0,
-        zero_shot_pooling: Literal["mean", "mean_max"] = "mean",
+        # the single head's settings: meaning and default of each in HeadSpec (model/head.py)
+        layers: str = HeadSpec.layers,
+        head: HeadType = HeadSpec.head,
+        pair_features: PairFeatures = HeadSpec.pair_features,
+        proj_dim: int = HeadSpec.proj_dim,
+        num_queries: int = HeadSpec.num_queries,
+        summary_heads: int = HeadSpec.summary_heads,
+        drop_special_tokens: bool = HeadSpec.drop_special_tokens,
+        regression_weight: float = HeadSpec.regression_weight,
+        zero_shot_pooling: ZeroShotPooling = HeadSpec.zero_shot_pooling,
         finetune_blocks: int | Literal["all"] = 0,
         gradient_checkpointing: bool = True,
         backbone_precision: Literal["auto", "fp32", "bf16"] = "auto",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import weakref
 
 import pytest
@@ -9,7 +10,8 @@ import torch
 
 from covis_lightning.backbone import build_aggregator
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, resolve_bank
-from covis_lightning.model.head import HeadSpec, head_seed
+from covis_lightning.model.head import HEAD_FIELDS, HeadSpec, head_seed
+from covis_lightning.model.module import CoVisModel
 
 IMAGES = torch.rand(2, 3, 3, 56, 56, generator=torch.Generator().manual_seed(0))
 PAIRS = torch.tensor([[0, 0, 1], [0, 1, 2], [1, 0, 2], [1, 1, 2]])
@@ -157,6 +159,15 @@ def test_single_head_config_is_a_bank_of_one_with_the_model_keys():
     assert specs["r"] == HeadSpec(layers="19-24", pair_features="simple", regression_weight=2.0)
     listed = resolve_bank([{"name": "r", "layers": "24", "head": "single"}], {})
     assert listed["r"].layers == "24"
+
+
+def test_the_single_head_model_keys_take_their_defaults_from_head_spec():
+    """HeadSpec is the one default of every head setting: the model's flat keys (``--model.layers``)
+    are exactly its fields, with its defaults, so a model built without them is HeadSpec()."""
+    parameters = inspect.signature(CoVisModel.__init__).parameters
+    assert {k: parameters[k].default for k in HEAD_FIELDS} == HeadSpec().as_hparams()
+    model = CoVisModel(backbone="tiny-24", num_queries=2, proj_dim=32, summary_heads=2)
+    assert model.bank[SINGLE_HEAD].spec == HeadSpec(num_queries=2, proj_dim=32, summary_heads=2)
 
 
 @pytest.mark.parametrize(
