@@ -25,11 +25,11 @@ RANK = {
     "backbone": 3,
     "metrics": 3,
     "data": 4,
+    "training": 4,  # fit callbacks (save on signal, resume) and the per-head plateau schedule the model uses
     "identity": 4,  # which experiment a config / checkpoint is (needs backbone presets), --ckpt_path last lookup
     "analysis": 4,  # reads prediction files
     "model": 5,
     "sfm": 5,  # reads prediction files; same rank as model, so neither imports the other
-    "training": 5,  # fit callbacks: save on signal, resume
     "checkpoint_merge": 6,  # --ckpt_path: a checkpoint's hparams into the CLI config
     "run_callbacks": 6,  # the callbacks of every CLI run and their option groups
     "cli": 7,

@@ -1,7 +1,7 @@
 """Clean-room VGGT aggregator backbone: presets, weights, preprocessing, layer specs."""
 
 from .aggregator import PRESETS, Aggregator, build_aggregator, realistic_scales
-from .layers import parse_layers
+from .layer_spec import parse_layers
 from .pooling import pool_tokens
 from .precision import PRECISIONS, resolve_precision
 from .preprocess import ImageLoadError, load_image, preprocess_image, preprocess_images

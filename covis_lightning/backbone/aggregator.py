@@ -18,7 +18,7 @@ from torch.utils.checkpoint import checkpoint
 
 from .blocks import Block, LayerScale
 from .dinov2 import DINOV2_VARIANTS, DinoV2, PatchEmbed
-from .layers import LayerSpec, parse_layers
+from .layer_spec import LayerSpec, parse_layers
 from .precision import DTYPES
 from .reuse import PatchTokenCache
 from .rope import Rope, token_positions

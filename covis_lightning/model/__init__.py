@@ -1,7 +1,7 @@
 """Co-VGGT model: view embedder, pair features, heads, zero-shot scorer and the LightningModule."""
 
 from covis_lightning.model.embedder import ViewEmbedder
-from covis_lightning.model.heads import CoVisHead, HeadOutput
+from covis_lightning.model.experts import CoVisHead, HeadOutput
 from covis_lightning.model.pair_features import gather_pair_features, pair_feature_dim, pair_features
 from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
 

@@ -1,8 +1,6 @@
-"""What a head bank run produces per head: its plateau schedule, best epoch, exported head
-checkpoints and the end-of-run summary table.
+"""What a head bank run produces per head: its best epoch, exported head checkpoints and the
+end-of-run summary table (each head's plateau schedule is ``training.Plateau``).
 
-- ``Plateau``: ReduceLROnPlateau (mode max, torch's defaults) on ONE head's own monitor,
-  lowering only that head's parameter group, so one head's plateau never moves another's lr.
 - ``BankRecorder``: per head, the best epoch by its own ``val/<head>/auc_per_graph`` and that
   epoch's metrics; ``checkpoints/heads/<head>/{best,last}.ckpt`` written as ordinary head
   checkpoints (the single-head layout and hparams, so ``test`` / ``predict`` load them with the
@@ -50,35 +48,6 @@ SUMMARY_COLUMNS = (
     "params",
     "head_ms_per_step",
 )
-
-
-class Plateau:
-    """ReduceLROnPlateau(mode="max", threshold=1e-4 relative, cooldown 0, min_lr 0) for one head."""
-
-    def __init__(self, patience: int, factor: float, threshold: float = 1e-4, eps: float = 1e-8) -> None:
-        self.patience, self.factor, self.threshold, self.eps = patience, factor, threshold, eps
-        self.best = -math.inf
-        self.num_bad_epochs = 0
-
-    def step(self, value: float, groups: list[dict]) -> None:
-        if value > self.best * (1.0 + self.threshold):  # torch's "rel" rule (-inf at the start)
-            self.best, self.num_bad_epochs = value, 0
-        else:
-            self.num_bad_epochs += 1
-        if self.num_bad_epochs > self.patience:
-            for group in groups:
-                old = float(group["lr"])
-                new = old * self.factor
-                if old - new > self.eps:
-                    group["lr"] = new
-            self.num_bad_epochs = 0
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"best": self.best, "num_bad_epochs": self.num_bad_epochs}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.best = float(state.get("best", -math.inf))
-        self.num_bad_epochs = int(state.get("num_bad_epochs", 0))
 
 
 class BankRecorder:
@@ -295,4 +264,4 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-__all__ = ["BankRecorder", "Plateau", "SUMMARY_COLUMNS"]
+__all__ = ["BankRecorder", "SUMMARY_COLUMNS"]

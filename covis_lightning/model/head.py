@@ -28,12 +28,12 @@ from torch.utils.checkpoint import checkpoint
 from covis_lightning.backbone import parse_layers
 from covis_lightning.errors import ConfigError, check_number
 from covis_lightning.model.embedder import ViewEmbedder
-from covis_lightning.model.heads import CoVisHead, HeadDropout, HeadKind
+from covis_lightning.model.experts import CoVisHead, HeadDropout, HeadKind
 from covis_lightning.model.pair_features import gather_pair_features, pair_feature_dim
 from covis_lightning.model.zero_shot import pair_cosine, pool_tokens, zero_shot_probability
 
 LOGIT_EPS = 1e-6
-HeadType = Literal[HeadKind, "zero_shot"]  # the trained kinds (model/heads.py) and the parameter-free scorer
+HeadType = Literal[HeadKind, "zero_shot"]  # the trained kinds (model/experts.py) and the parameter-free scorer
 HEAD_TYPES: tuple[str, ...] = get_args(HeadType)
 PairFeatures = Literal["full", "simple", "product", "absolute"]  # model/pair_features.py
 ZeroShotPooling = Literal["mean", "mean_max"]  # model/zero_shot.py

@@ -37,7 +37,7 @@ from covis_lightning.identity import ARCHITECTURE_FIELDS, CHECKPOINT_FIELDS, con
 from covis_lightning.io import file_sha256
 from covis_lightning.metrics.collection import MONITORED_METRIC, EvalMetrics, build_eval_metrics
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, check_bank_limits, check_trains_something, resolve_bank
-from covis_lightning.model.bank_outputs import BankRecorder, Plateau
+from covis_lightning.model.bank_outputs import BankRecorder
 from covis_lightning.model.checkpoint_fit import (
     check_backbone_identity,
     check_state_fits,
@@ -59,6 +59,7 @@ from covis_lightning.model.predict_writer import (
 from covis_lightning.notices import silence_lightning_notices
 from covis_lightning.pairs import check_policy
 from covis_lightning.run_folder import is_fast_dev_run, run_dir
+from covis_lightning.training.plateau import Plateau
 
 log = logging.getLogger(__name__)
 

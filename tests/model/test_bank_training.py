@@ -9,7 +9,7 @@ import torch
 from lightning.pytorch.loggers import CSVLogger
 
 from covis_lightning.data import CoVisionDataModule
-from covis_lightning.model.bank_outputs import SUMMARY_COLUMNS, Plateau
+from covis_lightning.model.bank_outputs import SUMMARY_COLUMNS
 from covis_lightning.model.module import CoVisModel
 
 SMALL = {"backbone": "tiny", "layers": "all", "proj_dim": 16, "num_queries": 2, "summary_heads": 2}
@@ -111,19 +111,6 @@ def test_plateau_lowers_only_the_stalled_heads_lr(tmp_path, synthetic_root):
         # patience 0: a head whose epoch-1 val AUC did not beat epoch 0 has its own lr cut, no other's
         improved = model.recorder.best[name]["epoch"] == 1
         assert lrs[name] == pytest.approx(1e-2 if improved else 1e-3), name
-
-
-def test_plateau_rule_matches_torch_reduce_lr_on_plateau():
-    values = [0.5, 0.6, 0.6, 0.59, 0.61, 0.61, 0.7, 0.69, 0.68, 0.67]
-    param = torch.nn.Parameter(torch.zeros(1))
-    optimizer = torch.optim.SGD([param], lr=1.0)
-    reference = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, mode="max", patience=1, factor=0.5)
-    ours, group = Plateau(patience=1, factor=0.5), {"lr": 1.0}
-    for value in values:
-        reference.step(value)
-        ours.step(value, [group])
-        assert group["lr"] == pytest.approx(optimizer.param_groups[0]["lr"])
-    assert group["lr"] < 1.0  # the sequence did stall
 
 
 def test_summary_goes_to_a_wandb_table(tmp_path, synthetic_root):

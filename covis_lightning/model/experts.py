@@ -1,4 +1,5 @@
-"""Co-visibility heads on per-layer pair features [L, P, F].
+"""The trained heads' networks (experts, gate, regression branch) on per-layer pair features
+[L, P, F]; model/head.py wraps one in a ``Head`` with its spec and loss.
 
 - "moe": ONE expert MLP shared across layers gives a logit per layer; a gate MLP on the
   same normalised feature gives a softmax over the selected layers; z = sum_l alpha_l z_l.
