@@ -833,7 +833,17 @@ class CoVisModel(L.LightningModule):
             bool(self.hparams.get("allow_backbone_mismatch")),
             source,
         )
-        saved = checkpoint.get("hyper_parameters", {}) or {}
+        self._check_checkpoint_settings(checkpoint.get("hyper_parameters", {}) or {})
+        self._complete_state(checkpoint, source)
+        for name, extra in (checkpoint.get("covis_heads") or {}).items():
+            if name in self.bank.heads:
+                self.bank[name].set_rng_state(extra.get("rng") or {})
+                self.plateaus[name].load_state_dict(extra.get("plateau") or {})
+        if self.recorder is not None and checkpoint.get("covis_bank_record"):
+            self.recorder.load_state_dict(checkpoint["covis_bank_record"])
+
+    def _check_checkpoint_settings(self, saved: dict) -> None:
+        """The checkpoint's hparams against this model's, by the one rule (identity.contradicts_checkpoint)."""
         for field in CHECKPOINT_FIELDS:
             current = self.hparams.get(field)
             if field in saved and contradicts_checkpoint(field, saved[field], current, self.hparams.backbone):
@@ -841,6 +851,10 @@ class CoVisModel(L.LightningModule):
                     f"checkpoint was trained with model.{field}={saved[field]!r} but the config says "
                     f"model.{field}={current!r}; use the checkpoint's value or another checkpoint"
                 )
+
+    def _complete_state(self, checkpoint: dict, source: str) -> None:
+        """The checkpoint's trained tensors, checked, renamed to this model's keys and completed with
+        the rebuilt backbone's frozen ones (in place: Lightning loads ``state_dict`` next)."""
         prefix = self._single_prefix()
         own = self.state_dict()
         state = checked_state(checkpoint, own, source)
@@ -865,12 +879,6 @@ class CoVisModel(L.LightningModule):
                 self.hparams.backbone,
                 self.hparams.weights,
             )
-        for name, extra in (checkpoint.get("covis_heads") or {}).items():
-            if name in self.bank.heads:
-                self.bank[name].set_rng_state(extra.get("rng") or {})
-                self.plateaus[name].load_state_dict(extra.get("plateau") or {})
-        if self.recorder is not None and checkpoint.get("covis_bank_record"):
-            self.recorder.load_state_dict(checkpoint["covis_bank_record"])
 
 
 def _eval_metrics(metrics: nn.ModuleDict, name: str) -> EvalMetrics:
