@@ -161,6 +161,9 @@ def test_single_head_config_is_a_bank_of_one_with_the_model_keys():
     assert listed["r"].layers == "24"
 
 
+TINY_HEAD = {"proj_dim": 16, "num_queries": 2, "summary_heads": 2}
+
+
 def test_the_single_head_model_keys_take_their_defaults_from_head_spec():
     """HeadSpec is the one default of every head setting: the model's flat keys (``--model.layers``)
     are exactly its fields, with its defaults, so a model built without them is HeadSpec()."""
@@ -168,6 +171,26 @@ def test_the_single_head_model_keys_take_their_defaults_from_head_spec():
     assert {k: parameters[k].default for k in HEAD_FIELDS} == HeadSpec().as_hparams()
     model = CoVisModel(backbone="tiny-24", num_queries=2, proj_dim=32, summary_heads=2)
     assert model.bank[SINGLE_HEAD].spec == HeadSpec(num_queries=2, proj_dim=32, summary_heads=2)
+
+
+def test_top_layer_means_something_only_for_a_gate_or_one_layer():
+    """Head.uniform_top (predict writes top_layer -1): an ungated mixture of several layers."""
+    specs = resolve_bank(
+        {
+            "moe": {"layers": "2-4"},
+            "std": {"layers": "2-4", "head": "standard"},
+            "one": {"layers": "3", "head": "single"},
+        },
+        SMALL,
+    )
+    bank = HeadBank(specs, depth=4, token_dim=8, num_special_tokens=1, run_seed=0)
+    assert {name: bank[name].uniform_top for name in bank.names()} == {"moe": False, "std": True, "one": False}
+
+
+def test_only_a_bank_has_a_recorder():
+    assert CoVisModel(backbone="tiny", layers="all", **TINY_HEAD).recorder is None
+    banked = CoVisModel(backbone="tiny", layers="all", bank={"a": {}, "b": {"layers": "2-4"}}, **TINY_HEAD)
+    assert banked.recorder is not None and banked.recorder.bank is banked.bank
 
 
 @pytest.mark.parametrize(
