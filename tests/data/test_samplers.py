@@ -13,7 +13,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader, Sampler
 
-from covis_lightning.data.samplers import ResumableLoader, SeededSampler, SkipFirst, eval_sampler
+from covis_lightning.data.samplers import ResumableLoader, SeededSampler, SkipFirst, eval_sampler, predict_sampler
 
 
 def _order(sampler) -> list[int]:
@@ -70,7 +70,7 @@ def test_skip_first_drops_its_first_items_once_then_is_the_inner_sampler():
 def test_skip_first_survives_pickling_as_dataloader_workers_receive_it():
     skipping = pickle.loads(pickle.dumps(SkipFirst(SeededSampler(5, seed=1), skip=2)))
     assert list(skipping) == list(SeededSampler(5, seed=1))[2:]
-    with pytest.raises(AttributeError):
+    with pytest.raises(AttributeError, match="^inner$"):
         _ = SkipFirst.__new__(SkipFirst).inner  # not set yet: an AttributeError, not endless recursion
 
 
@@ -122,7 +122,13 @@ def test_a_mid_epoch_state_skips_the_batches_already_trained_once():
 
 
 @pytest.mark.parametrize(
-    "state", [{"batches_done": 5, "batches_per_epoch": 5}, {"batches_done": 0, "batches_per_epoch": 5}, {}]
+    "state",
+    [
+        {"batches_done": 5, "batches_per_epoch": 5},
+        {"batches_done": 0, "batches_per_epoch": 5},
+        {"batches_per_epoch": 5},  # no batches_done: none done
+        {},
+    ],
 )
 def test_a_state_at_an_epoch_boundary_skips_nothing(state, caplog):
     # batch_size=None: a loader with no batch sampler, which would be warned about if a skip were tried
@@ -146,6 +152,15 @@ def test_a_mid_epoch_state_without_a_batch_sampler_restarts_the_epoch_with_a_war
     assert [int(x) for x in loader] == [0, 1, 2, 3]
 
 
+def test_a_mid_epoch_state_with_a_custom_batch_sampler_restarts_the_epoch_with_a_warning(caplog):
+    """A batch sampler without batch_size (here a list of index batches) cannot be skipped into."""
+    loader = ResumableLoader(list(range(4)), batch_sampler=[[0, 1], [2, 3]])
+    with caplog.at_level(logging.WARNING, logger="covis_lightning.data.samplers"):
+        loader.load_state_dict({"batches_done": 1, "batches_per_epoch": 2})
+    assert loader.resumed_at == 0 and len(caplog.records) == 1
+    assert _batches(loader) == [[0, 1], [2, 3]]
+
+
 # --------------------------------------------------------------------------- eval_sampler
 def test_eval_sampler_is_none_on_one_process():
     dataset = list(range(5))
@@ -158,7 +173,26 @@ def test_eval_sampler_gives_every_sample_to_exactly_one_rank_without_padding():
     dataset = list(range(5))
     shards = [list(eval_sampler(dataset, SimpleNamespace(world_size=2, global_rank=r))) for r in (0, 1)]
     assert shards == [[0, 2, 4], [1, 3]]  # in order, no sample repeated to even the ranks out
+    assert eval_sampler(dataset, SimpleNamespace(world_size=2, global_rank=0)).shuffle is False
     loader = DataLoader(
         dataset, batch_size=2, sampler=eval_sampler(dataset, SimpleNamespace(world_size=2, global_rank=1))
     )
     assert [b.tolist() for b in loader] == [[1, 3]]
+
+
+# --------------------------------------------------------------------------- predict_sampler
+def test_predict_sampler_is_none_on_one_process():
+    dataset = list(range(5))
+    assert predict_sampler(dataset, None) is None
+    assert predict_sampler(dataset, SimpleNamespace(world_size=1, global_rank=0)) is None
+    assert predict_sampler(dataset, SimpleNamespace(global_rank=0)) is None
+
+
+def test_predict_sampler_pads_so_every_rank_runs_the_same_batches_in_order():
+    """Unlike evaluation, predict pads (the writer gathers every batch on rank 0 and keeps a repeated
+    pair once): 5 samples over 2 ranks is 3 each, the first sample repeated; 1 over 2 still gives both one."""
+    shards = [list(predict_sampler(list(range(5)), SimpleNamespace(world_size=2, global_rank=r))) for r in (0, 1)]
+    assert shards == [[0, 2, 4], [1, 3, 0]]
+    sampler = predict_sampler(list(range(5)), SimpleNamespace(world_size=2, global_rank=0))
+    assert sampler.shuffle is False and sampler.drop_last is False
+    assert [list(predict_sampler([7], SimpleNamespace(world_size=2, global_rank=r))) for r in (0, 1)] == [[0], [0]]
