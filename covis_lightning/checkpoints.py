@@ -2,8 +2,7 @@
 
 ``safe_torch_load``: ``torch.load(weights_only=True)`` whose refusal of a code-carrying pickle is
 ONE clear ``UnsafeCheckpointError`` naming the file and the offending global (torch's own error is
-a multi-paragraph message from deep inside the unpickler). ``config_value`` reads a config node
-(dict, jsonargparse Namespace or None).
+a multi-paragraph message from deep inside the unpickler).
 
 Low level on purpose (torch and errors only): the backbone's weight loader, the model and the CLI
 use it. Which experiment a checkpoint belongs to, and the ``--ckpt_path last`` lookup, are in
@@ -42,14 +41,4 @@ def safe_torch_load(path: str | os.PathLike, what: str = "checkpoint", mmap: boo
         ) from None
 
 
-# --------------------------------------------------------------------------- config access
-def config_value(node: Any, key: str, default: Any = None) -> Any:
-    """``node[key]`` of a config node that may be a dict, a jsonargparse Namespace or None."""
-    if node is None:
-        return default
-    if isinstance(node, dict):
-        return node.get(key, default)
-    return getattr(node, key, default)
-
-
-__all__ = ["UnsafeCheckpointError", "safe_torch_load", "config_value"]
+__all__ = ["UnsafeCheckpointError", "safe_torch_load"]

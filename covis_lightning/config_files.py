@@ -3,7 +3,8 @@
 ``expand_args`` rewrites a command line so that each ``-c FILE`` becomes ``-c BASE... -c FILE``
 (depth first, each file once, paths relative to the file naming them, cycles rejected); the
 parser then loads the files in that order, a later file overriding an earlier one, as plain
-``-c A -c B`` always does. Problems are one ``ConfigError`` naming the file.
+``-c A -c B`` always does. Problems are one ``ConfigError`` naming the file. ``config_get`` reads
+a key of a parsed config node, whatever its kind (dict, jsonargparse Namespace or None).
 """
 
 from __future__ import annotations
@@ -93,6 +94,15 @@ def expand_args(args: list[str], subcommands: tuple[str, ...] | None = None) -> 
     return out
 
 
+def config_get(node: Any, key: str, default: Any = None) -> Any:
+    """``node[key]`` of a parsed config node that may be a dict, a jsonargparse Namespace or None."""
+    if node is None:
+        return default
+    if isinstance(node, dict):
+        return node.get(key, default)
+    return getattr(node, key, default)
+
+
 def add_extends_option(parser: Any) -> None:
     """The ``extends`` key of a config file as a (jsonargparse) parser option: its files are already
     loaded (``expand_args`` puts them first, then sets the key to null), so the parser ignores it."""
@@ -104,4 +114,4 @@ def add_extends_option(parser: Any) -> None:
     )
 
 
-__all__ = ["expand_config_file", "expand_args", "add_extends_option"]
+__all__ = ["expand_config_file", "expand_args", "add_extends_option", "config_get"]

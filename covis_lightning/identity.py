@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from covis_lightning.backbone import PRESETS, parse_layers
-from covis_lightning.checkpoints import config_value, safe_torch_load
+from covis_lightning.checkpoints import safe_torch_load
+from covis_lightning.config_files import config_get
 from covis_lightning.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -84,7 +85,7 @@ def mismatch(saved: Mapping[str, Any], current: Any, fields: tuple[str, ...], ba
     for field in fields:
         if field not in saved:
             continue
-        value = config_value(current, field, saved[field])
+        value = config_get(current, field, saved[field])
         if not same_value(field, saved[field], value, backbone):
             return f"{field}={saved[field]!r} there, {value!r} here"
     return None
@@ -99,29 +100,29 @@ def resolve_last_checkpoint(config: Any) -> Path | None:
     would silently start from scratch. This looks where earlier runs of the same config put theirs:
     ``checkpoint.dirpath`` when set, else ``<save_dir>/<name or project>/*/checkpoints/``.
     """
-    dirpath = config_value(config_value(config, "checkpoint"), "dirpath")
+    dirpath = config_get(config_get(config, "checkpoint"), "dirpath")
     if dirpath:
         candidates = [Path(dirpath) / "last.ckpt"]
     else:
-        trainer = config_value(config, "trainer")
-        logger = config_value(trainer, "logger")
+        trainer = config_get(config, "trainer")
+        logger = config_get(trainer, "logger")
         loggers = logger if isinstance(logger, list) else [logger]
         roots = []
         for item in loggers:
-            args = config_value(item, "init_args")
+            args = config_get(item, "init_args")
             if args is None:
                 continue
-            save_dir = config_value(args, "save_dir") or config_value(trainer, "default_root_dir") or "."
+            save_dir = config_get(args, "save_dir") or config_get(trainer, "default_root_dir") or "."
             name = (
-                config_value(args, "name")
-                if "wandb" not in str(config_value(item, "class_path", "")).lower()
-                else config_value(args, "project")
+                config_get(args, "name")
+                if "wandb" not in str(config_get(item, "class_path", "")).lower()
+                else config_get(args, "project")
             )
             roots.append(Path(save_dir) / (name or "lightning_logs"))
         if not roots:
-            roots.append(Path(config_value(trainer, "default_root_dir") or ".") / "lightning_logs")
+            roots.append(Path(config_get(trainer, "default_root_dir") or ".") / "lightning_logs")
         candidates = [p for root in roots for p in root.glob("*/checkpoints/last.ckpt")]
-        candidates += [Path(config_value(trainer, "default_root_dir") or ".") / "checkpoints" / "last.ckpt"]
+        candidates += [Path(config_get(trainer, "default_root_dir") or ".") / "checkpoints" / "last.ckpt"]
     for path in candidates:
         if path.is_dir():  # a sharded (FSDP) save, or a folder made by hand: never skipped in silence
             raise ConfigError(
@@ -171,7 +172,7 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
         ("data", ckpt.get("datamodule_hyper_parameters") or {}, DATA_FIELDS),
         ("model", saved_model, ARCHITECTURE_FIELDS),
     ):
-        differs = mismatch(saved, config_value(config, section), fields, backbone)
+        differs = mismatch(saved, config_get(config, section), fields, backbone)
         if differs is not None:
             return f"{section}.{differs}"
     return None

@@ -4,15 +4,14 @@
     python experiments/generate.py --check  # exit 1 and list the files that differ
 
 axes.yaml is the one place an axis's values live; rows, sweeps and tests all follow from it
-(tests/experiments/test_axes.py runs --check). Plain script, no package import: the
-experiments folder is a repository asset, not part of the installed package (the one package
-constant it needs, the checkpoint monitor, is read from the package's source).
+(tests/experiments/test_axes.py runs --check). A repository script, not part of the installed
+package: it imports the one package constant it needs, the checkpoint monitor, from the checkout
+it lives in.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import itertools
 import json
 import os
@@ -28,35 +27,10 @@ AXES_FILE = EXPERIMENTS / "axes.yaml"
 SWEEP_PROJECT = "co-vggt"  # base/wandb.yaml logs here too: `wandb agent ENTITY/co-vggt/SWEEP_ID`
 
 
-def package_constant(path: Path, name: str) -> str:
-    """The string constant ``name`` of a package module, read from its source (``path``) without
-    importing the package (and torch): a literal, or an f-string of the module's constants."""
-    assignments = {
-        target.id: node.value
-        for node in ast.parse(path.read_text(encoding="utf-8")).body
-        if isinstance(node, ast.Assign)
-        for target in node.targets
-        if isinstance(target, ast.Name)
-    }
-
-    def value(node: ast.expr) -> str:
-        if isinstance(node, ast.Constant) and isinstance(node.value, str):
-            return node.value
-        if isinstance(node, ast.Name) and node.id in assignments:
-            return value(assignments[node.id])
-        if isinstance(node, ast.FormattedValue) and node.conversion == -1 and node.format_spec is None:
-            return value(node.value)
-        if isinstance(node, ast.JoinedStr):
-            return "".join(value(part) for part in node.values)
-        raise ValueError(f"{path}: {name} is not a string literal or an f-string of the module's constants")
-
-    if name not in assignments:
-        raise ValueError(f"{path}: no module-level {name} = ...")
-    return value(assignments[name])
-
-
-# What every sweep maximises: the checkpoint monitor, from its one definition.
-MONITOR = package_constant(REPO / "covis_lightning" / "metrics" / "collection.py", "MONITOR")
+# What every sweep maximises: the checkpoint monitor, from its one definition (this checkout's
+# package first, so a run from another folder or another installed version cannot disagree).
+sys.path.insert(0, str(REPO))
+from covis_lightning.metrics.collection import MONITOR  # noqa: E402
 
 
 @dataclass

@@ -14,6 +14,7 @@ from torch import nn
 
 from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.errors import UnsafeCheckpointError, WeightLoadError
+from covis_lightning.io import file_sha256
 
 logger = logging.getLogger(__name__)
 
@@ -253,12 +254,10 @@ def weights_fingerprint(path: str | os.PathLike) -> str:
     """
     path = Path(path)
     size = path.stat().st_size
+    if size <= _FINGERPRINT_WHOLE:
+        return f"sha256:{file_sha256(path)}"
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
-        if size <= _FINGERPRINT_WHOLE:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
-            return f"sha256:{digest.hexdigest()}"
         digest.update(str(size).encode())
         for offset in (0, size // 4, size // 2, 3 * size // 4, size - _FINGERPRINT_SAMPLE):
             handle.seek(offset)

@@ -130,6 +130,16 @@ def _check_options(options: Mapping[str, Any]) -> None:
         raise ValueError(f"data.regression_target must be one of {REGRESSION_TARGETS}, got {target!r}")
 
 
+def _expanded_path(key: str) -> property:
+    """The data module's path setting ``key`` (its hparams value) with "~" expanded, read-only."""
+
+    def read(self: L.LightningDataModule) -> str | None:
+        path = self.hparams[key]
+        return os.path.expanduser(path) if path else path
+
+    return property(read)
+
+
 class CoVisionDataModule(L.LightningDataModule):
     """Co-VisiON data as :class:`~covis_lightning.data.batch.Batch` loaders (see module docstring)."""
 
@@ -209,25 +219,10 @@ class CoVisionDataModule(L.LightningDataModule):
 
     # The path settings with "~" expanded: a YAML config is not expanded by any shell, so a split
     # file, cache or photo folder under the home folder is found (roots: reader.expand_roots).
-    def _path(self, key: str) -> str | None:
-        path = self.hparams[key]
-        return os.path.expanduser(path) if path else path
-
-    @property
-    def split_file(self) -> str | None:
-        return self._path("split_file")
-
-    @property
-    def test_split_file(self) -> str | None:
-        return self._path("test_split_file")
-
-    @property
-    def cache_dir(self) -> str | None:
-        return self._path("cache_dir")
-
-    @property
-    def predict_folder(self) -> str | None:
-        return self._path("predict_folder")
+    split_file = _expanded_path("split_file")
+    test_split_file = _expanded_path("test_split_file")
+    cache_dir = _expanded_path("cache_dir")
+    predict_folder = _expanded_path("predict_folder")
 
     # ------------------------------------------------------------------ preparation
     def prepare_data(self) -> None:

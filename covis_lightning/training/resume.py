@@ -21,7 +21,7 @@ import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.trainer.states import TrainerFn
 
-from covis_lightning.checkpoints import config_value
+from covis_lightning.config_files import config_get
 from covis_lightning.io import atomic_write_text
 from covis_lightning.training.pending_validation import PENDING_KEY, rerun_validation_first, validation_pending
 
@@ -167,15 +167,15 @@ class WandbResume(Callback):
 def continue_wandb_run(config: Any, ckpt_path: str | os.PathLike) -> str | None:
     """Point a WandbLogger of ``config`` at the run stored beside ``ckpt_path`` (id, resume="allow")."""
     run_id = read_wandb_id(ckpt_path)
-    logger = config_value(config_value(config, "trainer"), "logger")
+    logger = config_get(config_get(config, "trainer"), "logger")
     loggers = logger if isinstance(logger, list) else [logger]
     for item in loggers:
-        args = config_value(item, "init_args")
+        args = config_get(item, "init_args")
         if (
             run_id
             and args is not None
-            and "wandb" in str(config_value(item, "class_path", "")).lower()
-            and not config_value(args, "id")
+            and "wandb" in str(config_get(item, "class_path", "")).lower()
+            and not config_get(args, "id")
         ):
             args["id"] = run_id
             args["resume"] = "allow"  # forwarded to wandb.init

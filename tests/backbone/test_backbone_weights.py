@@ -221,3 +221,12 @@ def test_hub_without_network_says_so_in_one_line_after_at_most_one_request(tmp_p
     assert "HF_HUB_OFFLINE is set" in results["offline"][1], results["offline"][1]
     assert offline_requests == 1, f"{offline_requests} request(s): offline mode must make none, hang-up one"
     assert "Connection refused" in results["refused"][1], results["refused"][1]
+
+
+def test_small_weights_fingerprint_is_the_sha256_of_the_file(tmp_path):
+    """The one file hash (io.file_sha256), with its prefix: the value heads recorded before stays."""
+    from covis_lightning.backbone.weights import weights_fingerprint
+
+    path = tmp_path / "w.safetensors"
+    path.write_bytes(b"abc")
+    assert weights_fingerprint(path) == "sha256:ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"

@@ -130,13 +130,7 @@ def test_sweeps_cover_both_datasets_or_modes_where_the_paper_does(name):
         assert "gibson" in text and "hm3d" in text
 
 
-def test_the_sweep_metric_is_the_checkpoint_monitor_from_its_one_definition(tmp_path):
+def test_the_sweep_metric_is_the_checkpoint_monitor_from_its_one_definition():
     from covis_lightning.metrics.collection import MONITOR
 
     assert GENERATE.MONITOR == MONITOR
-    source = tmp_path / "constants.py"
-    source.write_text('BASE = "auc"\nKEY = f"val/{BASE}_per_graph"\nCOUNT = 3\nSHOWN = f"{BASE!r}"\n')
-    assert GENERATE.package_constant(source, "KEY") == "val/auc_per_graph"
-    for name, problem in (("COUNT", "not a string"), ("SHOWN", "not a string"), ("MISSING", "no module-level")):
-        with pytest.raises(ValueError, match=f"constants.py: .*{problem}"):
-            GENERATE.package_constant(source, name)
