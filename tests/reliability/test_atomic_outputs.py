@@ -164,6 +164,9 @@ IN_PLACE_OK = {
     "covis_lightning/checkpoints.py": "mentions torch.save in a message only",
     "covis_lightning/model/predict_journal.py": "the predict journal is append-only by design (fsynced per batch; "
     "a line a kill tore is ignored on resume) and lives beside the output folder, never in it",
+    "covis_lightning/training/run_lock.py": "the run-folder lock is created with O_CREAT | O_EXCL (its existence "
+    "is the lock, which a rename over it would break); the holder's pid/host go into that new file, never over "
+    "an output",
 }
 WRITE_CALL = re.compile(
     r"\bnp\.save[z]?\(|\btorch\.save\(|\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\("

@@ -190,6 +190,6 @@ def test_a_full_disk_while_staging_the_model_is_one_line_and_keeps_the_old_pair(
     )
     monkeypatch.undo()
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and err == [f"error: cannot write {out / 'model'}: No space left on device"]
+    assert code == 2 and err == [f"covis_lightning.sfm: error: cannot write {out / 'model'}: No space left on device"]
     assert _which(out, runs) == "old"
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []

@@ -96,7 +96,8 @@ def test_a_photo_over_twice_the_limit_is_refused_in_one_line(runs, tmp_path, mon
     code = main(["reconstruct", "--images", str(base / "photos"), "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert err[0].startswith(f"error: cannot read image {base / 'photos' / 'd.JPG'}: Image size (49152 pixels) exceeds")
+    refused = f"covis_lightning.sfm: error: cannot read image {base / 'photos' / 'd.JPG'}: Image size (49152 pixels)"
+    assert err[0].startswith(f"{refused} exceeds")
 
 
 def test_sift_extraction_says_its_progress_per_image(runs):
