@@ -13,8 +13,9 @@ are not). Both select ``mst_budget`` pairs at the SAME budget, 5 pairs per photo
 included), the ratio, head-scored pairs, the share of the pairs ``all`` selects that
 ``retrieval`` also selects, the recall / precision of truly co-visible pairs (benchmark label)
 of each selection and whether its pair graph is connected. Also: this CPU's fp32 and bf16
-4096^3 matmul GFLOP/s (measured in the same run), and the cost model's estimate
-(backbone/cost.py) for vggt-1b at 518 px, N = 100 and 1000.
+matmul GFLOP/s (measured in the same run), and the cost model's estimate (backbone/cost.py)
+for vggt-1b at 518 px, N = 100 and 1000, on this CPU in fp32 and bf16 and on an H100
+(calibrated on the released VGGT's published 0.05 s per 2 frames). ``--cost-only``: just those.
 """
 
 from __future__ import annotations
@@ -92,18 +93,40 @@ def run_predict(folder: Path, out: Path, candidates: str, per_photo: int, budget
     return {"seconds": seconds, "head_pairs": calls["pairs"], "selected": selected, "n": len(names)}
 
 
-def cost_model(rate_fp32: float, per_photo: int) -> list[str]:
-    """vggt-1b at 518 px: all pairs vs the retrieval shortlist (upper bound N*k + N - 1 pairs)."""
+# The released VGGT README's H100 figure: 0.05 s for the whole model on 2 frames at 518 px. The
+# aggregator is most of that model's FLOPs, so the rate it implies is a lower bound of the
+# aggregator's own H100 rate: a calibration from a published measurement, not one of ours.
+H100_SECONDS_PER_2_FRAMES = 0.05
+
+
+def bf16_matmul_rate() -> tuple[float, int]:
+    """bf16 matmul FLOP/s and the size measured. Without AVX-512 BF16 / AMX oneDNN emulates bf16
+    and one 4096^3 product takes ~20 min, so such a CPU is probed at 1024^3 (its rate does not
+    grow with size: it is element-wise emulation, not a blocked kernel)."""
+    native = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    n = 4096 if native else 1024
+    return matmul_rate(torch.bfloat16, n=n, repeats=1), n
+
+
+def cost_model(rate_fp32: float, rate_bf16: float, per_photo: int) -> list[str]:
+    """vggt-1b at 518 px: all pairs vs the retrieval shortlist (upper bound N*k + N - 1 pairs), in
+    hours on this CPU (fp32 and bf16, each measured matmul rate x FORWARD_EFFICIENCY) and in
+    minutes on an H100 (bf16, calibrated on H100_SECONDS_PER_2_FRAMES)."""
     with torch.device("meta"):
         model = build_aggregator("vggt-1b")
     size, deepest = 518, model.depth
     patch = patch_stage_flops(model, 1, size, size)
     pair_blocks = aggregator_flops(model, 2, size, size, deepest, patch_stage=False)
     single = aggregator_flops(model, 1, size, size, deepest, patch_stage=False)
-    cpu_rate = rate_fp32 * FORWARD_EFFICIENCY[torch.float32]
+    h100_rate = aggregator_flops(model, 2, size, size, deepest) / H100_SECONDS_PER_2_FRAMES
+    rates = {
+        "this CPU fp32": rate_fp32 * FORWARD_EFFICIENCY[torch.float32] * 3600,
+        "this CPU bf16": rate_bf16 * FORWARD_EFFICIENCY[torch.bfloat16] * 3600,
+    }
     rows = [
-        "| N | all: pairs | all: PFLOP | all: this CPU (fp32) | retrieval: pairs (<=) | retrieval: PFLOP | "
-        "retrieval: this CPU (fp32) | ratio |",
+        f"(H100 rate implied by {H100_SECONDS_PER_2_FRAMES} s per 2 frames: {h100_rate / 1e12:.0f} TFLOP/s)",
+        "",
+        "| N | candidates | pairs | PFLOP | this CPU fp32 | this CPU bf16 | H100 bf16 | retrieval / all |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for n in (100, 1000):
@@ -111,11 +134,13 @@ def cost_model(rate_fp32: float, per_photo: int) -> list[str]:
         shortlist = min(m, n * per_photo + n - 1)
         all_flops = n * patch + m * pair_blocks
         retrieval_flops = n * patch + n * single + shortlist * pair_blocks
-        rows.append(
-            f"| {n} | {m} | {all_flops / 1e15:.1f} | {all_flops / cpu_rate / 3600:.1f} h | {shortlist} | "
-            f"{retrieval_flops / 1e15:.2f} | {retrieval_flops / cpu_rate / 3600:.2f} h | "
-            f"{retrieval_flops / all_flops:.3f}x |"
-        )
+        for mode, pairs, flops in (("all", m, all_flops), ("retrieval", shortlist, retrieval_flops)):
+            cpu = " | ".join(f"{flops / per_hour:,.1f} h" for per_hour in rates.values())
+            ratio = f"{retrieval_flops / all_flops:.3f}x" if mode == "retrieval" else ""
+            rows.append(
+                f"| {n} | {mode} | {pairs}{' (<=)' if mode == 'retrieval' else ''} | {flops / 1e15:.2f} | {cpu} | "
+                f"{flops / h100_rate / 60:.1f} min | {ratio} |"
+            )
     return rows
 
 
@@ -125,6 +150,7 @@ def main() -> None:
     parser.add_argument("--per-photo", type=int, default=10)
     parser.add_argument("--ckpt", default=None, help="a demo head checkpoint (fit -c experiments/demo.yaml)")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--cost-only", action="store_true", help="only the matmul rates and the cost model")
     args = parser.parse_args()
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     print(f"load average {os.getloadavg()[0]:.1f}; torch {torch.__version__}, {torch.get_num_threads()} threads")
@@ -132,6 +158,9 @@ def main() -> None:
         model_name = next((line.split(":", 1)[1].strip() for line in handle if line.startswith("model name")), "?")
     rates = {"float32": matmul_rate(torch.float32, n=4096, repeats=1)}
     print(f"CPU {model_name}; 4096^3 matmul fp32 {rates['float32'] / 1e9:.1f} GFLOP/s (bf16 at the end)", flush=True)
+    if args.cost_only:
+        print_cost_model(model_name, rates["float32"], args.per_photo)
+        return
     head = f"demo head {args.ckpt}" if args.ckpt else "randomly initialised MoE head (demo size)"
     print(f"tiny backbone, 56 px, {head}; budget {PER_PHOTO_BUDGET} pairs per photo (mst_budget); k={args.per_photo}")
     table = [
@@ -182,16 +211,18 @@ def main() -> None:
             )
             print(table[-1], flush=True)
     print("\n".join(table))
-    efficiency = FORWARD_EFFICIENCY[torch.float32]
-    print(f"\ncost model (backbone/cost.py), vggt-1b at 518 px, k = {args.per_photo}, fp32 matmul rate x {efficiency}:")
-    print("\n".join(cost_model(rates["float32"], args.per_photo)))
     print(json.dumps(results, default=float), flush=True)
-    # bf16 last: without AVX-512 BF16 / AMX oneDNN emulates it, and one 4096^3 product takes minutes
-    a, b = torch.randn(4096, 4096).bfloat16(), torch.randn(4096, 4096).bfloat16()
-    start = time.perf_counter()
-    torch.matmul(a, b)
-    bf16 = 2 * 4096**3 / (time.perf_counter() - start)
-    print(f"CPU {model_name}; 4096^3 matmul fp32 {rates['float32'] / 1e9:.1f} GFLOP/s, bf16 {bf16 / 1e9:.1f} GFLOP/s")
+    print_cost_model(model_name, rates["float32"], args.per_photo)
+
+
+def print_cost_model(model_name: str, rate_fp32: float, per_photo: int) -> None:
+    # bf16 last: on a CPU without bf16 kernels even the probe takes a while
+    rate_bf16, n = bf16_matmul_rate()
+    fp32, bf16 = f"{rate_fp32 / 1e9:.1f}", f"{rate_bf16 / 1e9:.2f}"
+    print(f"CPU {model_name}; 4096^3 matmul fp32 {fp32} GFLOP/s, {n}^3 bf16 {bf16} GFLOP/s")
+    efficiency = {str(dtype).removeprefix("torch."): share for dtype, share in FORWARD_EFFICIENCY.items()}
+    print(f"\ncost model (backbone/cost.py), vggt-1b at 518 px, k = {per_photo}, matmul rate x {efficiency}:")
+    print("\n".join(cost_model(rate_fp32, rate_bf16, per_photo)))
 
 
 if __name__ == "__main__":
