@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-from pathlib import Path
 from typing import Any, Literal, cast
 
 import lightning as L
@@ -31,10 +30,8 @@ from covis_lightning.backbone.precision import (
     resolve_precision,
 )
 from covis_lightning.data.batch import Batch
-from covis_lightning.data.datasets import FolderDataset
 from covis_lightning.errors import CheckpointError, ConfigError, check_number
 from covis_lightning.identity import ARCHITECTURE_FIELDS, CHECKPOINT_FIELDS, contradicts_checkpoint
-from covis_lightning.io import file_sha256
 from covis_lightning.metrics.collection import MONITORED_METRIC, EvalMetrics, build_eval_metrics
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, check_bank_limits, check_trains_something, resolve_bank
 from covis_lightning.model.bank_outputs import BankRecorder
@@ -46,14 +43,14 @@ from covis_lightning.model.checkpoint_fit import (
 )
 from covis_lightning.model.finite import check_finite_outputs, check_finite_state, first_non_finite_module
 from covis_lightning.model.head import CoVisOutput, Head, HeadSpec, HeadType, PairFeatures, ZeroShotPooling
-from covis_lightning.model.predict_candidates import FolderPlan, check_candidate_settings, plan_folder
-from covis_lightning.model.predict_journal import PredictJournal, journal_dir
-from covis_lightning.model.predict_windows import check_window_setting, plan_windows
+from covis_lightning.model.predict_candidates import DescriptorSource, FolderPlan, check_candidate_settings
+from covis_lightning.model.predict_journal import PredictJournal
+from covis_lightning.model.predict_plan import PredictModel, PredictSettings, plan_predict
+from covis_lightning.model.predict_windows import check_window_setting
 from covis_lightning.model.predict_writer import (
     PredictionCollector,
     PredictScoreWriter,
     pair_rows,
-    predict_root,
     window_keys,
 )
 from covis_lightning.notices import silence_lightning_notices
@@ -327,76 +324,15 @@ class CoVisModel(L.LightningModule):
             self._plan_predict()
 
     def _plan_predict(self) -> None:
-        """The candidate stage of a photo folder (model/predict_candidates.py), before the predict
-        loader is built: it restricts the folder dataset to the pairs the head will score."""
+        """Predict's planning stage (model/predict_plan.py), before the predict loader is built: it
+        restricts a photo folder's dataset to the pairs (or windows) the head will score."""
         self._patch_cache.clear()  # the candidate stage may fill it for the pair passes
-        self.predict_plans = {}
-        self.predict_journal = None
-        self._predict_windows = False
-        datamodule = getattr(self.trainer, "datamodule", None)
-        dataset = getattr(datamodule, "datasets", {}).get("predict")
-        setting = self.hparams.get("predict_candidates", "auto")
-        if not isinstance(dataset, FolderDataset):
-            return
-        window = self.hparams.get("predict_window")
-        if dataset.mode != "pairwise":
-            if setting == "retrieval":
-                raise ConfigError(
-                    "model.predict_candidates=retrieval needs data.mode=pairwise (a multiview folder is scored "
-                    "in windows: model.predict_window)"
-                )
-            plan_windows(dataset, window)
-            self._predict_windows = len(dataset.windows) > 1
-            return
-        if window is not None:
-            raise ConfigError(
-                f"model.predict_window={window} needs a multiview checkpoint and data.mode=multiview "
-                "(pairwise predict scores pairs: model.predict_candidates)"
-            )
-        per_photo = int(self.hparams.get("predict_candidates_per_photo", 10))
-        strategy = self.trainer.strategy
-        plan = plan_folder(self, dataset, setting, per_photo, strategy.root_device)
-        # Under DDP every rank ran the descriptor pass (filling its own patch cache); rank 0's
-        # shortlist is the one, so every rank's dataset holds the same pairs (a no-op on one device).
-        plan.pairs = strategy.broadcast(plan.pairs, src=0)
-        self.predict_plans[plan.graph] = plan
-        self.predict_journal = self._open_journal(plan, dataset)  # rank 0 only
-        todo = plan.pairs
-        if self.predict_journal is not None:
-            done = self.predict_journal.done(plan.graph)
-            todo = [pair for pair in plan.pairs if pair not in done]
-            if done:
-                log.info(
-                    "predict journal %s: reusing %d scored pair(s) of an unfinished predict; %d left to score",
-                    self.predict_journal.folder,
-                    len(done),
-                    len(todo),
-                )
-        todo = strategy.broadcast(todo, src=0)
-        # Every pair journaled (killed while writing): one replayed pair keeps the loop, and so the writer, running.
-        dataset.set_pairs(todo or plan.pairs[:1])
-
-    def _open_journal(self, plan: FolderPlan, dataset: FolderDataset) -> PredictJournal | None:
-        """The folder's predict journal (model/predict_journal.py), keyed on everything its scores
-        depend on; None where predict writes nothing and on every rank but 0 (under DDP the writer
-        gathers each batch on rank 0, which journals it)."""
-        trainer = self.trainer
-        if not trainer.is_global_zero or (is_fast_dev_run(trainer) and not self.hparams.get("predict_dir")):
-            return None
-        hp = self.hparams
-        checkpoint = trainer.ckpt_path
-        model_key = {
-            "checkpoint_sha256": file_sha256(checkpoint) if checkpoint and Path(checkpoint).is_file() else None,
-            "backbone_weights": self.weights_fingerprint,
-            **{field: hp.get(field) for field in ARCHITECTURE_FIELDS},
-            "backbone_precision": self.backbone.precision,
-            "images": {"size": dataset.loader.size, "mode": dataset.loader.mode, "patch": dataset.loader.patch_size},
-            "candidates": plan.candidates,
-            "candidates_per_photo": plan.per_photo if plan.candidates == "retrieval" else None,
-        }
-        photos = {name: file_sha256(path) for name, path in zip(plan.names, plan.files)}
-        folder = journal_dir(predict_root(self))
-        return PredictJournal.open(folder, model_key, photos, plan.graph, plan.names, plan.pairs)
+        dataset = getattr(getattr(self.trainer, "datamodule", None), "datasets", {}).get("predict")
+        descriptors = DescriptorSource(self.backbone, max(self.layers), self._patch_cache)
+        model = PredictModel.of(descriptors, self.weights_fingerprint, self.hparams)
+        plan = plan_predict(self.trainer, dataset, PredictSettings.from_hparams(self.hparams), model)
+        # read by predict_step and by the writer (model/predict_writer.py)
+        self.predict_plans, self.predict_journal, self._predict_windows = plan.folders, plan.journal, plan.windowed
 
     def apply_backbone_precision(self, device: torch.device | str) -> str:
         """Resolve ``backbone_precision`` for ``device`` and cast the backbone if that changes

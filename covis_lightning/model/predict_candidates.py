@@ -27,7 +27,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from covis_lightning.backbone import Aggregator, PatchTokenCache
 from covis_lightning.backbone.pooling import view_descriptors
+from covis_lightning.data.datasets import FolderDataset
 from covis_lightning.pairs import candidate_shortlist, num_pairs
 
 log = logging.getLogger(__name__)
@@ -62,6 +64,16 @@ class FolderPlan:
         }
 
 
+@dataclass(frozen=True)
+class DescriptorSource:
+    """What the retrieval descriptor pass reads of the model: its loaded backbone, the deepest
+    layer a head reads, and the patch cache the pair passes will look the photos up in."""
+
+    backbone: Aggregator
+    layer: int
+    patch_cache: PatchTokenCache
+
+
 def check_candidate_settings(setting: str, per_photo: int) -> None:
     if setting not in CANDIDATE_SETTINGS:
         raise ValueError(f"model.predict_candidates must be one of {', '.join(CANDIDATE_SETTINGS)}, got {setting!r}")
@@ -78,23 +90,26 @@ def resolve_candidates(setting: str, n_photos: int) -> tuple[str, str]:
     return "all", f"auto: {n_photos} photos <= {AUTO_RETRIEVAL_ABOVE}"
 
 
-def retrieval_similarity(model: Any, dataset: Any, device: torch.device) -> np.ndarray:
+def retrieval_similarity(source: DescriptorSource, dataset: FolderDataset, device: torch.device) -> np.ndarray:
     """Cosine similarity [N, N] of the photos' descriptors: one single-image backbone pass per
     photo up to the deepest layer the head reads; its patch stage goes into the model's
     PatchTokenCache under the keys ``predict_step`` looks up, (folder name, photo index)."""
-    layer = max(model.layers)
     rows = []
     with torch.no_grad():
         for index, path in enumerate(dataset.files):
             image = dataset.loader(path)[None, None].to(device)
-            patch = model._patch_cache.tokens(image, [[(dataset.name, index)]])
-            rows.append(view_descriptors(model.backbone, layer, patch_tokens=patch)[0, 0].cpu().double().numpy())
+            patch = source.patch_cache.tokens(image, [[(dataset.name, index)]])
+            rows.append(
+                view_descriptors(source.backbone, source.layer, patch_tokens=patch)[0, 0].cpu().double().numpy()
+            )
     desc = np.stack(rows)
     desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
     return desc @ desc.T
 
 
-def plan_folder(model: Any, dataset: Any, setting: str, per_photo: int, device: torch.device) -> FolderPlan:
+def plan_folder(
+    source: DescriptorSource, dataset: FolderDataset, setting: str, per_photo: int, device: torch.device
+) -> FolderPlan:
     """Choose the folder's candidate pairs (running the descriptor pass when ``retrieval``) and
     restrict ``dataset`` to them. Logs the choice once."""
     n = len(dataset.files)
@@ -109,8 +124,8 @@ def plan_folder(model: Any, dataset: Any, setting: str, per_photo: int, device: 
     )
     if candidates == "retrieval":
         start = time.perf_counter()
-        model.backbone.to(device)  # the strategy moves the whole model there next; descriptors run there now
-        plan.pairs = candidate_shortlist(retrieval_similarity(model, dataset, device), per_photo)
+        source.backbone.to(device)  # the strategy moves the whole model there next; descriptors run there now
+        plan.pairs = candidate_shortlist(retrieval_similarity(source, dataset, device), per_photo)
         plan.descriptor_s = time.perf_counter() - start
         dataset.set_pairs(plan.pairs)
         log.info(
@@ -132,6 +147,7 @@ def plan_folder(model: Any, dataset: Any, setting: str, per_photo: int, device: 
 __all__ = [
     "AUTO_RETRIEVAL_ABOVE",
     "CANDIDATE_SETTINGS",
+    "DescriptorSource",
     "FolderPlan",
     "check_candidate_settings",
     "plan_folder",

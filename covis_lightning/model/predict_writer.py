@@ -269,10 +269,15 @@ def _distributed(trainer: Any) -> bool:
 
 
 def predict_root(pl_module: Any) -> Path:
+    """Where ``pl_module``'s predict writes (``output_root``)."""
+    return output_root(pl_module.hparams.get("predict_dir"), pl_module.trainer)
+
+
+def output_root(predict_dir: str | None, trainer: Any) -> Path:
     """Where predict writes: ``model.predict_dir``, else ``<run dir>/predictions`` (``run_folder.run_dir``)."""
-    if pl_module.hparams.get("predict_dir"):
-        return Path(pl_module.hparams.predict_dir).expanduser()  # "~/out" must not make a folder named "~"
-    return run_dir(pl_module.trainer) / "predictions"
+    if predict_dir:
+        return Path(predict_dir).expanduser()  # "~/out" must not make a folder named "~"
+    return run_dir(trainer) / "predictions"
 
 
 def _earlier_graphs(root: Path) -> list[str]:
