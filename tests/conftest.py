@@ -1,14 +1,16 @@
-"""Shared test fixtures.
+"""Shared test fixtures (used by several test folders; a folder's own ones live in its conftest.py).
 
 `synthetic_root` builds ONE tiny synthetic Co-VisiON dataset per test session (a few
 seconds) in the real on-disk layout; tests must treat it as read-only (copy it when a
-test needs to modify files).
+test needs to modify files). `trained_run` is one tiny fit on it, shared by every test
+that only needs a trained checkpoint.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 # One intra-op thread per test process (and per spawned DDP rank / CLI subprocess, which
 # inherit the variable). The test models are tiny: with 2 OpenMP threads on a shared 2-core
@@ -64,3 +66,44 @@ def index_cache(tmp_path_factory) -> Path:
     """One dataset-index cache folder for the session (CLI and experiment-config runs): the
     read-only fixture roots are indexed once."""
     return tmp_path_factory.mktemp("index_cache")
+
+
+@pytest.fixture()
+def work(tmp_path, monkeypatch) -> Path:
+    """A temporary working directory (relative 'runs/' of a CLI run lands here)."""
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One intra-op thread: on a shared 2-core machine two threads contend (3x slower), and a fixed
+    thread count keeps CPU float reductions in one order, which exact comparisons rely on."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def trained_run(synthetic_root, tmp_path_factory) -> SimpleNamespace:
+    """One tiny pairwise fit (1 epoch, 3 batches) shared by the suite: config, checkpoint, run dir."""
+    from reliability_helpers import run_dirs, tiny_config, write_yaml
+
+    from covis_lightning.cli import main
+
+    tmp = tmp_path_factory.mktemp("trained")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cfg = write_yaml(
+            tmp / "cfg.yaml",
+            tiny_config(synthetic_root, tmp, name="trained", trainer={"max_epochs": 1, "limit_train_batches": 3}),
+        )
+        main(["fit", "-c", str(cfg)])
+    finally:
+        torch.set_num_threads(before)
+    run = run_dirs(tmp / "runs", "trained")[-1]
+    return SimpleNamespace(
+        tmp=tmp, cfg=cfg, ckpt=run / "checkpoints" / "last.ckpt", run=run, root=synthetic_root.gibson_root
+    )

@@ -13,6 +13,7 @@ import time
 import pytest
 import torch
 from reliability_helpers import (
+    HELPERS,
     REPO,
     assert_same_tensors,
     cli_subprocess,
@@ -30,8 +31,7 @@ from covis_lightning.identity import resolve_last_checkpoint
 # 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
 # kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and
 # step 11 is lost. Both runs' last.ckpt is then written at step 14, the final weights.
-# The child imports reliability_helpers (the KillAtStep callback) from here, after this checkout.
-HELPERS = REPO / "tests" / "reliability"
+# The child imports reliability_helpers (the KillAtStep callback) from HELPERS, after this checkout.
 EVERY = ["--checkpoint.every_n_train_steps=2"]
 
 

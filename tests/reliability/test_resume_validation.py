@@ -19,12 +19,11 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from reliability_helpers import REPO, cli_subprocess, read_metrics, run_dirs, tiny_config, write_yaml
+from reliability_helpers import HELPERS, cli_subprocess, read_metrics, run_dirs, tiny_config, write_yaml
 
 from covis_lightning.cli import main
 from covis_lightning.training.pending_validation import rerun_validation_first, validation_pending
 
-HELPERS = REPO / "tests" / "reliability"
 FLAGS = ["--checkpoint.every_n_train_steps=3"]
 BANK = {"a": {}, "b": {"head": "standard"}, "c": {"pair_features": "simple"}}
 

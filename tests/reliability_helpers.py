@@ -18,7 +18,9 @@ import torch
 import yaml
 from lightning.pytorch import Callback
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
+# A child process imports the test-only callbacks below from this folder (``pythonpath=(HELPERS,)``).
+HELPERS = Path(__file__).resolve().parent
 
 # 6 + 6 + 6 + 10 = 28 training pairs; 15 validation pairs (odd on purpose).
 TRAIN_GRAPHS = [("Synth003-2", "0"), ("Synth004-2", "0"), ("Synth005-2", "0"), ("Synth004-1", "0")]
