@@ -222,6 +222,16 @@ class LastCkptProbe(Callback):
             self.out.write_text(json.dumps(steps))
 
 
+class Interrupted(Exception):
+    """Stands in for a crash (or a kill) in the middle of a write."""
+
+
+def no_temp_files(folder: Path) -> None:
+    """No temporary file (``*.tmp``) of an atomic write is left anywhere under ``folder``."""
+    leftovers = [p.name for p in folder.rglob("*") if p.name.endswith(".tmp")]
+    assert not leftovers, leftovers
+
+
 class DiskFillsUp:
     """A disk that fills up during one write, for ``monkeypatch.setattr(covis_lightning.io, "open", ...)``:
     the ``nth`` file opened for writing whose path ends with ``suffix`` takes ``room`` bytes, then

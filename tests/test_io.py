@@ -1,9 +1,11 @@
-"""Complete-or-nothing output folders (covis_lightning.io.staged_dir / write_manifest / check_manifest):
-a writer SIGKILLed at any point leaves the previous complete set or the new one, never a mix, and
-no stale file of an earlier set survives beside a new one."""
+"""covis_lightning/io.py: one atomic writer (a single file, a torch file or a folder swapped in whole;
+a full disk is one error naming the user's path) and complete-or-nothing output folders
+(staged_dir / write_manifest / check_manifest): a writer SIGKILLed at any point leaves the previous
+complete set or the new one, never a mix, and no stale file of an earlier set survives beside a new one."""
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import subprocess
@@ -12,9 +14,12 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
+from reliability_helpers import DiskFillsUp, Interrupted, no_temp_files
 
 import covis_lightning.io as cio
-from covis_lightning.io import IncompleteOutputError, check_manifest, staged_dir
+from covis_lightning.errors import OutputWriteError
+from covis_lightning.io import IncompleteOutputError, atomic_save, check_manifest, save_torch_file, staged_dir
 
 WRITER = """
 import sys, time
@@ -158,89 +163,71 @@ def test_sigkill_at_any_point_leaves_one_complete_set(tmp_path, kill_after):
     assert [p.name for p in tmp_path.iterdir()] == ["graph"]
 
 
-# --------------------------------------------------------------------------- validate / test outputs
-EVAL_WRITER = """
-import sys, time
-import numpy as np
-import covis_lightning.analysis.predictions as cap
-from covis_lightning.model.predict_writer import PredictionCollector
-run_dir, tag, pause = sys.argv[1], sys.argv[2], float(sys.argv[3])
-real = cap.save_predictions
-def slow(path, **kw):
-    real(path, **kw)
-    print("saved", flush=True)
-    time.sleep(pause)
-cap.save_predictions = slow
-n = 4
-rows = {"prob": np.full(n, 0.25 if tag == "old" else 0.75, np.float32), "label": np.array([0, 1, 0, 1], np.float32),
-        "graph": np.zeros(n, np.int64), "graph_name": np.array(["G/0"] * n), "i": np.array([0, 0, 0, 1]),
-        "j": np.array([1, 2, 3, 2]), "alpha": np.zeros((n, 1), np.float32), "overlap": np.full(n, np.nan, np.float32),
-        "layer_probs": np.zeros((n, 1), np.float32)}
-PredictionCollector.write(run_dir, "test", rows, layers=[1], gated=False, meta={"model": tag})
-print("done", flush=True)
-"""
+def test_torch_save_on_a_full_disk_is_one_error_naming_the_users_file(tmp_path, monkeypatch):
+    """torch's zip writer turns the ENOSPC of its file into a RuntimeError (inline_container.cc);
+    the one writer still reports the user's path, never the hidden .partial, and keeps the old file."""
+    import covis_lightning.io as cio
+
+    target = tmp_path / "head.ckpt"
+    target.write_bytes(b"previous good state")
+    monkeypatch.setattr(cio, "open", DiskFillsUp(".partial"), raising=False)
+    with pytest.raises(OutputWriteError) as err:
+        atomic_save(target, lambda temporary: save_torch_file({"w": torch.zeros(10_000)}, temporary))
+    assert str(err.value) == f"cannot write {target}: No space left on device"
+    assert target.read_bytes() == b"previous good state"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["head.ckpt"]
 
 
-def _eval_write(run_dir: Path, tag: str, pause: float = 0.0, kill_after: str | None = None) -> None:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(cio.__file__).parents[1]), *sys.path])}
-    proc = subprocess.Popen(
-        [sys.executable, "-c", EVAL_WRITER, str(run_dir), tag, str(pause)], stdout=subprocess.PIPE, text=True, env=env
-    )
-    for line in proc.stdout:
-        if kill_after and line.strip() == kill_after:
-            os.kill(proc.pid, signal.SIGKILL)
-            break
-    assert proc.wait(timeout=120) in ((-signal.SIGKILL,) if kill_after else (0,))
+def test_a_folder_is_swapped_in_whole_or_not_at_all(tmp_path):
+    """A set of files saved as one (a bank's heads/): a failure part-way leaves the old set as it was."""
+    target = tmp_path / "heads"
 
+    def write(files: dict[str, bytes], fail_at: str | None = None):
+        def save(temporary: Path) -> None:
+            for name, data in files.items():
+                if name == fail_at:
+                    raise OSError(errno.ENOSPC, "No space left on device")
+                (temporary / name).parent.mkdir(parents=True, exist_ok=True)
+                (temporary / name).write_bytes(data)
 
-def _eval_write_here(run_dir: Path, tag: str) -> None:
-    """The same write as EVAL_WRITER, in this process."""
-    import numpy as np
+        return save
 
-    from covis_lightning.model.predict_writer import PredictionCollector
-
-    n = 4
-    rows = {
-        "prob": np.full(n, 0.25 if tag == "old" else 0.75, np.float32),
-        "label": np.array([0, 1, 0, 1], np.float32),
-        "graph": np.zeros(n, np.int64),
-        "graph_name": np.array(["G/0"] * n),
-        "i": np.array([0, 0, 0, 1]),
-        "j": np.array([1, 2, 3, 2]),
-        "alpha": np.zeros((n, 1), np.float32),
-        "overlap": np.full(n, np.nan, np.float32),
-        "layer_probs": np.zeros((n, 1), np.float32),
+    atomic_save(target, write({"a/last.ckpt": b"a0", "b/last.ckpt": b"b0"}))
+    with pytest.raises(OutputWriteError, match=r"cannot write .*heads: No space left on device"):
+        atomic_save(target, write({"a/last.ckpt": b"a1", "b/last.ckpt": b"b1"}, fail_at="b/last.ckpt"))
+    assert {p.relative_to(target).as_posix(): p.read_bytes() for p in target.rglob("*.ckpt")} == {
+        "a/last.ckpt": b"a0",
+        "b/last.ckpt": b"b0",
     }
-    PredictionCollector.write(run_dir, "test", rows, layers=[1], gated=False, meta={"model": tag})
+    atomic_save(target, write({"a/last.ckpt": b"a2"}))
+    assert sorted(p.relative_to(target).as_posix() for p in target.rglob("*.ckpt")) == ["a/last.ckpt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["heads"]
 
 
-def test_eval_predictions_are_staged_and_an_old_analysis_goes(tmp_path):
-    from covis_lightning.analysis import load_predictions
+def test_interrupted_text_write_keeps_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "report.md"
+    cio.atomic_write_text(path, "old report\n")
 
-    run = tmp_path / "run"
-    _eval_write_here(run, "old")
-    (run / "test" / "leftover_from_old_code.txt").write_text("stale")
-    (run / "analysis").mkdir()
-    (run / "analysis" / "report.md").write_text("analysis of the old predictions")
-    # an extra file beside a manifest is refused by the reader, not silently mixed in
-    with pytest.raises(ValueError, match="leftover_from_old_code.txt"):
-        load_predictions(run / "test" / "predictions.npz")
-    _eval_write_here(run, "new")
-    assert sorted(p.name for p in (run / "test").iterdir()) == ["MANIFEST.json", "predictions.npz"]
-    assert not (run / "analysis").exists()
-    manifest = check_manifest(run / "test")
-    assert manifest["model"] == {"model": "new"} and manifest["stage"] == "test"
-    assert float(load_predictions(run / "test" / "predictions.npz").probs[0]) == 0.75
+    real_fdopen = cio.os.fdopen
 
+    class HalfThenCrash:  # a file handle that writes half the text, then dies
+        def __init__(self, *args, **kwargs):
+            self.handle = real_fdopen(*args, **kwargs)
 
-def test_eval_writer_killed_mid_write_leaves_the_old_predictions(tmp_path):
-    from covis_lightning.analysis import load_predictions
+        def __enter__(self):
+            return self
 
-    run = tmp_path / "run"
-    _eval_write_here(run, "old")
-    _eval_write(run, "new", pause=30, kill_after="saved")  # the new file is complete in staging, not swapped
-    assert float(load_predictions(run / "test" / "predictions.npz").probs[0]) == 0.25
-    check_manifest(run / "test")
-    from covis_lightning.analysis.predictions import find_predictions
+        def __exit__(self, *exc):
+            self.handle.close()
 
-    assert find_predictions(run) == [run / "test" / "predictions.npz"]  # the staging copy is never read
+        def write(self, text):
+            self.handle.write(text[: len(text) // 2])
+            self.handle.flush()
+            raise Interrupted
+
+    monkeypatch.setattr(cio.os, "fdopen", HalfThenCrash)
+    with pytest.raises(Interrupted):
+        cio.atomic_write_text(path, "new report " * 1000)
+    monkeypatch.undo()
+    assert path.read_text() == "old report\n"
+    no_temp_files(tmp_path)

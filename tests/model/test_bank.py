@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import weakref
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -244,3 +245,39 @@ def test_yaml_number_keys_are_refused_and_quoted_names_stay_apart():
 def test_bad_head_settings_name_the_head(backbone, entry, message):
     with pytest.raises(ValueError, match=message):
         make_bank(backbone, {"ok": {"layers": "1-2"}, "deep": {**entry, "layers": entry.get("layers", "1-4")}})
+
+
+def test_bank_export_swaps_all_heads_and_keeps_an_unimproved_heads_best(tmp_path):
+    """Each validation exports every head's last.ckpt and the improved heads' best.ckpt as ONE set;
+    a head that did not improve keeps its earlier best.ckpt in the new set."""
+    from covis_lightning.model.bank_outputs import BankRecorder
+
+    heads = {name: SimpleNamespace(zero_shot=name == "z") for name in ("a", "b", "z")}
+    trainer = SimpleNamespace(
+        fast_dev_run=False,
+        sanity_checking=False,
+        is_global_zero=True,
+        checkpoint_callback=SimpleNamespace(dirpath=str(tmp_path / "checkpoints")),
+    )
+    model = SimpleNamespace(trainer=trainer, step=0)
+    model.export_head_checkpoint = lambda name: {"head": name, "global_step": model.step}
+
+    class Bank:  # what the recorder reads of a HeadBank: the names and each head's zero_shot
+        def names(self):
+            return list(heads)
+
+        def __getitem__(self, name):
+            return heads[name]
+
+    recorder = BankRecorder(Bank())  # type: ignore[arg-type]
+    model.step = 1
+    recorder._export(trainer, ["a", "b"], model.export_head_checkpoint)
+    model.step = 2
+    recorder._export(trainer, ["b"], model.export_head_checkpoint)
+    folder = tmp_path / "checkpoints" / "heads"
+    saved = {
+        p.relative_to(folder).as_posix(): torch.load(p, weights_only=True, map_location="cpu")["global_step"]
+        for p in folder.rglob("*.ckpt")
+    }
+    assert saved == {"a/last.ckpt": 2, "a/best.ckpt": 1, "b/last.ckpt": 2, "b/best.ckpt": 2}  # z: zero-shot
+    assert sorted(p.name for p in folder.parent.iterdir()) == ["heads"]

@@ -4,27 +4,23 @@ file behind; readers check what they load (format version, shapes) and refuse a 
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from reliability_helpers import REPO, write_split
+from reliability_helpers import REPO, Interrupted, no_temp_files, write_split
 
 from covis_lightning import io as cio
 from covis_lightning.analysis.predictions import PREDICTIONS_VERSION, load_predictions, save_predictions
 from covis_lightning.data import CoVisionDataModule
+from covis_lightning.io import check_manifest
 from covis_lightning.model.predict_writer import GraphScoreCollector
 from covis_lightning.pairs.pairs_file import read_pairs, write_pairs
-
-
-class Interrupted(Exception):
-    """Stands in for a crash (or a kill) in the middle of a write."""
-
-
-def _no_temp_files(folder: Path) -> None:
-    leftovers = [p.name for p in folder.rglob("*") if p.name.endswith(".tmp")]
-    assert not leftovers, leftovers
 
 
 def _predictions(path: Path, probs) -> None:
@@ -40,35 +36,6 @@ def _predictions(path: Path, probs) -> None:
     )
 
 
-def test_interrupted_text_write_keeps_the_old_file(tmp_path, monkeypatch):
-    path = tmp_path / "report.md"
-    cio.atomic_write_text(path, "old report\n")
-
-    real_fdopen = cio.os.fdopen
-
-    class HalfThenCrash:  # a file handle that writes half the text, then dies
-        def __init__(self, *args, **kwargs):
-            self.handle = real_fdopen(*args, **kwargs)
-
-        def __enter__(self):
-            return self
-
-        def __exit__(self, *exc):
-            self.handle.close()
-
-        def write(self, text):
-            self.handle.write(text[: len(text) // 2])
-            self.handle.flush()
-            raise Interrupted
-
-    monkeypatch.setattr(cio.os, "fdopen", HalfThenCrash)
-    with pytest.raises(Interrupted):
-        cio.atomic_write_text(path, "new report " * 1000)
-    monkeypatch.undo()
-    assert path.read_text() == "old report\n"
-    _no_temp_files(tmp_path)
-
-
 def test_interrupted_predictions_write_keeps_the_old_file(tmp_path, monkeypatch):
     path = tmp_path / "val" / "predictions.npz"
     _predictions(path, [0.1, 0.9])
@@ -82,7 +49,7 @@ def test_interrupted_predictions_write_keeps_the_old_file(tmp_path, monkeypatch)
         _predictions(path, [0.5, 0.5, 0.5])
     monkeypatch.undo()
     np.testing.assert_array_equal(load_predictions(path).probs, np.array([0.1, 0.9], np.float32))
-    _no_temp_files(tmp_path)
+    no_temp_files(tmp_path)
 
 
 def test_interrupted_score_matrix_write_keeps_old_scores(tmp_path, monkeypatch):
@@ -105,7 +72,7 @@ def test_interrupted_score_matrix_write_keeps_old_scores(tmp_path, monkeypatch):
         collector.write(tmp_path, policy="topk_percent", budget=0.5)
     monkeypatch.undo()
     np.testing.assert_array_equal(np.load(target), old)
-    _no_temp_files(tmp_path)
+    no_temp_files(tmp_path)
 
 
 def test_interrupted_pairs_file_write_keeps_the_old_file(tmp_path, monkeypatch):
@@ -116,7 +83,7 @@ def test_interrupted_pairs_file_write_keeps_the_old_file(tmp_path, monkeypatch):
         write_pairs(path, [("a.png", "c.png"), ("b.png", "c.png")])
     monkeypatch.undo()
     assert read_pairs(path) == [("a.png", "b.png")]
-    _no_temp_files(tmp_path)
+    no_temp_files(tmp_path)
 
 
 def test_predictions_reader_checks_version_and_shapes(tmp_path):
@@ -206,3 +173,91 @@ def test_atomic_outputs_honour_the_umask(tmp_path, umask, mode):
         os.umask(old)
     for name in ("a.txt", "b.npy", "pairs.txt"):
         assert (tmp_path / name).stat().st_mode & 0o777 == mode, name
+
+
+# --------------------------------------------------------------------------- validate / test outputs
+EVAL_WRITER = """
+import sys, time
+import numpy as np
+import covis_lightning.analysis.predictions as cap
+from covis_lightning.model.predict_writer import PredictionCollector
+run_dir, tag, pause = sys.argv[1], sys.argv[2], float(sys.argv[3])
+real = cap.save_predictions
+def slow(path, **kw):
+    real(path, **kw)
+    print("saved", flush=True)
+    time.sleep(pause)
+cap.save_predictions = slow
+n = 4
+rows = {"prob": np.full(n, 0.25 if tag == "old" else 0.75, np.float32), "label": np.array([0, 1, 0, 1], np.float32),
+        "graph": np.zeros(n, np.int64), "graph_name": np.array(["G/0"] * n), "i": np.array([0, 0, 0, 1]),
+        "j": np.array([1, 2, 3, 2]), "alpha": np.zeros((n, 1), np.float32), "overlap": np.full(n, np.nan, np.float32),
+        "layer_probs": np.zeros((n, 1), np.float32)}
+PredictionCollector.write(run_dir, "test", rows, layers=[1], gated=False, meta={"model": tag})
+print("done", flush=True)
+"""
+
+
+def _eval_write(run_dir: Path, tag: str, pause: float = 0.0, kill_after: str | None = None) -> None:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(cio.__file__).parents[1]), *sys.path])}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", EVAL_WRITER, str(run_dir), tag, str(pause)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    for line in proc.stdout:
+        if kill_after and line.strip() == kill_after:
+            os.kill(proc.pid, signal.SIGKILL)
+            break
+    assert proc.wait(timeout=120) in ((-signal.SIGKILL,) if kill_after else (0,))
+
+
+def _eval_write_here(run_dir: Path, tag: str) -> None:
+    """The same write as EVAL_WRITER, in this process."""
+    import numpy as np
+
+    from covis_lightning.model.predict_writer import PredictionCollector
+
+    n = 4
+    rows = {
+        "prob": np.full(n, 0.25 if tag == "old" else 0.75, np.float32),
+        "label": np.array([0, 1, 0, 1], np.float32),
+        "graph": np.zeros(n, np.int64),
+        "graph_name": np.array(["G/0"] * n),
+        "i": np.array([0, 0, 0, 1]),
+        "j": np.array([1, 2, 3, 2]),
+        "alpha": np.zeros((n, 1), np.float32),
+        "overlap": np.full(n, np.nan, np.float32),
+        "layer_probs": np.zeros((n, 1), np.float32),
+    }
+    PredictionCollector.write(run_dir, "test", rows, layers=[1], gated=False, meta={"model": tag})
+
+
+def test_eval_predictions_are_staged_and_an_old_analysis_goes(tmp_path):
+    from covis_lightning.analysis import load_predictions
+
+    run = tmp_path / "run"
+    _eval_write_here(run, "old")
+    (run / "test" / "leftover_from_old_code.txt").write_text("stale")
+    (run / "analysis").mkdir()
+    (run / "analysis" / "report.md").write_text("analysis of the old predictions")
+    # an extra file beside a manifest is refused by the reader, not silently mixed in
+    with pytest.raises(ValueError, match="leftover_from_old_code.txt"):
+        load_predictions(run / "test" / "predictions.npz")
+    _eval_write_here(run, "new")
+    assert sorted(p.name for p in (run / "test").iterdir()) == ["MANIFEST.json", "predictions.npz"]
+    assert not (run / "analysis").exists()
+    manifest = check_manifest(run / "test")
+    assert manifest["model"] == {"model": "new"} and manifest["stage"] == "test"
+    assert float(load_predictions(run / "test" / "predictions.npz").probs[0]) == 0.75
+
+
+def test_eval_writer_killed_mid_write_leaves_the_old_predictions(tmp_path):
+    from covis_lightning.analysis import load_predictions
+
+    run = tmp_path / "run"
+    _eval_write_here(run, "old")
+    _eval_write(run, "new", pause=30, kill_after="saved")  # the new file is complete in staging, not swapped
+    assert float(load_predictions(run / "test" / "predictions.npz").probs[0]) == 0.25
+    check_manifest(run / "test")
+    from covis_lightning.analysis.predictions import find_predictions
+
+    assert find_predictions(run) == [run / "test" / "predictions.npz"]  # the staging copy is never read

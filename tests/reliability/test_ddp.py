@@ -9,7 +9,16 @@ import json
 import numpy as np
 import pytest
 from PIL import Image
-from reliability_helpers import REPO, VAL_PAIRS, cli_subprocess, final_val_metrics, run_dirs, tiny_config, write_yaml
+from reliability_helpers import (
+    REPO,
+    VAL_PAIRS,
+    Interrupted,
+    cli_subprocess,
+    final_val_metrics,
+    run_dirs,
+    tiny_config,
+    write_yaml,
+)
 
 from covis_lightning.analysis.predictions import load_predictions
 from covis_lightning.cli import main
@@ -64,10 +73,6 @@ def test_two_rank_validation_equals_one_rank_and_scores_each_pair_once(trained_r
     assert graph_keys
     for key in graph_keys:
         assert abs(metrics_two[key] - metrics_one[key]) < 1e-6, key
-
-
-class Interrupted(Exception):
-    pass
 
 
 def _predict_args(photos, out, devices: int) -> list[str]:

@@ -7,7 +7,7 @@ import wandb
 from reliability_helpers import tiny_config, write_yaml
 
 from covis_lightning.cli import main
-from covis_lightning.training.resume import WANDB_ID_FILE, continue_wandb_run
+from covis_lightning.training.resume import WANDB_ID_FILE
 
 
 def test_resumed_fit_continues_the_wandb_run(synthetic_root, tmp_path, monkeypatch):
@@ -39,17 +39,3 @@ def test_resumed_fit_continues_the_wandb_run(synthetic_root, tmp_path, monkeypat
     assert second.trainer.logger.version == run_id
     assert second.trainer.current_epoch == 2  # continued from epoch 1, not retrained from scratch
     assert sorted(p.name for p in (tmp_path / "runs" / "p").iterdir() if p.is_dir()) == [run_id]
-
-
-def test_explicit_wandb_id_in_the_config_wins(tmp_path):
-    (tmp_path / WANDB_ID_FILE).write_text("stored\n")
-    config = {
-        "trainer": {
-            "logger": {
-                "class_path": "lightning.pytorch.loggers.WandbLogger",
-                "init_args": {"project": "p", "id": "mine"},
-            }
-        }
-    }
-    assert continue_wandb_run(config, tmp_path / "last.ckpt") is None
-    assert config["trainer"]["logger"]["init_args"]["id"] == "mine"

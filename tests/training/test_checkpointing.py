@@ -12,11 +12,10 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from reliability_helpers import DiskFillsUp, read_metrics, run_dirs, tiny_config, write_yaml
+from reliability_helpers import read_metrics, run_dirs, tiny_config, write_yaml
 
 from covis_lightning.cli import main
 from covis_lightning.errors import OutputWriteError
-from covis_lightning.io import atomic_save, save_torch_file
 from covis_lightning.training.checkpointing import atomic_save_checkpoint
 
 STEPS = 14  # 7 steps per epoch, 2 epochs
@@ -144,77 +143,3 @@ def test_sharded_checkpoint_folder_is_swapped_whole(tmp_path):
     atomic_save_checkpoint(Sharded(b"new"), target)
     assert (target / "shard0").read_bytes() == b"new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["last.ckpt"]
-
-
-def test_torch_save_on_a_full_disk_is_one_error_naming_the_users_file(tmp_path, monkeypatch):
-    """torch's zip writer turns the ENOSPC of its file into a RuntimeError (inline_container.cc);
-    the one writer still reports the user's path, never the hidden .partial, and keeps the old file."""
-    import covis_lightning.io as cio
-
-    target = tmp_path / "head.ckpt"
-    target.write_bytes(b"previous good state")
-    monkeypatch.setattr(cio, "open", DiskFillsUp(".partial"), raising=False)
-    with pytest.raises(OutputWriteError) as err:
-        atomic_save(target, lambda temporary: save_torch_file({"w": torch.zeros(10_000)}, temporary))
-    assert str(err.value) == f"cannot write {target}: No space left on device"
-    assert target.read_bytes() == b"previous good state"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["head.ckpt"]
-
-
-def test_a_folder_is_swapped_in_whole_or_not_at_all(tmp_path):
-    """A set of files saved as one (a bank's heads/): a failure part-way leaves the old set as it was."""
-    target = tmp_path / "heads"
-
-    def write(files: dict[str, bytes], fail_at: str | None = None):
-        def save(temporary: Path) -> None:
-            for name, data in files.items():
-                if name == fail_at:
-                    raise OSError(errno.ENOSPC, "No space left on device")
-                (temporary / name).parent.mkdir(parents=True, exist_ok=True)
-                (temporary / name).write_bytes(data)
-
-        return save
-
-    atomic_save(target, write({"a/last.ckpt": b"a0", "b/last.ckpt": b"b0"}))
-    with pytest.raises(OutputWriteError, match=r"cannot write .*heads: No space left on device"):
-        atomic_save(target, write({"a/last.ckpt": b"a1", "b/last.ckpt": b"b1"}, fail_at="b/last.ckpt"))
-    assert {p.relative_to(target).as_posix(): p.read_bytes() for p in target.rglob("*.ckpt")} == {
-        "a/last.ckpt": b"a0",
-        "b/last.ckpt": b"b0",
-    }
-    atomic_save(target, write({"a/last.ckpt": b"a2"}))
-    assert sorted(p.relative_to(target).as_posix() for p in target.rglob("*.ckpt")) == ["a/last.ckpt"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["heads"]
-
-
-def test_bank_export_swaps_all_heads_and_keeps_an_unimproved_heads_best(tmp_path):
-    """Each validation exports every head's last.ckpt and the improved heads' best.ckpt as ONE set;
-    a head that did not improve keeps its earlier best.ckpt in the new set."""
-    from covis_lightning.model.bank_outputs import BankRecorder
-
-    heads = {name: SimpleNamespace(zero_shot=name == "z") for name in ("a", "b", "z")}
-    trainer = SimpleNamespace(
-        fast_dev_run=False,
-        sanity_checking=False,
-        is_global_zero=True,
-        checkpoint_callback=SimpleNamespace(dirpath=str(tmp_path / "checkpoints")),
-    )
-    model = SimpleNamespace(trainer=trainer, step=0)
-    model.export_head_checkpoint = lambda name: {"head": name, "global_step": model.step}
-
-    class Bank:  # what the recorder reads of a HeadBank: the names and each head's zero_shot
-        def names(self):
-            return list(heads)
-
-        def __getitem__(self, name):
-            return heads[name]
-
-    recorder = BankRecorder(Bank())  # type: ignore[arg-type]
-    model.step = 1
-    recorder._export(trainer, ["a", "b"], model.export_head_checkpoint)
-    model.step = 2
-    recorder._export(trainer, ["b"], model.export_head_checkpoint)
-    folder = tmp_path / "checkpoints" / "heads"
-    saved = {p.relative_to(folder).as_posix(): _load(p)["global_step"] for p in folder.rglob("*.ckpt")}
-    assert saved == {"a/last.ckpt": 2, "a/best.ckpt": 1, "b/last.ckpt": 2, "b/best.ckpt": 2}  # z: zero-shot
-    assert sorted(p.name for p in folder.parent.iterdir()) == ["heads"]
