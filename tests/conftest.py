@@ -88,7 +88,7 @@ def one_torch_thread():
 @pytest.fixture(scope="session")
 def trained_run(synthetic_root, tmp_path_factory) -> SimpleNamespace:
     """One tiny pairwise fit (1 epoch, 3 batches) shared by the suite: config, checkpoint, run dir."""
-    from reliability_helpers import run_dirs, tiny_config, write_yaml
+    from run_helpers import run_dirs, tiny_config, write_yaml
 
     from covis_lightning.cli import main
 

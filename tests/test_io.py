@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from reliability_helpers import DiskFillsUp, Interrupted, no_temp_files
+from run_helpers import DiskFillsUp, Interrupted, no_temp_files
 
 import covis_lightning.io as cio
 from covis_lightning.errors import OutputWriteError

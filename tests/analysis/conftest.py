@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from analysis_fixtures import tiny_arrays
+from analysis_helpers import tiny_arrays
 from PIL import Image
 
 from covis_lightning.analysis import predictions_path, save_predictions

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from analysis_fixtures import tiny_arrays
+from analysis_helpers import tiny_arrays
 
 from covis_lightning.analysis import PredictionsFormatError, load_predictions, save_predictions
 

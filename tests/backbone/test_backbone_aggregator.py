@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from backbone_reference import reference_aggregator
+from backbone_helpers import reference_aggregator
 
 from covis_lightning.backbone import build_aggregator
 

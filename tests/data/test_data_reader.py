@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 import pytest
-from covis_data_helpers import csv_row, write_graph
+from data_helpers import csv_row, write_graph
 from PIL import Image
 
 from covis_lightning.data import reader

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from covis_data_helpers import write_graph
+from data_helpers import write_graph
 
 from covis_lightning.data import CoVisionDataModule, DataFormatError, load_index, load_split
 from covis_lightning.data.reader import read_ground_truth

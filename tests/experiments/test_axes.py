@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import yaml
-from experiment_runner import EXPERIMENTS, load_generator, set_fixture_env, smoke_overrides
+from experiment_helpers import EXPERIMENTS, load_generator, set_fixture_env, smoke_overrides
 
 from covis_lightning.cli import build_cli
 from covis_lightning.model.bank import resolve_bank

@@ -6,7 +6,7 @@ import math
 
 import pytest
 import yaml
-from experiment_runner import (
+from experiment_helpers import (
     EXPERIMENTS,
     composed_section,
     experiment_configs,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from experiment_runner import EXPERIMENTS, REPO, SWEEPS, load_generator, set_fixture_env, smoke_overrides
+from experiment_helpers import EXPERIMENTS, REPO, SWEEPS, load_generator, set_fixture_env, smoke_overrides
 from wandb import wandb_agent
 
 from covis_lightning.cli import main

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reliability_helpers import REPO, Interrupted, no_temp_files, write_split
+from run_helpers import REPO, Interrupted, no_temp_files, write_split
 
 from covis_lightning import io as cio
 from covis_lightning.analysis.predictions import PREDICTIONS_VERSION, load_predictions, save_predictions

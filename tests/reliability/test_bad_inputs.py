@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from reliability_helpers import REPO, DiskFillsUp, tiny_config, write_split, write_yaml
+from run_helpers import REPO, DiskFillsUp, tiny_config, write_split, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions, save_predictions
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights, parse_layers

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 from PIL import Image
-from reliability_helpers import (
+from run_helpers import (
     REPO,
     VAL_PAIRS,
     Interrupted,

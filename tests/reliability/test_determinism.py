@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from reliability_helpers import (
+from run_helpers import (
     assert_same_tensors,
     final_val_metrics,
     run_dirs,

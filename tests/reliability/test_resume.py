@@ -12,7 +12,7 @@ import time
 
 import pytest
 import torch
-from reliability_helpers import (
+from run_helpers import (
     HELPERS,
     REPO,
     assert_same_tensors,
@@ -31,7 +31,7 @@ from covis_lightning.identity import resolve_last_checkpoint
 # 28 train pairs / batch 4 = 7 steps per epoch; 2 epochs = 14 steps. A checkpoint every 2 steps and a
 # kill when step 11 starts: last.ckpt holds step 10 = epoch 1 after 3 of 7 batches (mid-epoch), and
 # step 11 is lost. Both runs' last.ckpt is then written at step 14, the final weights.
-# The child imports reliability_helpers (the KillAtStep callback) from HELPERS, after this checkout.
+# The child imports run_helpers (the KillAtStep callback) from HELPERS, after this checkout.
 EVERY = ["--checkpoint.every_n_train_steps=2"]
 
 
@@ -39,7 +39,7 @@ def test_sigkill_mid_epoch_then_ckpt_path_last_equals_uninterrupted(synthetic_ro
     cfg = write_yaml(tmp_path / "cfg.yaml", tiny_config(synthetic_root, tmp_path, name="resume"))
     kill = write_yaml(
         tmp_path / "kill.yaml",
-        {"trainer": {"callbacks": [{"class_path": "reliability_helpers.KillAtStep", "init_args": {"step": 11}}]}},
+        {"trainer": {"callbacks": [{"class_path": "run_helpers.KillAtStep", "init_args": {"step": 11}}]}},
     )
     killed = cli_subprocess(["fit", "-c", str(cfg), "-c", str(kill), *EVERY], cwd=tmp_path, pythonpath=(HELPERS,))
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
@@ -117,7 +117,7 @@ def test_sigusr1_outside_slurm_saves_when_configured(synthetic_root, tmp_path):
                 "callbacks": [
                     {"class_path": "covis_lightning.training.SaveOnSignal", "init_args": {"signals": ["SIGUSR1"]}},
                     {
-                        "class_path": "reliability_helpers.SignalAtStep",
+                        "class_path": "run_helpers.SignalAtStep",
                         "init_args": {"step": 3, "signal_name": "SIGUSR1"},
                     },
                 ],
@@ -174,11 +174,7 @@ def test_sigterm_during_validation_saves_the_trained_epoch(synthetic_root, tmp_p
     )
     hook = write_yaml(
         tmp_path / "hook.yaml",
-        {
-            "trainer": {
-                "callbacks": [{"class_path": "reliability_helpers.SignalInValidation", "init_args": {"epoch": 1}}]
-            }
-        },
+        {"trainer": {"callbacks": [{"class_path": "run_helpers.SignalInValidation", "init_args": {"epoch": 1}}]}},
     )
     run = cli_subprocess(["fit", "-c", str(cfg), "-c", str(hook)], cwd=tmp_path, pythonpath=(HELPERS,))
     out = run.stdout + run.stderr

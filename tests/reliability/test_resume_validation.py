@@ -3,7 +3,7 @@ validation re-runs that validation on ``--ckpt_path last``, so metrics.csv, the 
 per-head ones too), the plateau state and the weights equal an uninterrupted run's; a signal stops it
 with exit status 143 after saving.
 
-Each killed run is a real CLI subprocess; ``reliability_helpers.KillAt`` sends the signal at an exact
+Each killed run is a real CLI subprocess; ``run_helpers.KillAt`` sends the signal at an exact
 call inside epoch 0's validation (no timing). 3 training steps per epoch and a step save every 3 steps:
 when epoch 0's validation starts, last.ckpt holds step 3, saved at the epoch's last batch BEFORE that
 validation (Lightning resumed it as a finished epoch, and metrics.csv had val rows for epoch 1 only).
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from reliability_helpers import HELPERS, cli_subprocess, read_metrics, run_dirs, tiny_config, write_yaml
+from run_helpers import HELPERS, cli_subprocess, read_metrics, run_dirs, tiny_config, write_yaml
 
 from covis_lightning.cli import main
 
@@ -87,7 +87,7 @@ def assert_same_fit(resumed: Path, straight: Path) -> None:
 def kill_and_resume(synthetic_root, tmp: Path, kind: str, point: str, signal_name: str = "SIGKILL", **kill) -> Path:
     cfg = config(synthetic_root, tmp, kind)
     hook = {
-        "class_path": "reliability_helpers.KillAt",
+        "class_path": "run_helpers.KillAt",
         "init_args": {"point": point, "signal_name": signal_name, **kill},
     }
     killer = write_yaml(tmp / "kill.yaml", {"trainer": {"callbacks": [hook]}})

@@ -14,7 +14,7 @@ import warnings
 
 import pytest
 import torch
-from reliability_helpers import (
+from run_helpers import (
     assert_same_tensors,
     final_val_metrics,
     run_dirs,

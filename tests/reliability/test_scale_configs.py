@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 import yaml
-from reliability_helpers import REPO, tiny_config, write_yaml
+from run_helpers import REPO, tiny_config, write_yaml
 
 from covis_lightning.backbone import build_aggregator
 from covis_lightning.cli import main

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import wandb
-from reliability_helpers import tiny_config, write_yaml
+from run_helpers import tiny_config, write_yaml
 
 from covis_lightning.cli import main
 from covis_lightning.training.resume import WANDB_ID_FILE

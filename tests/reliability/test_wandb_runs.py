@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 import torch
-from reliability_helpers import subprocess_env, tiny_config, write_yaml
-from wandb_records import exit_code, history, run_records, summary
+from run_helpers import subprocess_env, tiny_config, write_yaml
+from wandb_helpers import exit_code, history, run_records, summary
 
 from covis_lightning.io import check_manifest
 from covis_lightning.training.resume import WANDB_ID_FILE

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _sfm_rooms import make_room  # noqa: E402
+from room_helpers import make_room  # noqa: E402
 
 from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.pairs.selection import is_connected  # noqa: E402

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _sfm_rooms import make_room  # noqa: E402
+from room_helpers import make_room  # noqa: E402
 
 from covis_lightning.pairs.pairs_file import read_pairs  # noqa: E402
 from covis_lightning.sfm.colmap import ColmapOptions, extract_features, import_pycolmap, match_and_map  # noqa: E402

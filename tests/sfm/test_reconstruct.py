@@ -18,7 +18,7 @@ import yaml
 from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _photos import LISTED, make_photo_folder  # noqa: E402
+from photo_helpers import LISTED, make_photo_folder  # noqa: E402
 
 from covis_lightning.pairs.pairs_file import read_pairs, write_pairs  # noqa: E402
 from covis_lightning.sfm.__main__ import main  # noqa: E402

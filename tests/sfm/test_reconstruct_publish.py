@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _photos import LISTED, make_photo_folder  # noqa: E402
+from photo_helpers import LISTED, make_photo_folder  # noqa: E402
 
 import covis_lightning.io as io_module  # noqa: E402
 import covis_lightning.sfm.reconstruct as reconstruct_module  # noqa: E402

@@ -2,7 +2,7 @@
 photo without keypoints named, a model below min_model_size not reported as the model, and a
 resumed run saying what it reused and which files changed.
 
-One folder (the 8 photos of _photos plus a blank one) is reconstructed three times in a module
+One folder (the 8 photos of photo_helpers plus a blank one) is reconstructed three times in a module
 fixture (fresh; resumed with min_model_size 9; resumed again), with PIL's decompression-bomb
 limit lowered so that the 256x192 photos are "large"; each test reads what those runs said."""
 
@@ -21,7 +21,7 @@ import pytest
 from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _photos import LISTED, make_photo_folder  # noqa: E402
+from photo_helpers import LISTED, make_photo_folder  # noqa: E402
 
 import covis_lightning.sfm.colmap as colmap  # noqa: E402
 from covis_lightning.pairs.pairs_file import write_pairs  # noqa: E402

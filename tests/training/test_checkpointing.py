@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from reliability_helpers import read_metrics, run_dirs, tiny_config, write_yaml
+from run_helpers import read_metrics, run_dirs, tiny_config, write_yaml
 
 from covis_lightning.cli import main
 from covis_lightning.errors import OutputWriteError
@@ -50,7 +50,7 @@ def test_last_ckpt_is_refreshed_at_every_validation_not_only_at_train_end(synthe
     # A kill during epoch k resumes from last.ckpt as it is then: it must hold epoch k-1's final step
     # even when that epoch was not a new best (monitor "step", mode min: only the first one is).
     probe = tmp_path / "probe.json"
-    callback = {"class_path": "reliability_helpers.LastCkptProbe", "init_args": {"out": str(probe)}}
+    callback = {"class_path": "run_helpers.LastCkptProbe", "init_args": {"out": str(probe)}}
     config = tiny_config(synthetic_root, tmp_path, name="ck", trainer={"max_epochs": 3, "callbacks": [callback]})
     main(
         [

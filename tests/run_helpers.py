@@ -1,5 +1,7 @@
-"""Helpers for the reliability suite: tiny configs on the synthetic fixture, CLI runs in-process
-and in subprocesses, and readers for what a run leaves on disk.
+"""Helpers for tests that run a fit (tests/reliability/, tests/training/, tests/test_io.py): tiny configs
+on the synthetic fixture, CLI runs in-process and in subprocesses, test-only callbacks that kill or
+signal a run at an exact point, stand-ins for a crash or a full disk, and readers for what a run
+leaves on disk.
 
 Every run here uses the tiny backbone at 28 px and a hand-made split with few pairs so a fit is a
 few seconds; the validation graph has an ODD pair count (15) so DDP padding would show up.

@@ -9,8 +9,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-from _sfm_rooms import ROOM_HALF, TEXELS_PER_M, _face_texture, _render
 from PIL import Image
+from room_helpers import ROOM_HALF, TEXELS_PER_M, _face_texture, _render
 
 # (file name, rendered width, height, EXIF orientation): 1 = as stored; 6 = stored rotated,
 # the viewer turns it 90 degrees clockwise; 8 = 90 degrees counter-clockwise.
