@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 import yaml
 from lightning.pytorch import Callback
@@ -166,6 +167,21 @@ def cli_subprocess(
         text=True,
         timeout=timeout,
     )
+
+
+def cli_error(capsys, args: list[str]) -> str:
+    """Run ``main(args)``; it must exit with status 2 and print one error line, returned here."""
+    from covis_lightning.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 2
+    lines = [line for line in capsys.readouterr().err.strip().splitlines() if line.strip()]
+    assert lines, "no message"
+    assert not any(line.startswith("Traceback") for line in lines), "\n".join(lines)
+    errors = [line for line in lines if "error:" in line]
+    assert len(errors) == 1, "\n".join(lines)
+    return errors[0]
 
 
 class KillAtStep(Callback):

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli_helpers import write_config
 from lightning.pytorch import Trainer
-from test_cli import write_config
 
 from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.cli import main

@@ -1,4 +1,9 @@
-"""The real CLI, end to end, on the synthetic fixture with the tiny backbone."""
+"""The real CLI, end to end, on the synthetic fixture with the tiny backbone.
+
+Speed: the graph index of the synthetic fixture is built once per session (``index_cache``,
+tests/conftest.py), and one tiny pairwise fit is shared by every test that only needs a trained
+checkpoint (``trained_checkpoint``) instead of retraining per test.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from cli_helpers import write_config
 from PIL import Image
 
 from covis_lightning.analysis import load_predictions
@@ -19,48 +25,6 @@ from covis_lightning.backbone import PRESETS
 from covis_lightning.cli import build_cli, main
 from covis_lightning.config_files import expand_config_file
 from covis_lightning.metrics import GraphIoU
-
-
-def write_config(path: Path, root, tmp: Path, mode: str = "pairwise", cache: Path | None = None, **model) -> Path:
-    """A complete small config for the synthetic fixture and the tiny backbone.
-
-    ``cache``: the index cache folder (pass the session ``index_cache`` so the fixture roots
-    are indexed once per session); default ``tmp / "cache"``.
-    """
-    config = {
-        "trainer": {
-            "accelerator": "cpu",
-            "devices": 1,
-            "max_epochs": 1,
-            "enable_progress_bar": False,
-            "enable_model_summary": False,
-            "num_sanity_val_steps": 0,  # the tests check real validation epochs only
-            "log_every_n_steps": 1,
-            "logger": {
-                "class_path": "lightning.pytorch.loggers.CSVLogger",
-                "init_args": {"save_dir": str(tmp / "runs"), "name": "t"},
-            },
-        },
-        "model": {
-            "backbone": "tiny",
-            "layers": "all",
-            "proj_dim": 32,
-            "num_queries": 2,
-            "summary_heads": 2,
-            "gradient_checkpointing": False,
-            **model,
-        },
-        "data": {
-            "mode": mode,
-            "train_roots": [str(root.gibson_root)],
-            "split_file": str(root.gibson_split),
-            "image_size": 28,
-            "batch_size": 8,
-            "cache_dir": str(cache or tmp / "cache"),
-        },
-    }
-    path.write_text(yaml.safe_dump(config))
-    return path
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, str]]:
@@ -122,13 +86,13 @@ def trained_checkpoint(synthetic_root, index_cache, tmp_path_factory) -> tuple[P
 
 
 @pytest.fixture()
-def trained(trained_checkpoint, synthetic_root, cli_dir, index_cache):
+def trained(trained_checkpoint, synthetic_root, work, index_cache):
     """(config path in this test's folder, shared checkpoint, shared fit run dir).
 
-    The config matches the one the checkpoint was trained with, but logs under cli_dir/runs.
+    The config matches the one the checkpoint was trained with, but logs under work/runs.
     """
     ckpt, run = trained_checkpoint
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
+    cfg = write_config(work / "cfg.yaml", synthetic_root, work, cache=index_cache)
     return cfg, ckpt, run
 
 
@@ -147,10 +111,10 @@ def test_fit_writes_head_only_checkpoint_config_and_val_predictions(trained):
     assert len(gate_keys) == 4 and any(k.startswith("val/gate_neg/") for k in rows[0])
 
 
-def test_test_and_predict_from_checkpoint(trained, cli_dir):
+def test_test_and_predict_from_checkpoint(trained, work):
     cfg, ckpt, _ = trained
     main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
-    run = only_version(cli_dir / "runs")
+    run = only_version(work / "runs")
     assert (run / "config.yaml").is_file() and (run / "test" / "predictions.npz").is_file()
     assert_logged_auc_is_that_of_the_predictions(run, "test")
     # test adds the AnalysisReport callback: report + adjacency figures with the views' images
@@ -163,7 +127,7 @@ def test_test_and_predict_from_checkpoint(trained, cli_dir):
     report = (run / "analysis" / "report.md").read_text()
     assert "adjacency" in report and list((run / "analysis").glob("*adjacency*.png"))
 
-    out = cli_dir / "pred"
+    out = work / "pred"
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         main(
@@ -180,7 +144,7 @@ def test_test_and_predict_from_checkpoint(trained, cli_dir):
     messages = [str(w.message) for w in caught]
     assert not [m for m in messages if "dirpath has changed" in m or "callbacks used to create" in m], messages
     # predict into its own predict_dir makes no run folder (no empty runs/<name>/version_N)
-    assert only_version(cli_dir / "runs") == run and (run / "config.yaml").is_file()
+    assert only_version(work / "runs") == run and (run / "config.yaml").is_file()
     assert json.loads((out / "predict.json").read_text())["model"]["checkpoint"] == str(ckpt)
     scores = sorted(out.rglob("scores.npy"))
     assert scores, "predict wrote no score matrix"
@@ -206,7 +170,7 @@ def test_checkpoint_that_disagrees_with_config_names_the_field(trained, capsys):
     assert "model.pair_features" in capsys.readouterr().err
 
 
-def test_checkpoint_merge_keeps_explicit_run_time_fields_and_reads_layer_specs_by_meaning(trained, cli_dir):
+def test_checkpoint_merge_keeps_explicit_run_time_fields_and_reads_layer_specs_by_meaning(trained, work):
     """The checkpoint trained with layers="all" on the 4-layer tiny backbone: "1-4" is the same
     model (no error); an explicit lr is a run-time choice and stays (LightningCLI's own merge would
     let the checkpoint's lr win); the Trainer still resumes from the file."""
@@ -228,29 +192,29 @@ def test_data_patch_size_follows_the_backbone(trained):
         build_cli(["-c", str(cfg), "--data.patch_size=16"], run=False)
 
 
-def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root, cli_dir, index_cache):
-    cfg = write_config(cli_dir / "mv.yaml", synthetic_root, cli_dir, mode="multiview", cache=index_cache)
+def test_multiview_fit_and_pairwise_evaluation_of_its_checkpoint(synthetic_root, work, index_cache):
+    cfg = write_config(work / "mv.yaml", synthetic_root, work, mode="multiview", cache=index_cache)
     main(["fit", "-c", str(cfg), "--data.batch_size=2", *FAST])
-    ckpt = only_version(cli_dir / "runs") / "checkpoints" / "last.ckpt"
+    ckpt = only_version(work / "runs") / "checkpoints" / "last.ckpt"
     assert torch.load(ckpt, weights_only=True)["hyper_parameters"]["mode"] == "multiview"
     main(["test", "-c", str(cfg), "--data.mode=pairwise", "--ckpt_path", str(ckpt), "--trainer.limit_test_batches=2"])
-    run = only_version(cli_dir / "runs")
+    run = only_version(work / "runs")
     assert yaml.safe_load((run / "hparams.yaml").read_text())["mode"] == "pairwise"  # data.mode wins
     assert_logged_auc_is_that_of_the_predictions(run, "test")
 
 
-def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir, index_cache, capsys):
+def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, work, index_cache, capsys):
     cfg = write_config(
-        cli_dir / "zs.yaml",
+        work / "zs.yaml",
         synthetic_root,
-        cli_dir,
+        work,
         cache=index_cache,
         head="zero_shot",
         layers="2-4",
         zero_shot_pooling="mean_max",
     )
     main(["validate", "-c", str(cfg), "--trainer.limit_val_batches=2"])
-    run = only_version(cli_dir / "runs")
+    run = only_version(work / "runs")
     assert_logged_auc_is_that_of_the_predictions(run, "val")
     with pytest.raises(SystemExit):
         main(["fit", "-c", str(cfg)])
@@ -270,10 +234,10 @@ def test_zero_shot_validates_without_fit_and_refuses_fit(synthetic_root, cli_dir
         ["--model.regression_weight=0.5", "--model.scheduler=plateau", "--early_stopping.patience=2"],
     ],
 )
-def test_fine_tune_and_regression_fit(synthetic_root, cli_dir, index_cache, extra):
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
+def test_fine_tune_and_regression_fit(synthetic_root, work, index_cache, extra):
+    cfg = write_config(work / "cfg.yaml", synthetic_root, work, cache=index_cache)
     main(["fit", "-c", str(cfg), *FAST, *extra])
-    run = only_version(cli_dir / "runs")
+    run = only_version(work / "runs")
     state = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
     if "--model.finetune_blocks=1" in extra:
         trained_backbone = [k for k in state if k.startswith("backbone.")]
@@ -287,16 +251,16 @@ def _files_under(folder: Path) -> set[str]:
     return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
 
 
-def test_fast_dev_run_writes_no_outputs(trained, cli_dir, caplog):
+def test_fast_dev_run_writes_no_outputs(trained, work, caplog):
     """A smoke run leaves nothing behind: no last.ckpt (Lightning 2.6 saves one even under
     fast_dev_run, into <cwd>/checkpoints), no predictions, no analysis, no config copy."""
     cfg, ckpt, _ = trained
-    before = _files_under(cli_dir)
+    before = _files_under(work)
     with caplog.at_level(logging.INFO):
         main(["fit", "-c", str(cfg), "--trainer.fast_dev_run=1"])
         main(["test", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.fast_dev_run=1"])
         main(["predict", "-c", str(cfg), "--ckpt_path", str(ckpt), "--trainer.fast_dev_run=1"])
-    assert _files_under(cli_dir) == before
+    assert _files_under(work) == before
     messages = [r.getMessage() for r in caplog.records]
     assert "fast_dev_run: val predictions not written (fast_dev_run writes no outputs)" in messages
     assert "fast_dev_run: test predictions not written (fast_dev_run writes no outputs)" in messages
@@ -310,15 +274,15 @@ def test_fast_dev_run_writes_no_outputs(trained, cli_dir, caplog):
             "--ckpt_path",
             str(ckpt),
             "--trainer.fast_dev_run=1",
-            f"--model.predict_dir={cli_dir / 'pred'}",
+            f"--model.predict_dir={work / 'pred'}",
         ]
     )
-    assert sorted((cli_dir / "pred").rglob("scores.npy"))
+    assert sorted((work / "pred").rglob("scores.npy"))
 
 
-def test_extends_composes_and_interpolates(synthetic_root, cli_dir, index_cache, monkeypatch, capsys):
-    full = write_config(cli_dir / "full.yaml", synthetic_root, cli_dir, cache=index_cache)
-    base = cli_dir / "base"
+def test_extends_composes_and_interpolates(synthetic_root, work, index_cache, monkeypatch, capsys):
+    full = write_config(work / "full.yaml", synthetic_root, work, cache=index_cache)
+    base = work / "base"
     base.mkdir()
     (base / "data.yaml").write_text(yaml.safe_dump({"data": yaml.safe_load(full.read_text())["data"]}))
     (base / "all.yaml").write_text(
@@ -330,10 +294,10 @@ def test_extends_composes_and_interpolates(synthetic_root, cli_dir, index_cache,
             }
         )
     )
-    (cli_dir / "exp.yaml").write_text(
+    (work / "exp.yaml").write_text(
         "extends: [base/all.yaml]\nmodel:\n  lr: ${oc.env:COVIS_TEST_LR,0.001}\n  pair_features: simple\n"
     )
-    assert [p.split("/")[-1] for p in expand_config_file(cli_dir / "exp.yaml")] == ["data.yaml", "all.yaml", "exp.yaml"]
+    assert [p.split("/")[-1] for p in expand_config_file(work / "exp.yaml")] == ["data.yaml", "all.yaml", "exp.yaml"]
     monkeypatch.setenv("COVIS_TEST_LR", "0.0042")
     with pytest.raises(SystemExit) as exit_info:
         main(["fit", "-c", "exp.yaml", "-c", str(base / "data.yaml"), "--print_config"])
@@ -345,25 +309,25 @@ def test_extends_composes_and_interpolates(synthetic_root, cli_dir, index_cache,
     main(["fit", "-c", "exp.yaml", "--trainer.fast_dev_run=1"])
 
 
-def test_extends_cycle_is_one_clear_error(cli_dir, capsys):
-    (cli_dir / "a.yaml").write_text("extends: [b.yaml]\n")
-    (cli_dir / "b.yaml").write_text("extends: a.yaml\n")
+def test_extends_cycle_is_one_clear_error(work, capsys):
+    (work / "a.yaml").write_text("extends: [b.yaml]\n")
+    (work / "b.yaml").write_text("extends: a.yaml\n")
     with pytest.raises(SystemExit) as exit_info:
         main(["fit", "-c", "a.yaml"])
     assert exit_info.value.code == 2
     assert "cycle" in capsys.readouterr().err
-    (cli_dir / "c.yaml").write_text("extends: [missing.yaml]\n")
+    (work / "c.yaml").write_text("extends: [missing.yaml]\n")
     with pytest.raises(SystemExit):
         main(["fit", "-c", "c.yaml"])
     err = capsys.readouterr().err
     assert "missing.yaml" in err and "c.yaml" in err
 
 
-def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, index_cache, monkeypatch):
+def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, work, index_cache, monkeypatch):
     wandb = pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache)
+    cfg = write_config(work / "cfg.yaml", synthetic_root, work, cache=index_cache)
     cli = main(
         [
             "fit",
@@ -371,14 +335,14 @@ def test_wandb_offline_run_holds_metrics_and_config(synthetic_root, cli_dir, ind
             str(cfg),
             *FAST,
             "--trainer.logger=lightning.pytorch.loggers.WandbLogger",
-            f"--trainer.logger.init_args.save_dir={cli_dir}",
+            f"--trainer.logger.init_args.save_dir={work}",
             "--trainer.logger.init_args.project=covis-test",
         ]
     )
     # In a CLI process wandb's exit hook finishes the run; in-process the records are flushed
     # to the .wandb file only when the run finishes (under load they may not be there yet).
     wandb.finish()
-    runs = list((cli_dir / "wandb").glob("offline-run-*"))
+    runs = list((work / "wandb").glob("offline-run-*"))
     assert len(runs) == 1
     # the resolved config, saved into the run's files (synced by wandb)
     saved = yaml.safe_load((runs[0] / "files" / "config.yaml").read_text())
@@ -417,8 +381,8 @@ def wandb_values(blob: bytes, key: bytes) -> list[bytes]:
 
 
 @pytest.mark.slow  # ~60 s on 2 shared cores
-def test_short_training_run_loss_falls(synthetic_root, cli_dir, index_cache):
-    cfg = write_config(cli_dir / "cfg.yaml", synthetic_root, cli_dir, cache=index_cache, lr=3e-3)
+def test_short_training_run_loss_falls(synthetic_root, work, index_cache):
+    cfg = write_config(work / "cfg.yaml", synthetic_root, work, cache=index_cache, lr=3e-3)
     main(
         [
             "fit",
@@ -430,14 +394,14 @@ def test_short_training_run_loss_falls(synthetic_root, cli_dir, index_cache):
             "--data.batch_size=16",
         ]
     )
-    rows = read_metrics(only_version(cli_dir / "runs"))
+    rows = read_metrics(only_version(work / "runs"))
     losses = [float(r["train/loss_epoch"]) for r in rows if r.get("train/loss_epoch")]
     assert len(losses) == 4
     assert losses[-1] < losses[0]
 
 
 @pytest.mark.slow  # ~60 s: spawns 2 gloo processes
-def test_ddp_two_processes_match_one_process(trained, cli_dir):
+def test_ddp_two_processes_match_one_process(trained, work):
     """Validation metrics are torchmetrics states summed over ranks: 2 gloo ranks == 1 process."""
     cfg, ckpt, _ = trained
     # The fixture's val set split evenly over 2 ranks (no DistributedSampler padding): 2 graphs
@@ -456,21 +420,21 @@ def test_ddp_two_processes_match_one_process(trained, cli_dir):
                 "--model.save_predictions=false",
             ]
         )
-        results[devices] = read_metrics(only_version(cli_dir / "runs"))[-1]
+        results[devices] = read_metrics(only_version(work / "runs"))[-1]
     for key in ("val/auc_per_graph", "val/iou_star_per_graph", "val/auc_pooled", "val/bce", "val/gate_pos/L04"):
         assert float(results[2][key]) == pytest.approx(float(results[1][key]), abs=1e-6), key
 
 
-def test_predict_with_another_experiments_config_names_both_image_sizes(trained, cli_dir, capsys):
+def test_predict_with_another_experiments_config_names_both_image_sizes(trained, work, capsys):
     """The issue's case: a tiny head trained at 28 px, predicted with experiments/pairwise_gibson.yaml
     (518 px). One error naming both sizes, before any weights are fetched or anything is written."""
     _, ckpt, _ = trained
-    photos = cli_dir / "photos"
+    photos = work / "photos"
     photos.mkdir()
     for k in range(2):
         Image.new("RGB", (40, 30), (60 * k, 10, 10)).save(photos / f"{k}.png")
     gibson = Path(__file__).parents[2] / "experiments" / "pairwise_gibson.yaml"
-    out = cli_dir / "out"
+    out = work / "out"
     args = ["predict", "-c", str(gibson), "--ckpt_path", str(ckpt), f"--data.predict_folder={photos}"]
     with pytest.raises(SystemExit) as exit_info:
         main([*args, f"--model.predict_dir={out}"])

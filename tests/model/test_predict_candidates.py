@@ -10,7 +10,7 @@ import logging
 import lightning as L
 import numpy as np
 import pytest
-from PIL import Image
+from model_helpers import random_photos
 
 from covis_lightning.data.datamodule import CoVisionDataModule
 from covis_lightning.model.module import CoVisModel
@@ -77,14 +77,6 @@ def test_unscored_pairs_are_absent_from_the_outputs(tmp_path):
     assert written["photos"]["candidates"]["candidate_pairs"] == 4 and written["photos"]["pairs_selected"] == 4
 
 
-def _photos(folder, n: int = 9):
-    folder.mkdir()
-    rng = np.random.default_rng(1)
-    for k in range(n):
-        Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(folder / f"img{k}.png")
-    return folder
-
-
 def _predict(tmp_path, photos, candidates: str, out: str):
     model = CoVisModel(
         backbone="tiny",
@@ -121,7 +113,7 @@ def _predict(tmp_path, photos, candidates: str, out: str):
 
 
 def test_retrieval_predict_scores_only_the_candidates_once_each(tmp_path, caplog):
-    photos = _photos(tmp_path / "photos")
+    photos = random_photos(tmp_path / "photos")
     with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_candidates"):
         model, scored, patch_views = _predict(tmp_path, photos, "retrieval", "pred")
     plan = model.predict_plans["photos"]

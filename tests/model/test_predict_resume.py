@@ -15,6 +15,7 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import pytest
+from model_helpers import random_photos
 from PIL import Image
 
 from covis_lightning.data.datamodule import CoVisionDataModule
@@ -26,14 +27,6 @@ GRAPH_FILES = ("scores.npy", "edges.csv", "pairs.txt")
 
 class Interrupted(Exception):
     pass
-
-
-def _photos(folder: Path, n: int = 9) -> Path:
-    folder.mkdir()
-    rng = np.random.default_rng(1)
-    for k in range(n):
-        Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(folder / f"img{k}.png")
-    return folder
 
 
 def predict(photos: str, out: str, stop_after: int = -1, kill: bool = False, log_file: str | None = None):
@@ -79,7 +72,7 @@ def _graph_bytes(out: Path) -> dict[str, bytes]:
 
 
 def test_sigkill_mid_predict_then_resume_is_byte_identical_and_scores_no_pair_twice(tmp_path, caplog):
-    photos = _photos(tmp_path / "photos")
+    photos = random_photos(tmp_path / "photos")
     out, heads = tmp_path / "pred", tmp_path / "head_calls.txt"
     script = (
         "import sys; sys.path.insert(0, sys.argv[1]); from test_predict_resume import predict; "
@@ -109,7 +102,7 @@ def test_sigkill_mid_predict_then_resume_is_byte_identical_and_scores_no_pair_tw
 
 
 def test_a_changed_photo_is_scored_again_and_the_log_names_it(tmp_path, caplog):
-    photos = _photos(tmp_path / "photos")
+    photos = random_photos(tmp_path / "photos")
     out = tmp_path / "pred"
     with pytest.raises(Interrupted):
         predict(str(photos), str(out), stop_after=3)
@@ -156,7 +149,7 @@ def _one_row() -> dict[str, np.ndarray]:
 def test_a_predict_killed_after_its_last_pair_writes_without_scoring_again(tmp_path, monkeypatch, caplog):
     from covis_lightning.model.predict_writer import PredictScoreWriter
 
-    photos = _photos(tmp_path / "photos")
+    photos = random_photos(tmp_path / "photos")
     out = tmp_path / "pred"
     write = PredictScoreWriter.on_predict_epoch_end
 

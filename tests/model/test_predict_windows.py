@@ -11,7 +11,7 @@ import lightning as L
 import numpy as np
 import pytest
 import torch
-from PIL import Image
+from model_helpers import random_photos
 
 from covis_lightning.data.datamodule import CoVisionDataModule
 from covis_lightning.data.datasets import collate_graphs
@@ -36,15 +36,7 @@ def test_bad_window_settings_are_one_line_naming_the_key(tmp_path):
     with pytest.raises(ValueError, match="model.predict_window must be an integer >= 2"):
         CoVisModel(backbone="tiny", head="zero_shot", layers="all", predict_window=1)
     with pytest.raises(ValueError, match=r"model.predict_window=4 needs a multiview checkpoint"):
-        _predict(_photos(tmp_path / "p", 4), tmp_path / "out", window=4, mode="pairwise")
-
-
-def _photos(folder, n):
-    folder.mkdir()
-    rng = np.random.default_rng(3)
-    for k in range(n):
-        Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(folder / f"img{k}.png")
-    return folder
+        _predict(random_photos(tmp_path / "p", 4, seed=3), tmp_path / "out", window=4, mode="pairwise")
 
 
 def _model(out, window, mode="multiview"):
@@ -71,7 +63,7 @@ def _predict(photos, out, window, mode="multiview"):
 
 
 def test_a_window_of_all_photos_is_the_one_pass_result_and_smaller_windows_average(tmp_path):
-    photos = _photos(tmp_path / "photos", 6)
+    photos = random_photos(tmp_path / "photos", 6, seed=3)
     _predict(photos, tmp_path / "one_pass", window=None)
     _predict(photos, tmp_path / "all_in_one", window=6)
     for name in ("scores.npy", "edges.csv", "pairs.txt"):

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from run_helpers import REPO, DiskFillsUp, tiny_config, write_split, write_yaml
+from run_helpers import REPO, DiskFillsUp, cli_error, tiny_config, write_split, write_yaml
 
 from covis_lightning.analysis.predictions import load_predictions, save_predictions
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights, parse_layers
@@ -28,19 +28,6 @@ GRAPHS = {"Synth003-2": "0", "Synth004-2": "0", "Synth003-1": "0"}
 
 
 # --------------------------------------------------------------------------- helpers
-def cli_error(capsys, args: list[str]) -> str:
-    """Run ``main(args)``; it must exit with status 2 and print one error line, returned here."""
-    with pytest.raises(SystemExit) as exit_info:
-        main(args)
-    assert exit_info.value.code == 2
-    lines = [line for line in capsys.readouterr().err.strip().splitlines() if line.strip()]
-    assert lines, "no message"
-    assert not any(line.startswith("Traceback") for line in lines), "\n".join(lines)
-    errors = [line for line in lines if "error:" in line]
-    assert len(errors) == 1, "\n".join(lines)
-    return errors[0]
-
-
 def mini_root(synthetic_root, tmp: Path) -> Path:
     """A writable copy of three small graphs (train: Synth003-2, Synth004-2; val: Synth003-1)."""
     root = tmp / "gvgg"
@@ -68,6 +55,16 @@ def fit_error(capsys, cfg: Path, *extra: str) -> str:
     return cli_error(capsys, ["fit", "-c", str(cfg), *extra])
 
 
+def mini_fit_error(ctx, *extra: str) -> str:
+    """The one error line of ``fit`` on a fresh small config (``mini_config``) with ``extra`` arguments."""
+    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), *extra)
+
+
+def fit_with(*extra: str):
+    """The case of a setting refused on the command line: ``fit`` of the small config with ``extra``."""
+    return lambda ctx: mini_fit_error(ctx, *extra)
+
+
 def api_error(fn, *args, **kwargs) -> str:
     with pytest.raises(ValueError) as err:
         fn(*args, **kwargs)
@@ -85,24 +82,8 @@ def case_layers_25_30_on_vggt_1b(ctx):
     return api_error(parse_layers, "25-30", 24)
 
 
-def case_paper_layers_on_tiny_preset(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--model.layers=14-24")
-
-
-def case_layers_not_a_range(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--model.layers=late")
-
-
-def case_zero_shot_with_fit(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--model.head=zero_shot")
-
-
-def case_single_head_with_many_layers(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--model.head=single")
-
-
 def case_missing_config_file(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "-c", str(ctx.tmp / "nope.yaml"))
+    return mini_fit_error(ctx, "-c", str(ctx.tmp / "nope.yaml"))
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -179,7 +160,7 @@ def case_second_fit_into_a_run_folder_in_use(ctx):
     other = subprocess.Popen(["sleep", "60"])  # a live process: the first fit, still running
     try:
         folder = _lock_folder(ctx, other.pid)
-        message = fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--trainer.logger.init_args.version=fixed")
+        message = mini_fit_error(ctx, "--trainer.logger.init_args.version=fixed")
     finally:
         other.kill()
         other.wait()
@@ -408,7 +389,7 @@ def case_split_graph_listed_twice(ctx):
 
 def case_split_base_scene_in_train_and_val(ctx):
     # the corpus split trains Synth003-2 and validates Synth003-1: a leak unless explicitly allowed
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.allow_scene_overlap=false")
+    return mini_fit_error(ctx, "--data.allow_scene_overlap=false")
 
 
 def case_split_info_not_a_dict(ctx):
@@ -449,18 +430,6 @@ def case_csv_row_of_another_scene(ctx):
     return fit_error(ctx.capsys, cfg)
 
 
-def case_image_size_not_multiple_of_patch(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.image_size=30")
-
-
-def case_batch_size_zero(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.batch_size=0")
-
-
-def case_overlap_stride_zero(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--data.overlap_stride=0")
-
-
 def case_headline_command_without_dataset(ctx):
     """A fresh install, no data: the missing root is named before any weights are fetched."""
     import huggingface_hub
@@ -481,7 +450,7 @@ def case_hub_weights_offline(ctx):
 
     ctx.monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     ctx.monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_CACHE", str(ctx.tmp / "hf_cache"))
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), "--model.weights=facebook/VGGT-1B")
+    return mini_fit_error(ctx, "--model.weights=facebook/VGGT-1B")
 
 
 def _tiny_weights(ctx, name: str) -> Path:
@@ -492,18 +461,18 @@ def _tiny_weights(ctx, name: str) -> Path:
 
 
 def case_missing_weights_file(ctx):
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), f"--model.weights={ctx.tmp / 'none.pt'}")
+    return mini_fit_error(ctx, f"--model.weights={ctx.tmp / 'none.pt'}")
 
 
 def case_zero_byte_weights_file(ctx):
     (ctx.tmp / "empty.pt").write_bytes(b"")
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), f"--model.weights={ctx.tmp / 'empty.pt'}")
+    return mini_fit_error(ctx, f"--model.weights={ctx.tmp / 'empty.pt'}")
 
 
 def case_truncated_weights_file(ctx):
     path = _tiny_weights(ctx, "cut.pt")
     path.write_bytes(path.read_bytes()[:1000])
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp), f"--model.weights={path}")
+    return mini_fit_error(ctx, f"--model.weights={path}")
 
 
 # --------------------------------------------------------------------------- outputs / folders
@@ -526,7 +495,7 @@ def case_disk_full(ctx):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     ctx.monkeypatch.setattr(cio.os, "fsync", full)
-    return fit_error(ctx.capsys, mini_config(ctx.root, ctx.tmp))
+    return mini_fit_error(ctx)
 
 
 BANK_OF_THREE = {"a": {"layers": "1-2"}, "b": {"layers": "3-4", "head": "standard"}, "c": {"layers": "4"}}
@@ -603,12 +572,12 @@ CASES = {
     "config key typo (model.layerz)": (case_config_key_typo, ["layerz"]),
     'layer range "25-30" on the 24-layer VGGT': (case_layers_25_30_on_vggt_1b, ["25-30", "24"]),
     'layer range "14-24" on the 4-layer tiny preset': (
-        case_paper_layers_on_tiny_preset,
+        fit_with("--model.layers=14-24"),
         ["model.layers", "14-24", "4"],
     ),
-    'layer spec "late"': (case_layers_not_a_range, ["model.layers", "late"]),
-    "zero-shot head with fit": (case_zero_shot_with_fit, ["zero_shot", "fit"]),
-    "single-layer head over 4 layers": (case_single_head_with_many_layers, ["single", "model.layers"]),
+    'layer spec "late"': (fit_with("--model.layers=late"), ["model.layers", "late"]),
+    "zero-shot head with fit": (fit_with("--model.head=zero_shot"), ["zero_shot", "fit"]),
+    "single-layer head over 4 layers": (fit_with("--model.head=single"), ["single", "model.layers"]),
     "missing config file": (case_missing_config_file, ["nope.yaml"]),
     "checkpoint of another head type": (case_checkpoint_of_another_head, ["model.head", "moe", "standard"]),
     "truncated checkpoint": (case_truncated_checkpoint, ["half.ckpt", "not a readable checkpoint"]),
@@ -697,11 +666,11 @@ CASES = {
     ),
     "GroundTruth.csv that is not UTF-8": (case_csv_not_utf8, ["GroundTruth.csv", "not UTF-8"]),
     "image_size not a multiple of the patch size": (
-        case_image_size_not_multiple_of_patch,
+        fit_with("--data.image_size=30"),
         ["data.image_size=30", "patch size 14", "28 or 42"],
     ),
-    "batch_size 0": (case_batch_size_zero, ["data.batch_size", ">= 1", "0"]),
-    "overlap_stride 0": (case_overlap_stride_zero, ["data.overlap_stride", ">= 1"]),
+    "batch_size 0": (fit_with("--data.batch_size=0"), ["data.batch_size", ">= 1", "0"]),
+    "overlap_stride 0": (fit_with("--data.overlap_stride=0"), ["data.overlap_stride", ">= 1"]),
     "headline command, no dataset": (
         case_headline_command_without_dataset,
         ["dataset root", "data/covision/gvgg", "matches no folder", "relative to"],

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_bad_inputs import cli_error
+from run_helpers import cli_error
 
 
 def _checkpoint_with(trained_run, tmp: Path, name: str, edit) -> tuple[Path, str]:
