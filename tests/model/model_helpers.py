@@ -1,11 +1,15 @@
-"""Helpers of the model tests: a folder of random-noise photos for predict runs."""
+"""Helpers of the model tests: a folder of random-noise photos, and a predict run that counts what it scored."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import lightning as L
 import numpy as np
 from PIL import Image
+
+from covis_lightning.data.datamodule import CoVisionDataModule
+from covis_lightning.model.module import CoVisModel
 
 
 def random_photos(folder: Path, n: int = 9, seed: int = 1) -> Path:
@@ -15,3 +19,40 @@ def random_photos(folder: Path, n: int = 9, seed: int = 1) -> Path:
     for k in range(n):
         Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(folder / f"img{k}.png")
     return folder
+
+
+def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str):
+    """A tiny zero-shot predict of ``photos`` into ``tmp_path / out`` with ``model.predict_candidates``
+    ``candidates``: (the model, the (i, j) pairs its head scored, the views whose patches it embedded)."""
+    model = CoVisModel(
+        backbone="tiny",
+        head="zero_shot",
+        layers="all",
+        image_size=28,
+        predict_dir=str(tmp_path / out),
+        predict_candidates=candidates,
+        predict_candidates_per_photo=2,
+    )
+    scored: list[tuple[int, int]] = []
+    forward_batch = model.forward_batch
+
+    def counting(batch, patch_tokens=None):
+        pairs, views = batch.pairs, batch.view_index
+        scored.extend((int(views[b, i]), int(views[b, j])) for b, i, j in pairs.tolist())
+        return forward_batch(batch, patch_tokens=patch_tokens)
+
+    model.forward_batch = counting  # type: ignore[method-assign]
+    patch_calls = []
+    embed = model.backbone.embed_patches
+
+    def counting_embed(images):
+        patch_calls.append(images.shape[0] * images.shape[1])
+        return embed(images)
+
+    model.backbone.embed_patches = counting_embed  # type: ignore[method-assign]
+    data = CoVisionDataModule(predict_folder=str(photos), image_size=28, eval_batch_size=4)
+    trainer = L.Trainer(
+        accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_checkpointing=False
+    )
+    trainer.predict(model, datamodule=data, return_predictions=False)
+    return model, scored, sum(patch_calls)

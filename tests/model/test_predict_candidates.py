@@ -7,13 +7,10 @@ import csv
 import json
 import logging
 
-import lightning as L
 import numpy as np
 import pytest
-from model_helpers import random_photos
+from model_helpers import counted_predict, random_photos
 
-from covis_lightning.data.datamodule import CoVisionDataModule
-from covis_lightning.model.module import CoVisModel
 from covis_lightning.model.predict_candidates import AUTO_RETRIEVAL_ABOVE, FolderPlan, resolve_candidates
 from covis_lightning.model.predict_writer import GraphScoreCollector
 from covis_lightning.pairs import candidate_shortlist, is_connected, read_pairs, select_scored_pairs
@@ -77,45 +74,10 @@ def test_unscored_pairs_are_absent_from_the_outputs(tmp_path):
     assert written["photos"]["candidates"]["candidate_pairs"] == 4 and written["photos"]["pairs_selected"] == 4
 
 
-def _predict(tmp_path, photos, candidates: str, out: str):
-    model = CoVisModel(
-        backbone="tiny",
-        head="zero_shot",
-        layers="all",
-        image_size=28,
-        predict_dir=str(tmp_path / out),
-        predict_candidates=candidates,
-        predict_candidates_per_photo=2,
-    )
-    scored: list[tuple[int, int]] = []
-    forward_batch = model.forward_batch
-
-    def counting(batch, patch_tokens=None):
-        pairs, views = batch.pairs, batch.view_index
-        scored.extend((int(views[b, i]), int(views[b, j])) for b, i, j in pairs.tolist())
-        return forward_batch(batch, patch_tokens=patch_tokens)
-
-    model.forward_batch = counting  # type: ignore[method-assign]
-    patch_calls = []
-    embed = model.backbone.embed_patches
-
-    def counting_embed(images):
-        patch_calls.append(images.shape[0] * images.shape[1])
-        return embed(images)
-
-    model.backbone.embed_patches = counting_embed  # type: ignore[method-assign]
-    data = CoVisionDataModule(predict_folder=str(photos), image_size=28, eval_batch_size=4)
-    trainer = L.Trainer(
-        accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_checkpointing=False
-    )
-    trainer.predict(model, datamodule=data, return_predictions=False)
-    return model, scored, sum(patch_calls)
-
-
 def test_retrieval_predict_scores_only_the_candidates_once_each(tmp_path, caplog):
     photos = random_photos(tmp_path / "photos")
     with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_candidates"):
-        model, scored, patch_views = _predict(tmp_path, photos, "retrieval", "pred")
+        model, scored, patch_views = counted_predict(tmp_path, photos, "retrieval", "pred")
     plan = model.predict_plans["photos"]
     assert sorted(scored) == plan.pairs and len(plan.pairs) < 36  # the head saw the shortlist, each pair once
     assert patch_views == 9  # one patch stage per photo: the descriptor pass's tokens are reused by the pairs
@@ -129,7 +91,7 @@ def test_retrieval_predict_scores_only_the_candidates_once_each(tmp_path, caplog
     assert sorted((e["i"], e["j"]) for e in graph["edges"]) == plan.pairs  # scored candidates only
     assert (tmp_path / "pred" / "photos" / "graph.png").is_file()
     # the shortlisted pairs get the scores every-pair predict gives them
-    _, all_scored, _ = _predict(tmp_path, photos, "all", "pred_all")
+    _, all_scored, _ = counted_predict(tmp_path, photos, "all", "pred_all")
     assert len(all_scored) == 36
     full = np.load(tmp_path / "pred_all" / "photos" / "scores.npy")
     i, j = np.asarray(plan.pairs).T

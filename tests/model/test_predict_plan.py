@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import lightning as L
-from test_predict_candidates import _photos, _predict
+from model_helpers import counted_predict, random_photos
 
 from covis_lightning.model import predict_candidates
 from covis_lightning.model.predict_plan import PredictModel, PredictPlan, PredictSettings, plan_predict
@@ -27,6 +27,7 @@ def test_retrieval_descriptors_come_from_the_deepest_layer_a_head_reads(tmp_path
         return real(backbone, layer, **kwargs)
 
     monkeypatch.setattr(predict_candidates, "view_descriptors", recording)
-    model, _, _ = _predict(tmp_path, _photos(tmp_path / "photos"), "retrieval", "pred")  # tiny, layers "all"
+    photos = random_photos(tmp_path / "photos")
+    model, _, _ = counted_predict(tmp_path, photos, "retrieval", "pred")  # tiny, layers "all"
     assert model.layers == [1, 2, 3, 4]
     assert layers_asked == [4] * 9  # one descriptor per photo, at layer 4 (not the first layer a head reads)
