@@ -88,7 +88,7 @@ def test_sigkill_mid_predict_then_resume_is_byte_identical_and_scores_no_pair_tw
     assert not out.exists()  # complete or nothing: no output of the killed run
     killed = [tuple(map(int, line.split())) for line in heads.read_text().splitlines()]
     assert len(killed) == 6  # three batches of 2 pairs finished before the kill
-    with caplog.at_level(logging.INFO, logger="covis_lightning.model.module"):
+    with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_plan"):
         resumed, model = predict(str(photos), str(out))
     assert "reusing 6 scored pair(s) of an unfinished predict" in caplog.text
     plan = model.predict_plans["photos"].pairs
