@@ -13,6 +13,7 @@ from covis_lightning.model import (
     pool_tokens,
     zero_shot_probability,
 )
+from covis_lightning.model.experts import HeadDropout
 
 
 def n_params(*modules):
@@ -110,6 +111,89 @@ def test_standard_head_averages_layer_logits_and_single_needs_one_layer():
         CoVisHead(feature_dim=16, num_layers=2, kind="single")
     with pytest.raises(ValueError, match=r"L=4"):
         head(torch.randn(3, 5, 16))
+
+
+def test_head_defaults_and_wrong_inputs():
+    """The paper's dropout 0.2 reaches every expert and regressor MLP (not the gate); an unknown
+    head type and features that are not [L, P, F] are refused with their one message."""
+    head = CoVisHead(feature_dim=8, num_layers=2, regression=True, expert_hidden=(6, 4))
+    assert head.kind == "moe" and head.num_layers == 2
+    for mlp in (head.expert, head.regressor):
+        assert [m.p for m in mlp if isinstance(m, HeadDropout)] == [0.2, 0.2]
+        assert [type(m).__name__ for m in mlp][:3] == ["Linear", "GELU", "HeadDropout"]
+        assert [m.out_features for m in mlp if isinstance(m, torch.nn.Linear)] == [6, 4, 1]
+    # the gate is an MLP (no dropout: its weights are read), not a linear map of the feature
+    assert [type(m).__name__ for m in head.gate] == ["Linear", "GELU", "Linear"]
+    assert CoVisHead(8, 2, dropout=0.35).expert[2].p == 0.35
+    with pytest.raises(ValueError, match=r"^head must be one of moe, standard, single, got 'concat'$"):
+        CoVisHead(feature_dim=8, num_layers=2, kind="concat")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^head='single' needs exactly one layer, got 2 layers$"):
+        CoVisHead(feature_dim=8, num_layers=2, kind="single")
+    with pytest.raises(ValueError, match=r"^head expects features \[L=2, P, F\], got \(2, 8\)$"):
+        head(torch.randn(2, 8))  # the right L, but not three dimensions
+    with pytest.raises(ValueError, match=r"got \(3, 5, 8\)$"):
+        head(torch.randn(3, 5, 8))
+
+
+def test_a_single_pair_keeps_its_shapes():
+    """P = 1: the squeezes drop the feature axis only, never the pair axis."""
+    torch.manual_seed(0)
+    head = CoVisHead(feature_dim=8, num_layers=3, kind="moe", regression=True, expert_hidden=(4,)).eval()
+    out = head(torch.randn(3, 1, 8))
+    assert out.logit.shape == (1,) == out.strength_logit.shape
+    assert out.alpha.shape == (3, 1) == out.layer_logits.shape
+    torch.testing.assert_close(out.alpha.sum(0), torch.ones(1))
+
+
+def test_head_dropout_draws_its_mask_from_its_generator():
+    """With a generator, the mask is torch.rand(x.shape) >= p from that stream (in x's dtype),
+    scaled by 1 / (1 - p); p = 1 drops everything (zeros, not 0/0); eval, p = 0 or no generator
+    is nn.Dropout's own behaviour."""
+    x = torch.randn(4, 6, dtype=torch.float64) + 3.0
+    drop = HeadDropout(0.3).train()
+    assert drop.p == 0.3 and drop.generator is None
+    drop.generator = torch.Generator().manual_seed(5)
+    mask = torch.rand(x.shape, generator=torch.Generator().manual_seed(5), dtype=torch.float64) >= 0.3
+    torch.testing.assert_close(drop(x), x * mask / 0.7)
+    # p equal to a drawn value: that element is kept (>=, not >)
+    first = float(torch.rand((), generator=torch.Generator().manual_seed(7), dtype=torch.float64))
+    edge = HeadDropout(first).train()
+    edge.generator = torch.Generator().manual_seed(7)
+    assert edge(torch.ones((), dtype=torch.float64)).item() == pytest.approx(1.0 / (1.0 - first))
+    everything = HeadDropout(1.0).train()
+    everything.generator = torch.Generator().manual_seed(0)
+    assert everything(x).eq(0).all()
+    # eval, p = 0 and no generator: nn.Dropout's path (identity, or torch's global stream)
+    drop.eval()
+    assert drop(x) is x or torch.equal(drop(x), x)
+    none = HeadDropout(0.0).train()
+    none.generator = torch.Generator().manual_seed(0)
+    state = none.generator.get_state()
+    torch.testing.assert_close(none(x), x)
+    assert torch.equal(none.generator.get_state(), state)  # p = 0 draws nothing from the head's stream
+    plain = HeadDropout(0.3).train()
+    torch.manual_seed(11)
+    expected = torch.nn.functional.dropout(x, 0.3, training=True)
+    torch.manual_seed(11)
+    torch.testing.assert_close(plain(x), expected)
+
+
+def test_head_dropout_draws_its_mask_on_the_inputs_device(monkeypatch):
+    """The mask is drawn where x lives (a CUDA head's mask on the GPU): on this CPU-only suite a
+    spy on torch.rand sees the device asked for, which the CPU default would hide."""
+    asked = []
+    rand = torch.rand
+
+    def spy(*args, **kwargs):
+        asked.append(kwargs.get("device"))
+        return rand(*args, **kwargs)
+
+    drop = HeadDropout(0.5).train()
+    drop.generator = torch.Generator().manual_seed(0)
+    x = torch.ones(3, 2)
+    monkeypatch.setattr(torch, "rand", spy)
+    drop(x)
+    assert asked == [x.device]
 
 
 def test_regression_uses_the_same_gate():
