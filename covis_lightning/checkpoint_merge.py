@@ -26,6 +26,7 @@ from covis_lightning.errors import ConfigError, UnsafeCheckpointError
 from covis_lightning.identity import CHECKPOINT_FIELDS, contradicts_checkpoint, resolve_last_checkpoint, same_value
 from covis_lightning.model.checkpoint_fit import check_backbone_identity
 from covis_lightning.training import continue_wandb_run, remove_leftovers
+from covis_lightning.training.run_continuation import continue_logger_version
 from covis_lightning.training.run_lock import lock_holder
 
 log = logging.getLogger(__name__)
@@ -49,6 +50,7 @@ def merge_checkpoint(cfg: Any, subcommand: str, model_defaults: Mapping[str, Any
     if subcommand == "fit":
         _check_resumable(ckpt, ckpt_path)
         continue_wandb_run(cfg, ckpt_path)
+        continue_logger_version(cfg, ckpt_path)  # the same run folder: best score, metrics.csv go on
     saved = _saved_hparams(ckpt, ckpt_path)
     # The image-size half of the checkpoint-fit rule (model.checkpoint_fit), applied now: before the
     # model is built, so a mismatch costs no backbone weights download (the fingerprint needs them).

@@ -44,6 +44,7 @@ from covis_lightning.run_callbacks import (
     run_callbacks,
 )
 from covis_lightning.training.config_saver import RunConfigSaver
+from covis_lightning.training.run_continuation import continue_metrics_csv
 from covis_lightning.training.settings import check_run_settings
 
 log = logging.getLogger(__name__)
@@ -133,6 +134,10 @@ class CoVisCLI(LightningCLI):
             raise ConfigError(str(err)) from None
         check_head_run(subcommand, cfg)
         check_inputs_exist(subcommand, cfg.data, cfg.model)  # before the (minutes-long) weights load
+
+    def before_fit(self) -> None:
+        # a resume in the checkpoint's own run folder keeps that run's metrics.csv rows
+        continue_metrics_csv(self.trainer, self._ckpt_path)
 
     def _predicts_to_own_dir(self) -> bool:
         model = getattr(self, "model", None)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from typing import Any
 
 from lightning.pytorch import LightningModule, Trainer
@@ -46,6 +47,10 @@ def atomic_save_checkpoint(trainer: Trainer, path: str | os.PathLike, weights_on
     trainer.strategy.barrier("atomic_save_checkpoint")
 
 
+def _same_path(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
 def check_checkpoint_settings(settings: dict[str, Any]) -> None:
     """``checkpoint.*`` values Lightning would refuse with a traceback: one line naming the key."""
     for key in ("every_n_train_steps", "every_n_epochs"):
@@ -61,6 +66,64 @@ class CovisCheckpoint(ModelCheckpoint):
         check_checkpoint_settings(kwargs)
         super().__init__(*args, **kwargs)
         self._last_saved_step: int | None = None
+        self._resumed_from_mtime: float | None = None  # the resumed checkpoint's, when it lies in dirpath
+
+    # ---------------------------------------------------------------- resuming
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Lightning drops the best score so far when the checkpoint's folder is not this fit's
+        (the next validation, however bad, then became "best"). A resume normally continues in the
+        checkpoint's own folder (``training.run_continuation``); into another one (a ``version`` or
+        ``checkpoint.dirpath`` set by hand) the ranking is carried over: a best file is written
+        there only when an epoch beats the best so far, which stays where it is."""
+        saved_dir = state_dict.get("dirpath")
+        moved = saved_dir is not None and self.dirpath is not None and not _same_path(saved_dir, self.dirpath)
+        if not moved:
+            super().load_state_dict({**state_dict, "dirpath": self.dirpath})  # (same folder, relative or not)
+            return
+        with warnings.catch_warnings():  # "won't be reloaded": they are, below
+            warnings.filterwarnings("ignore", message="The dirpath has changed")
+            super().load_state_dict(state_dict)
+        if state_dict.get("monitor") != self.monitor or state_dict.get("best_model_score") is None:
+            return  # another metric (or none yet): nothing to carry
+        for key in ("best_model_score", "best_k_models", "kth_best_model_path", "kth_value"):
+            if key in state_dict:
+                setattr(self, key, state_dict[key])
+        log.warning(
+            "resuming into %s, not the checkpoint's folder %s: the best %s so far (%.4f, %s) is carried over; a "
+            "best file is written here only when an epoch beats it",
+            self.dirpath,
+            saved_dir,
+            self.monitor,
+            float(state_dict["best_model_score"]),
+            self.best_model_path,
+        )
+
+    def _resumes_here(self, trainer: Trainer) -> bool:
+        """The fit resumes from a checkpoint file in this callback's own folder."""
+        resumed = trainer.ckpt_path
+        return bool(
+            resumed and self.dirpath and os.path.isfile(resumed) and _same_path(os.path.dirname(resumed), self.dirpath)
+        )
+
+    def on_fit_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self._resumes_here(trainer):
+            self._resumed_from_mtime = os.path.getmtime(str(trainer.ckpt_path))
+
+    def _get_metric_interpolated_filepath_name(
+        self, monitor_candidates: dict[str, Any], trainer: Trainer, del_filepath: str | None = None
+    ) -> str:
+        name = self.format_checkpoint_name(monitor_candidates)
+        if (
+            self._resumed_from_mtime is not None
+            and name not in self.best_k_models
+            and os.path.isfile(name)
+            and os.path.getmtime(name) >= self._resumed_from_mtime
+        ):
+            # written after the checkpoint this fit resumed from, by the run that was stopped, for
+            # the state this fit has just recomputed: replaced (Lightning would add best-...-v1 beside it)
+            log.warning("%s was written after the checkpoint this fit resumed from: replacing it", name)
+            return name
+        return super()._get_metric_interpolated_filepath_name(monitor_candidates, trainer, del_filepath)
 
     # ---------------------------------------------------------------- saving
     def _save_checkpoint(self, trainer: Trainer, filepath: str) -> None:

@@ -49,7 +49,7 @@ def test_sigkill_mid_epoch_then_ckpt_path_last_equals_uninterrupted(synthetic_ro
 
     main(["fit", "-c", str(cfg), *EVERY, "--ckpt_path", "last"])
     resumed = run_dirs(tmp_path / "runs", "resume")[-1]
-    assert resumed != first
+    assert resumed == first and run_dirs(tmp_path / "runs", "resume") == [first]  # the run folder goes on
 
     main(["fit", "-c", str(cfg), *EVERY, "--trainer.logger.init_args.name=straight"])
     straight = run_dirs(tmp_path / "runs", "straight")[-1]

@@ -102,7 +102,7 @@ def kill_and_resume(synthetic_root, tmp: Path, kind: str, point: str, signal_nam
     assert saved["covis_validation_pending"] is True
     main(["fit", "-c", str(cfg), *FLAGS, "--ckpt_path", "last"])
     resumed = run_dirs(tmp / "runs", kind)[-1]
-    assert resumed != first
+    assert resumed == first and run_dirs(tmp / "runs", kind) == [first]  # the run folder goes on
     return resumed
 
 

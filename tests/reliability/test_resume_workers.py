@@ -64,7 +64,7 @@ def test_resume_equals_uninterrupted(synthetic_root, tmp_path, tmp_path_factory,
         warnings.simplefilter("always")
         resumed = _fit(cfg, "resume", "--ckpt_path", "last")
     assert not [w for w in caught if "not resumable" in str(w.message)]  # the loader is resumable: no false alarm
-    assert resumed != first
+    assert resumed == first and run_dirs(tmp_path / "runs", "resume") == [first]  # the run folder goes on
     ckpt = torch.load(resumed / "checkpoints" / "last.ckpt", weights_only=True)
     assert ckpt["global_step"] == 14 and ckpt["epoch"] == 1
     want = final_val_metrics(straight)
