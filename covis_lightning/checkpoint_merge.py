@@ -21,8 +21,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from covis_lightning.checkpoints import safe_torch_load
-from covis_lightning.errors import ConfigError, UnsafeCheckpointError
+from covis_lightning.checkpoints import load_lightning_checkpoint
+from covis_lightning.errors import CheckpointError, ConfigError, UnsafeCheckpointError
 from covis_lightning.identity import CHECKPOINT_FIELDS, contradicts_checkpoint, resolve_last_checkpoint, same_value
 from covis_lightning.model.checkpoint_fit import check_backbone_identity
 from covis_lightning.training import continue_wandb_run, remove_leftovers
@@ -87,9 +87,10 @@ def _check_resumable(ckpt: dict, ckpt_path: str) -> None:
     kind = "an exported bank head checkpoint" if "covis_bank_head" in ckpt else "a weights-only checkpoint"
     raise ConfigError(
         f"--ckpt_path {ckpt_path} is {kind}: it holds the head's weights only, no optimizer or training-loop "
-        "state, so fit cannot resume from it. Evaluate it with validate / test / predict --ckpt_path (and its "
-        "row config); to continue the training it came from, resume that run's own checkpoints/last.ckpt "
-        "(--ckpt_path last)"
+        f"state, so fit cannot resume from it. To train from its weights (a fresh optimizer and epoch count), "
+        f"pass --model.init_head_from {ckpt_path} instead of --ckpt_path; evaluate it with validate / test / "
+        "predict --ckpt_path (and its row config); to continue the training it came from, resume that run's "
+        "own checkpoints/last.ckpt (--ckpt_path last)"
     )
 
 
@@ -101,22 +102,9 @@ def _is_local_path(ckpt_path: str) -> bool:
 def _load_lightning_checkpoint(ckpt_path: str) -> dict:
     """The checkpoint dict, or one ``ConfigError`` saying why the file is not a Lightning checkpoint."""
     try:
-        ckpt = safe_torch_load(ckpt_path, what="--ckpt_path")
-    except UnsafeCheckpointError as err:
+        return load_lightning_checkpoint(ckpt_path, "--ckpt_path")
+    except (CheckpointError, UnsafeCheckpointError) as err:
         raise ConfigError(str(err)) from None
-    except Exception as err:  # truncated / not a torch file: name it instead of a deep zip-reader error
-        reason = str(err).split(". ")[0] if str(err) else type(err).__name__
-        if Path(ckpt_path).stat().st_size == 0:
-            reason = "empty file"  # torch's own message for it is about mmap and the zip format
-        raise ConfigError(f"--ckpt_path {ckpt_path}: not a readable checkpoint ({reason})") from None
-    wanted = ("state_dict", "pytorch-lightning_version")
-    missing = [key for key in wanted if key not in ckpt] if isinstance(ckpt, dict) else list(wanted)
-    if missing:
-        raise ConfigError(
-            f"--ckpt_path {ckpt_path}: not a Lightning checkpoint (no {' / '.join(repr(k) for k in missing)}); "
-            "a backbone weights file belongs in model.weights"
-        )
-    return ckpt
 
 
 def _saved_hparams(ckpt: dict, ckpt_path: str) -> dict[str, Any]:

@@ -14,11 +14,12 @@ from __future__ import annotations
 import os
 import pickle
 import re
+from pathlib import Path
 from typing import Any
 
 import torch
 
-from covis_lightning.errors import UnsafeCheckpointError
+from covis_lightning.errors import CheckpointError, UnsafeCheckpointError
 
 
 def safe_torch_load(path: str | os.PathLike, what: str = "checkpoint", mmap: bool = False) -> Any:
@@ -41,4 +42,29 @@ def safe_torch_load(path: str | os.PathLike, what: str = "checkpoint", mmap: boo
         ) from None
 
 
-__all__ = ["UnsafeCheckpointError", "safe_torch_load"]
+def load_lightning_checkpoint(path: str | os.PathLike, what: str) -> dict:
+    """A Lightning checkpoint file of this suite as a dict, or ONE error naming ``what`` (the key or
+    option that named the file) and ``path``: missing, refused (code in the pickle), unreadable
+    (truncated, empty, not a torch file) or not a Lightning checkpoint."""
+    if not Path(path).is_file():
+        raise CheckpointError(f"{what} {path}: no such checkpoint file")
+    try:
+        ckpt = safe_torch_load(path, what=what)
+    except UnsafeCheckpointError:
+        raise
+    except Exception as err:  # truncated / not a torch file: name it instead of a deep zip-reader error
+        reason = str(err).split(". ")[0] if str(err) else type(err).__name__
+        if Path(path).stat().st_size == 0:
+            reason = "empty file"  # torch's own message for it is about mmap and the zip format
+        raise CheckpointError(f"{what} {path}: not a readable checkpoint ({reason})") from None
+    wanted = ("state_dict", "pytorch-lightning_version")
+    missing = [key for key in wanted if key not in ckpt] if isinstance(ckpt, dict) else list(wanted)
+    if missing:
+        raise CheckpointError(
+            f"{what} {path}: not a Lightning checkpoint (no {' / '.join(repr(k) for k in missing)}); "
+            "a backbone weights file belongs in model.weights"
+        )
+    return ckpt
+
+
+__all__ = ["UnsafeCheckpointError", "load_lightning_checkpoint", "safe_torch_load"]

@@ -134,6 +134,7 @@ class CoVisCLI(LightningCLI):
             raise ConfigError(str(err)) from None
         check_head_run(subcommand, cfg)
         check_inputs_exist(subcommand, cfg.data, cfg.model)  # before the (minutes-long) weights load
+        check_init_head_from(subcommand, cfg, resuming=self._ckpt_path is not None)
 
     def before_fit(self) -> None:
         # a resume in the checkpoint's own run folder keeps that run's metrics.csv rows
@@ -202,6 +203,34 @@ def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
         from covis_lightning.model.predict_writer import check_predict_dir
 
         check_predict_dir(Path(predict_dir).expanduser())  # a file, or a user folder predict would replace
+
+
+def check_init_head_from(subcommand: str, cfg: Any, resuming: bool) -> None:
+    """``model.init_head_from``: the file read and checked now, before the weights load and before
+    any run folder exists (missing, unreadable, another head: one line naming key and file); the
+    model loads it when the fit starts and checks the backbone fingerprint then."""
+    from covis_lightning.checkpoints import load_lightning_checkpoint
+    from covis_lightning.model.checkpoint_fit import INIT_KEY, check_init_checkpoint
+
+    path = cfg.model.get("init_head_from")
+    if not path:
+        return
+    if subcommand != "fit":
+        if not cfg.get("ckpt_path"):
+            log.warning(
+                "%s is read by fit only: %s evaluates the config's fresh heads (--ckpt_path %s evaluates that file)",
+                INIT_KEY,
+                subcommand,
+                path,
+            )
+        return
+    if resuming:
+        return  # the resumed checkpoint's weights win (the model logs that the file is not read)
+    path = str(Path(path).expanduser())
+    allow = bool(cfg.model.get("allow_backbone_mismatch"))
+    check_init_checkpoint(
+        load_lightning_checkpoint(path, INIT_KEY), path, cfg.model, None, cfg.data.get("image_size"), allow
+    )
 
 
 def backbone_patch_size(preset: str) -> int:

@@ -47,6 +47,13 @@ DATA_FIELDS = ("mode", "train_roots", "val_roots", "test_roots", "split_file", "
 # loss weight (whether it is > 0 shapes the tensors; its value is what they were trained for, so a
 # resumed fit or an evaluation's val/loss under another weight would be another experiment).
 CHECKPOINT_FIELDS = (*ARCHITECTURE_FIELDS, "regression_weight")
+# What a model whose heads start from a file's weights (``model.init_head_from``) must share with it:
+# every field that shapes the HEADS' tensors. finetune_blocks shapes backbone tensors, which are not
+# taken from the file (a frozen run's head may start a fine-tune), and regression_weight's value is a
+# training setting (whether it is > 0 shows as strength tensors the file has or lacks: check_state_fits).
+# The file itself is no field of any rule: a run resumed with --ckpt_path takes its weights from the
+# checkpoint, whatever model.init_head_from says, so it never makes a run another experiment.
+INIT_FIELDS = tuple(field for field in ARCHITECTURE_FIELDS if field != "finetune_blocks")
 
 
 def normalised(field: str, value: Any, backbone: str | None = None) -> Any:
@@ -77,6 +84,16 @@ def contradicts_checkpoint(field: str, saved: Any, current: Any, backbone: str |
     the ONE comparison behind the model's load check (``CoVisModel.on_load_checkpoint``) and the CLI's
     ``--ckpt_path`` merge. Only ``CHECKPOINT_FIELDS`` bind; run-time settings (lr, predict_*) never do."""
     return field in CHECKPOINT_FIELDS and not same_value(field, saved, current, backbone)
+
+
+def init_contradiction(saved: Mapping[str, Any], current: Any, backbone: str | None = None) -> str | None:
+    """The first of ``INIT_FIELDS`` on which the config ``current`` (a dict or namespace) contradicts a
+    weights file's hparams ``saved``, as "model.field=saved there, current here"; None when none does."""
+    for field in INIT_FIELDS:
+        value = config_get(current, field)
+        if field in saved and contradicts_checkpoint(field, saved[field], value, backbone):
+            return f"model.{field}={saved[field]!r} there, {value!r} here"
+    return None
 
 
 def mismatch(saved: Mapping[str, Any], current: Any, fields: tuple[str, ...], backbone: str | None) -> str | None:
@@ -182,7 +199,9 @@ __all__ = [
     "ARCHITECTURE_FIELDS",
     "CHECKPOINT_FIELDS",
     "DATA_FIELDS",
+    "INIT_FIELDS",
     "contradicts_checkpoint",
+    "init_contradiction",
     "mismatch",
     "normalised",
     "resolve_last_checkpoint",

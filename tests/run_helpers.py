@@ -197,6 +197,36 @@ class KillAtStep(Callback):
             os.kill(os.getpid(), 9)
 
 
+class HeadSnapshot(Callback):
+    """Test-only callback: when the first training step starts, save the model's head tensors (the
+    state dict without the backbone, in the checkpoint's single-head layout) and the trainer's
+    counters to ``out``: what the fit starts from."""
+
+    def __init__(self, out: str):
+        self.out, self.done = Path(out), False
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if self.done:
+            return
+        from covis_lightning.model.bank import SINGLE_HEAD
+
+        prefix = "" if pl_module.is_bank else f"bank.heads.{SINGLE_HEAD}."
+        heads = {
+            k[len(prefix) :] if prefix and k.startswith(prefix) else k: v.detach().clone()
+            for k, v in pl_module.state_dict().items()
+            if not k.startswith("backbone.")
+        }
+        counters = {"epoch": trainer.current_epoch, "global_step": trainer.global_step}
+        torch.save({"heads": heads, **counters, "optimizer_steps": _optimizer_steps(trainer)}, self.out)
+        self.done = True
+
+
+def _optimizer_steps(trainer) -> int:
+    """How many steps the AdamW state holds (0 for a fresh optimizer)."""
+    state = trainer.optimizers[0].state
+    return max((int(s["step"]) for s in state.values() if "step" in s), default=0)
+
+
 class SignalAtStep(Callback):
     """Test-only callback: send ``signal_name`` to its own process when training step ``step`` starts."""
 

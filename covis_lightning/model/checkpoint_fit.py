@@ -21,6 +21,7 @@ import torch
 
 from covis_lightning.backbone.weights import state_dict_mismatches
 from covis_lightning.errors import CheckpointError
+from covis_lightning.identity import init_contradiction
 
 log = logging.getLogger(__name__)
 
@@ -78,4 +79,38 @@ def check_state_fits(own: Mapping[str, torch.Tensor], state: Mapping[str, torch.
         raise CheckpointError(f"{source} does not fit the model: " + "; ".join(line.strip() for line in problems))
 
 
-__all__ = ["check_backbone_identity", "check_state_fits", "checked_state", "random_backbone_fingerprint"]
+INIT_KEY = "model.init_head_from"
+
+
+def check_init_checkpoint(
+    checkpoint: Mapping[str, Any],
+    path: str,
+    model_cfg: Any,
+    fingerprint: str | None,
+    image_size: int | None,
+    allow_mismatch: bool,
+) -> None:
+    """Can the heads of the model ``model_cfg`` describes start from ``checkpoint``'s weights
+    (``model.init_head_from``)? The same head settings (``identity.INIT_FIELDS``, by the one
+    comparison ``contradicts_checkpoint``) and the backbone it was trained on (``fingerprint`` None:
+    the image size only, before the weights are loaded). One ``CheckpointError`` naming key and file."""
+    saved = checkpoint.get("hyper_parameters") or {}
+    if not isinstance(saved, Mapping):
+        raise CheckpointError(f"{INIT_KEY} {path}: 'hyper_parameters' is a {type(saved).__name__}, not a mapping")
+    differs = init_contradiction(saved, model_cfg, saved.get("backbone"))
+    if differs is not None:
+        raise CheckpointError(
+            f"{INIT_KEY} {path} holds another head than this config: {differs}; set the same head settings, "
+            "or start from another file"
+        )
+    check_backbone_identity(checkpoint, fingerprint, image_size, allow_mismatch, f"{INIT_KEY} {path}")
+
+
+__all__ = [
+    "INIT_KEY",
+    "check_backbone_identity",
+    "check_init_checkpoint",
+    "check_state_fits",
+    "checked_state",
+    "random_backbone_fingerprint",
+]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+from pathlib import Path
 from typing import Any, Literal, cast
 
 import lightning as L
@@ -29,6 +30,7 @@ from covis_lightning.backbone.precision import (
     describe_heads,
     resolve_precision,
 )
+from covis_lightning.checkpoints import load_lightning_checkpoint
 from covis_lightning.data.batch import Batch
 from covis_lightning.errors import CheckpointError, ConfigError, check_number
 from covis_lightning.identity import ARCHITECTURE_FIELDS, CHECKPOINT_FIELDS, contradicts_checkpoint
@@ -36,7 +38,9 @@ from covis_lightning.metrics.collection import MONITORED_METRIC, EvalMetrics, bu
 from covis_lightning.model.bank import SINGLE_HEAD, HeadBank, check_bank_limits, check_trains_something, resolve_bank
 from covis_lightning.model.bank_outputs import BankRecorder
 from covis_lightning.model.checkpoint_fit import (
+    INIT_KEY,
     check_backbone_identity,
+    check_init_checkpoint,
     check_state_fits,
     checked_state,
     random_backbone_fingerprint,
@@ -122,6 +126,13 @@ class CoVisModel(L.LightningModule):
         save_predictions: write predictions.npz at the end of validate / test.
         allow_backbone_mismatch: load a head checkpoint trained on other backbone weights or at
             another image size (a WARNING instead of an error; covis_lightning.model.checkpoint_fit).
+        init_head_from: fit only: start the heads from this file's weights (an exported head
+            checkpoint such as ``checkpoints/heads/<name>/best.ckpt``, or any checkpoint of a run of
+            this suite), with a fresh optimizer, schedule and epoch count: fine-tuning from weights.
+            Only head tensors are taken (the backbone stays ``weights``'), the head settings must
+            agree with the file (``identity.INIT_FIELDS``) and so must its backbone (as for any
+            checkpoint load). A fit resumed with ``--ckpt_path`` does not read it: the checkpoint's
+            weights, which started from it, win. None = randomly initialised heads.
         bank: a head bank over one frozen backbone pass, ``{name: {layers: "14-24", ...}}`` (or a
             list of ``{name: ..., layers: ...}``); each head takes the ``HeadSpec`` keys above,
             omitted keys default to the single-head values.
@@ -162,6 +173,7 @@ class CoVisModel(L.LightningModule):
         save_predictions: bool = True,
         bank: dict[str, dict[str, Any] | None] | list[dict[str, Any]] | None = None,
         allow_backbone_mismatch: bool = False,
+        init_head_from: str | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -470,6 +482,38 @@ class CoVisModel(L.LightningModule):
     # ----------------------------------------------------------------- fit
     def on_fit_start(self) -> None:
         check_trains_something(self.bank.specs(), single=not self.is_bank)
+        path = self.hparams.get("init_head_from")
+        if path and self.trainer.ckpt_path:  # (restored before this hook: the resumed weights are in place)
+            log.info("model.init_head_from %s not read: the fit resumes from %s", path, self.trainer.ckpt_path)
+        elif path:
+            self.init_heads_from(path)
+
+    def init_heads_from(self, path: str | os.PathLike) -> None:
+        """Copy the head tensors of checkpoint ``path`` into this model's heads (``model.init_head_from``):
+        checked like any checkpoint load (safe loading, the head settings and backbone it was trained
+        with, finite tensors, names and shapes); each problem is one ``CheckpointError`` naming the
+        key and the file. The backbone, the optimizer and every counter are left as they are."""
+        path = str(Path(path).expanduser())
+        checkpoint = load_lightning_checkpoint(path, INIT_KEY)
+        allow = bool(self.hparams.get("allow_backbone_mismatch"))
+        check_init_checkpoint(checkpoint, path, self.hparams, self.weights_fingerprint, self.hparams.image_size, allow)
+        source = f"{INIT_KEY} {path}"
+        heads = {k: v for k, v in self.state_dict().items() if not k.startswith("backbone.")}
+        state = checked_state(checkpoint, heads, source)
+        prefix = self._single_prefix() or ""
+        state = {prefix + k: v for k, v in state.items() if not k.startswith("backbone.")}  # the heads only
+        check_finite_state(state, source)
+        check_state_fits(heads, state, source)
+        lacking = [k[len(prefix) :] for k in heads if k not in state]
+        if lacking:
+            raise CheckpointError(f"{source} lacks head tensors {lacking[:5]} (of {len(lacking)})")
+        self.load_state_dict(state, strict=False)  # (strict would ask for the backbone's tensors too)
+        log.info(
+            "%s: %d head tensors loaded (epoch %s of that run); optimizer, schedule and epoch count start fresh",
+            source,
+            len(state),
+            checkpoint.get("epoch"),
+        )
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         _, loss = self._step(batch, "train")

@@ -141,6 +141,45 @@ def case_fit_from_an_exported_head_checkpoint(ctx):
     return message
 
 
+def _init_head_error(ctx, path: Path, *extra: str) -> str:
+    """fit from a weights file (model.init_head_from): the error line; no run folder is created."""
+    runs = ctx.tmp / "runs"
+    message = cli_error(
+        ctx.capsys,
+        ["fit", "-c", str(ctx.trained.cfg), f"--trainer.logger.init_args.save_dir={runs}"]
+        + ["--model.init_head_from", str(path), *extra],
+    )
+    assert not runs.exists()  # refused before the weights load and the run folder
+    return message
+
+
+def case_init_head_from_a_missing_file(ctx):
+    return _init_head_error(ctx, ctx.tmp / "gone.ckpt")
+
+
+def case_init_head_from_a_truncated_file(ctx):
+    broken = ctx.tmp / "half.ckpt"
+    data = ctx.trained.ckpt.read_bytes()
+    broken.write_bytes(data[: len(data) // 2])
+    return _init_head_error(ctx, broken)
+
+
+def case_init_head_from_another_head(ctx):
+    return _init_head_error(ctx, ctx.trained.ckpt, "--model.proj_dim=8")
+
+
+def case_init_head_from_other_backbone_weights(ctx):
+    """The fingerprint is known once the backbone is built: refused when the fit starts, one line."""
+    ckpt = torch.load(ctx.trained.ckpt, weights_only=True)
+    ckpt["covis_frozen_backbone"]["weights_fingerprint"] = "sha256:0000"
+    torch.save(ckpt, ctx.tmp / "other_backbone.ckpt")
+    return cli_error(
+        ctx.capsys,
+        ["fit", "-c", str(ctx.trained.cfg), f"--trainer.logger.init_args.save_dir={ctx.tmp / 'runs'}"]
+        + ["--model.init_head_from", str(ctx.tmp / "other_backbone.ckpt")],
+    )
+
+
 def _lock_folder(ctx, pid: int) -> Path:
     """A fixed logger version (one explicit run folder) whose fit.lock names process ``pid`` on this host."""
     import json
@@ -588,7 +627,23 @@ CASES = {
     ),
     "fit --ckpt_path <a bank's exported head checkpoint>": (
         case_fit_from_an_exported_head_checkpoint,
-        ["heads/a/best.ckpt", "exported bank head checkpoint", "no optimizer", "validate / test / predict"],
+        ["heads/a/best.ckpt", "exported bank head checkpoint", "no optimizer", "--model.init_head_from", "validate"],
+    ),
+    "model.init_head_from: a missing file": (
+        case_init_head_from_a_missing_file,
+        ["model.init_head_from", "gone.ckpt", "no such checkpoint file"],
+    ),
+    "model.init_head_from: a truncated file": (
+        case_init_head_from_a_truncated_file,
+        ["model.init_head_from", "half.ckpt", "not a readable checkpoint"],
+    ),
+    "model.init_head_from: a head of other settings": (
+        case_init_head_from_another_head,
+        ["model.init_head_from", "last.ckpt", "model.proj_dim=16 there, 8 here"],
+    ),
+    "model.init_head_from: a head trained on other backbone weights": (
+        case_init_head_from_other_backbone_weights,
+        ["model.init_head_from", "other_backbone.ckpt", "sha256:0000", "allow_backbone_mismatch"],
     ),
     "second fit into a run folder in use (fixed logger version)": (
         case_second_fit_into_a_run_folder_in_use,
