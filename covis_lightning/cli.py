@@ -299,7 +299,10 @@ def main(args: list[str] | None = None) -> CoVisCLI:
     except USER_ERRORS as err:  # bad input: one line naming it (COVIS_DEBUG=1 shows the traceback)
         if os.environ.get("COVIS_DEBUG"):
             raise
-        print(f"covis_lightning: error: {one_message(err)}", file=sys.stderr)
+        # one write (not print's two): DDP ranks printing at once must not interleave their lines
+        sys.stderr.write(f"covis_lightning: error: {one_message(err)}\n")
+        if getattr(err, "every_rank", False):
+            _wait_for_every_rank()
         raise SystemExit(2) from None
     except OSError as err:
         # A path Lightning itself creates (the logger's run folder, a checkpoint dirpath) that is
@@ -310,6 +313,16 @@ def main(args: list[str] | None = None) -> CoVisCLI:
         raise SystemExit(2) from None
     finally:
         finish_wandb_run(failed)
+
+
+def _wait_for_every_rank() -> None:
+    """An error every DDP rank raised at once (they agreed on it): wait until each has printed it.
+    Lightning's launcher SIGKILLs rank 0 as soon as another rank's process exits non-zero, so a
+    rank 1 that exited first would leave rank 0 killed before its line (exit status 137)."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.barrier()
 
 
 def finish_wandb_run(failed: bool) -> None:

@@ -49,7 +49,10 @@ class CheckpointError(InputError):
 
 class NonFiniteModelError(CheckpointError):
     """A head's weights or outputs hold NaN/inf (a diverged training, a damaged file, an overflow):
-    it scores nothing meaningful, so the stage stops before writing anything."""
+    it scores nothing meaningful, so the stage stops before writing anything. ``every_rank``: raised
+    on every DDP rank at once, after they agreed (``model.finite.stop_on_any_rank``)."""
+
+    every_rank = False
 
 
 class PredictionsFormatError(InputError):

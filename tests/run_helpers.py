@@ -184,6 +184,26 @@ def cli_error(capsys, args: list[str]) -> str:
     return errors[0]
 
 
+def photo_predict_args(photos, out, devices: int) -> list[str]:
+    """A real CLI predict of a photo folder: tiny zero-shot head, retrieval shortlist, 2 pairs a batch."""
+    return [
+        "predict",
+        "--model.backbone=tiny",
+        "--model.head=zero_shot",
+        "--model.layers=all",
+        "--data.image_size=28",
+        f"--data.predict_folder={photos}",
+        f"--model.predict_dir={out}",
+        "--model.predict_candidates=retrieval",
+        "--model.predict_candidates_per_photo=2",
+        "--data.eval_batch_size=2",
+        "--trainer.accelerator=cpu",
+        f"--trainer.devices={devices}",
+        *(["--trainer.strategy=ddp"] if devices > 1 else []),
+        "--trainer.enable_progress_bar=false",
+    ]
+
+
 class KillAtStep(Callback):
     """Test-only callback (used from a subprocess): SIGKILL its own process when training step
     ``step`` starts, i.e. after the checkpoints of earlier steps were written and before this step's
@@ -385,3 +405,25 @@ class KillAt(Callback):
         # (checkpoint callbacks' on_validation_end runs after this one: Lightning calls them last)
         if trainer.current_epoch == self.epoch and not trainer.sanity_checking and self.point == "last_save":
             self.armed = True
+
+
+class NonFiniteInputsOnRank(Callback):
+    """Test-only callback (used from a subprocess): NaN in the input images of batch ``batch_idx`` on
+    rank ``rank`` alone (predict, validate or test), as an input that overflows the model on the
+    pairs of one DDP rank would be; every other rank's batches stay finite."""
+
+    def __init__(self, rank: int = 1, batch_idx: int = 0):
+        self.rank, self.batch_idx = rank, batch_idx
+
+    def _poison(self, trainer, batch, batch_idx: int) -> None:
+        if trainer.global_rank == self.rank and batch_idx == self.batch_idx and not trainer.sanity_checking:
+            batch.images[0] = float("nan")
+
+    def on_predict_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
+        self._poison(trainer, batch, batch_idx)
+
+    def on_validation_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
+        self._poison(trainer, batch, batch_idx)
+
+    def on_test_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
+        self._poison(trainer, batch, batch_idx)

@@ -5,8 +5,13 @@ NaN/inf on some input (an overflow), scores nothing meaningful: predict would wr
 manifested set of NaN probabilities, and the metrics would fail deep inside (or, worse, come out
 as numbers). So ``CoVisModel`` checks the trained tensors when a checkpoint is loaded
 (``check_finite_state``) and every head's outputs per evaluated / predicted batch
-(``check_finite_outputs``); either stops the stage with one ``NonFiniteModelError`` naming the
+(``non_finite_outputs``); either stops the stage with one ``NonFiniteModelError`` naming the
 checkpoint and the first bad tensor, before anything is written.
+
+Under DDP an input may overflow on one rank's pairs only: a rank that raised alone would leave the
+others waiting in their next collective. So the outputs check only finds the problem, and
+``stop_on_any_rank`` (itself a collective) raises the first rank's message on every rank, at a
+point every rank reaches: predict per batch, validate / test at epoch end.
 """
 
 from __future__ import annotations
@@ -87,15 +92,16 @@ def first_non_finite_module(modules: Mapping[str, nn.Module], run: Callable[[], 
     return found[0] if found else None
 
 
-def check_finite_outputs(
+def non_finite_outputs(
     outputs: Mapping[str, Any],
     images: torch.Tensor,
     graph_names: list[str],
     source: str,
     locate: Callable[[], str | None],
-) -> None:
-    """Every head's ``prob`` / ``logit`` finite, or one error naming the head, the batch's graphs and
-    the first bad tensor (the input images, else ``locate()``: the first module output)."""
+) -> str | None:
+    """The error message when a head's ``prob`` / ``logit`` holds NaN/inf (naming the head, the batch's
+    graphs and the first bad tensor: the input images, else ``locate()``, the first module output);
+    None when every output is finite."""
     for name, out in outputs.items():
         for field in ("logit", "prob"):
             value = getattr(out, field)
@@ -103,10 +109,26 @@ def check_finite_outputs(
                 continue
             graphs = ", ".join(sorted(set(graph_names))[:3]) or "?"
             first = "the input images" if not _is_finite(images) else (locate() or f"head {name!r} {field}")
-            raise NonFiniteModelError(
+            return (
                 f"{source} gives non-finite scores: head {name!r} {field} holds {_kind(value)} on graph(s) "
                 f"{graphs}; first non-finite tensor: {first}; nothing was written"
             )
+    return None
 
 
-__all__ = ["check_finite_outputs", "check_finite_state", "first_non_finite_module"]
+def stop_on_any_rank(problem: str | None, strategy: Any) -> None:
+    """Raise ``NonFiniteModelError`` on every rank when any rank found a problem (the lowest such
+    rank's message), else return. A collective under DDP: every rank calls it at the same point."""
+    distributed = torch.distributed.is_available() and torch.distributed.is_initialized()
+    agreed = distributed and strategy.world_size > 1
+    if agreed and strategy.reduce_boolean_decision(problem is not None, all=False):
+        found: list[str | None] = [None] * strategy.world_size
+        torch.distributed.all_gather_object(found, problem)
+        problem = next(message for message in found if message is not None)
+    if problem is not None:
+        error = NonFiniteModelError(problem)
+        error.every_rank = agreed  # the CLI lets every rank print it before any exits (cli.main)
+        raise error
+
+
+__all__ = ["check_finite_state", "first_non_finite_module", "non_finite_outputs", "stop_on_any_rank"]

@@ -45,7 +45,12 @@ from covis_lightning.model.checkpoint_fit import (
     checked_state,
     random_backbone_fingerprint,
 )
-from covis_lightning.model.finite import check_finite_outputs, check_finite_state, first_non_finite_module
+from covis_lightning.model.finite import (
+    check_finite_state,
+    first_non_finite_module,
+    non_finite_outputs,
+    stop_on_any_rank,
+)
 from covis_lightning.model.head import CoVisOutput, Head, HeadSpec, HeadType, PairFeatures, ZeroShotPooling
 from covis_lightning.model.predict_candidates import DescriptorSource, FolderPlan, check_candidate_settings
 from covis_lightning.model.predict_journal import PredictJournal
@@ -282,6 +287,7 @@ class CoVisModel(L.LightningModule):
         self.predict_plans: dict[str, FolderPlan] = {}  # graph name -> what predict scores there
         self.predict_journal: PredictJournal | None = None  # a photo folder's scored pairs, for a resume
         self._predict_windows = False  # a multiview folder in several windows: they share photos' patch stage
+        self._non_finite: str | None = None  # this rank's first non-finite eval batch, until the epoch end
 
     @staticmethod
     def _build_backbone(preset: str, weights: str | None) -> Aggregator:
@@ -448,13 +454,14 @@ class CoVisModel(L.LightningModule):
             for name in self.bank.names()
         }
 
-    def _step(self, batch: Batch, stage: str) -> tuple[dict[str, CoVisOutput], torch.Tensor]:
-        """Every head's output and the summed loss (heads share no parameter: the sum's gradient
-        w.r.t. a head is that head's own loss gradient)."""
+    def _forward_step(self, batch: Batch) -> dict[str, CoVisOutput]:
+        """Every head's output for one step (each head's forward time kept for the bank's summary)."""
         self._head_seconds = {}
-        outs = self.forward_batch_heads(batch)
-        if stage != "train":
-            self._check_finite(batch, outs)
+        return self.forward_batch_heads(batch)
+
+    def _step_loss(self, batch: Batch, stage: str, outs: dict[str, CoVisOutput]) -> torch.Tensor:
+        """Every head's losses logged and the summed loss (heads share no parameter: the sum's
+        gradient w.r.t. a head is that head's own loss gradient)."""
         n_pairs = batch.num_pairs
         total = None
         for name, out in outs.items():
@@ -477,7 +484,7 @@ class CoVisModel(L.LightningModule):
             self.recorder.add_step_time(stage, self._head_seconds)
         if total is None:  # only zero-shot heads: nothing to train
             total = next(iter(outs.values())).logit.sum() * 0.0
-        return outs, total
+        return total
 
     # ----------------------------------------------------------------- fit
     def on_fit_start(self) -> None:
@@ -516,8 +523,7 @@ class CoVisModel(L.LightningModule):
         )
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
-        _, loss = self._step(batch, "train")
-        return loss
+        return self._step_loss(batch, "train", self._forward_step(batch))
 
     def configure_optimizers(self):
         # One AdamW with one parameter group per head: AdamW updates every tensor from its own
@@ -586,6 +592,7 @@ class CoVisModel(L.LightningModule):
             for name, head in zip(self.bank.names(), self.bank.values())
         }
         self._eval_rows = {n: PredictionCollector() for n in self.bank.names()}
+        self._non_finite = None
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         self._eval_step(batch, "val", self.val_metrics)
@@ -594,7 +601,21 @@ class CoVisModel(L.LightningModule):
         self._eval_step(batch, "test", self.test_metrics)
 
     def _eval_step(self, batch: Batch, stage: str, metrics: nn.ModuleDict) -> None:
-        outs, _ = self._step(batch, stage)
+        if self._non_finite is not None:
+            return  # this rank's model went non-finite in this epoch: its end stops every rank
+        outs = self._forward_step(batch)
+        # Logged even when non-finite: at the epoch end Lightning syncs every logged key across ranks
+        # before any hook runs, so every rank must have logged the same keys (never written: _end_eval
+        # stops first).
+        self._step_loss(batch, stage, outs)
+        self._non_finite = self._non_finite_problem(batch, outs)
+        if self._non_finite is not None:
+            if self.trainer.world_size == 1:
+                stop_on_any_rank(self._non_finite, self.trainer.strategy)  # no rank to wait for: stop now
+            # Under DDP this rank cannot stop alone (the others would wait for it at the epoch end's
+            # syncs) and a per-batch collective could hang: the eval sampler does not pad, so a rank may
+            # run one batch fewer. _end_eval, which every rank reaches, stops them all.
+            return
         if not self._gate_stats:
             self._start_eval()
         label = batch.label.float()
@@ -615,6 +636,8 @@ class CoVisModel(L.LightningModule):
         self._end_eval("test", self.test_metrics)
 
     def _end_eval(self, stage: str, metrics: nn.ModuleDict) -> None:
+        problem, self._non_finite = self._non_finite, None
+        stop_on_any_rank(problem, self.trainer.strategy)  # before any metric is synced, logged or written
         computed: dict[str, dict[str, float]] = {}
         for name in self.bank.names():
             # compute() is already synced across ranks (torchmetrics states): every rank holds the same
@@ -690,15 +713,16 @@ class CoVisModel(L.LightningModule):
         if self.recorder is not None:
             self.recorder.end_fit(self.trainer)
 
-    def _check_finite(self, batch: Batch, outs: dict[str, CoVisOutput]) -> None:
-        """NaN/inf scores stop validate / test / predict (model/finite.py), naming the model and the
-        first module whose output went non-finite (found by running the batch once more, hooked)."""
+    def _non_finite_problem(self, batch: Batch, outs: dict[str, CoVisOutput]) -> str | None:
+        """The message that stops validate / test / predict when a score is NaN/inf (model/finite.py),
+        naming the model and the first module whose output went non-finite (found by running the
+        batch once more, hooked); None when every score is finite."""
 
         def locate() -> str | None:
             modules = {"backbone": self.backbone, "bank": self.bank}
             return first_non_finite_module(modules, lambda: self.forward_batch_heads(batch))
 
-        check_finite_outputs(outs, batch.images, list(batch.graph_name), self._model_source(), locate)
+        return non_finite_outputs(outs, batch.images, list(batch.graph_name), self._model_source(), locate)
 
     def _model_source(self) -> str:
         """The model as the user knows it: the checkpoint it was loaded from, or its backbone weights."""
@@ -724,13 +748,16 @@ class CoVisModel(L.LightningModule):
             views = batch.view_index
             keys = [(batch.graph_name[b], int(views[b, i]), int(views[b, j])) for b, i, j in batch.pairs.tolist()]
             if all(key in journal.rows for key in keys):  # scored by the predict this one resumes
+                stop_on_any_rank(None, self.trainer.strategy)  # the other ranks' check of this batch
                 return {"rows": journal.as_columns(keys), "uniform_top": False, "reused": True}
         # Patch-stage reuse pays off across pairs and across multiview windows (a photo sits in several);
         # a one-pass multiview batch sees each view once.
         reuse = batch.num_views == 2 or self._predict_windows
         patch_tokens = self._cached_patch_tokens(batch) if reuse else None
         out = self.forward_batch(batch, patch_tokens=patch_tokens)
-        self._check_finite(batch, {self._single().name: out})
+        # Every rank, every batch (the padded predict sampler gives each rank as many): a rank whose
+        # pairs went non-finite stops them all here, before the writer gathers this batch on rank 0.
+        stop_on_any_rank(self._non_finite_problem(batch, {self._single().name: out}), self.trainer.strategy)
         rows = pair_rows(batch, out, self.layers)
         if self.hparams.mode == "multiview":  # a pair may sit in several windows (model/predict_windows.py)
             rows["window"] = window_keys(batch)

@@ -15,6 +15,7 @@ from run_helpers import (
     Interrupted,
     cli_subprocess,
     final_val_metrics,
+    photo_predict_args,
     run_dirs,
     tiny_config,
     write_yaml,
@@ -75,26 +76,6 @@ def test_two_rank_validation_equals_one_rank_and_scores_each_pair_once(trained_r
         assert abs(metrics_two[key] - metrics_one[key]) < 1e-6, key
 
 
-def _predict_args(photos, out, devices: int) -> list[str]:
-    """A real CLI predict of a photo folder: tiny zero-shot head, retrieval shortlist, 2 pairs a batch."""
-    return [
-        "predict",
-        "--model.backbone=tiny",
-        "--model.head=zero_shot",
-        "--model.layers=all",
-        "--data.image_size=28",
-        f"--data.predict_folder={photos}",
-        f"--model.predict_dir={out}",
-        "--model.predict_candidates=retrieval",
-        "--model.predict_candidates_per_photo=2",
-        "--data.eval_batch_size=2",
-        "--trainer.accelerator=cpu",
-        f"--trainer.devices={devices}",
-        *(["--trainer.strategy=ddp"] if devices > 1 else []),
-        "--trainer.enable_progress_bar=false",
-    ]
-
-
 def test_two_rank_predict_resumes_a_journal_and_writes_the_bytes_of_one_device(tmp_path, monkeypatch):
     """One device scores the folder once (reference) and once more until its 4th batch (a journal
     of 6 pairs is left); 2 gloo ranks resume that journal: rank 0 reads it and both ranks get the
@@ -104,7 +85,7 @@ def test_two_rank_predict_resumes_a_journal_and_writes_the_bytes_of_one_device(t
     rng = np.random.default_rng(1)
     for k in range(9):
         Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(photos / f"img{k}.png")
-    main(_predict_args(photos, tmp_path / "one", devices=1))
+    main(photo_predict_args(photos, tmp_path / "one", devices=1))
     reference = json.loads((tmp_path / "one" / "predict.json").read_text())["graphs"]["photos"]
 
     scored = []
@@ -118,13 +99,13 @@ def test_two_rank_predict_resumes_a_journal_and_writes_the_bytes_of_one_device(t
 
     monkeypatch.setattr(CoVisModel, "forward_batch", stop_at_fourth_batch)
     with pytest.raises(Interrupted):
-        main(_predict_args(photos, tmp_path / "two", devices=1))
+        main(photo_predict_args(photos, tmp_path / "two", devices=1))
     monkeypatch.undo()
     assert len((journal_dir(tmp_path / "two") / "scored.jsonl").read_text().splitlines()) == 6
     left = reference["candidates"]["candidate_pairs"] - 6
     assert left % 2 == 1, "the pairs left must not split evenly over 2 ranks (padding is what is tested)"
 
-    done = cli_subprocess(_predict_args(photos, tmp_path / "two", devices=2), cwd=tmp_path, timeout=300)
+    done = cli_subprocess(photo_predict_args(photos, tmp_path / "two", devices=2), cwd=tmp_path, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"reusing 6 scored pair(s) of an unfinished predict; {left} left to score" in done.stderr
     assert done.stderr.count("predict: wrote 1 graph(s)") == 1  # rank 0 alone writes
