@@ -56,7 +56,7 @@ log = logging.getLogger(__name__)
 
 _INSTALL_HINT = 'pycolmap is required for SfM; install it with: pip install "covis_lightning[sfm]"'
 
-# The configurations COLMAP assigns to a pair whose two-view geometry could be estimated.
+# The configurations of a pair whose two-view geometry could NOT be estimated (every other one is valid).
 _INVALID_CONFIGS = ("UNDEFINED", "DEGENERATE", "WATERMARK")
 
 
@@ -449,10 +449,13 @@ def verified_pairs(
         pair_ids, geometries = database.read_two_view_geometries()
     finally:
         database.close()
+    # compared as numbers: a geometry read back from the database holds its config as a plain int
+    # (pycolmap 4.2), whose str() is "1", never a name (DEGENERATE pairs were counted as verified)
+    configurations = pycolmap.TwoViewGeometryConfiguration
+    invalid = {int(getattr(configurations, name)) for name in _INVALID_CONFIGS}
     good = set()
     for pair_id, geometry in zip(pair_ids, geometries):
-        config = str(geometry.config).rsplit(".", 1)[-1]
-        if config not in _INVALID_CONFIGS and len(geometry.inlier_matches) >= min_num_inliers:
+        if int(geometry.config) not in invalid and len(geometry.inlier_matches) >= min_num_inliers:
             good.add(int(pair_id))
     return [int(pycolmap.image_pair_to_pair_id(ids[a], ids[b])) in good for a, b in pairs]
 
