@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 import torch
 from run_helpers import HELPERS, cli_subprocess, read_metrics, run_dirs, tiny_config, write_yaml
+from wandb_helpers import history, read_records, run_records, summary
 
 from covis_lightning.cli import main
 
@@ -138,3 +139,67 @@ def test_bank_stopped_in_validation_resumes_into_it(synthetic_root, tmp_path, st
 def bank_summary(run: Path) -> list[dict[str, str]]:
     with open(run / "bank_summary_fit.csv") as handle:
         return [{k: v for k, v in row.items() if k != "head_ms_per_step"} for row in csv.DictReader(handle)]
+
+
+# ----------------------------------------------------------------------------- the W&B history
+def wandb_fit_config(synthetic_root, tmp: Path) -> Path:
+    """The single-head config with an offline WandbLogger (and the plateau schedule) instead of CSV."""
+    logger = {
+        "class_path": "lightning.pytorch.loggers.WandbLogger",
+        "init_args": {"project": "p", "save_dir": str(tmp)},
+    }
+    model = {"scheduler": "plateau", "plateau_patience": 0}
+    trainer = {"limit_train_batches": 3, "logger": logger}
+    return write_yaml(tmp / "wandb.yaml", tiny_config(synthetic_root, tmp, name="w", model=model, trainer=trainer))
+
+
+def wandb_val_rows(records) -> list[dict]:
+    """Each validation's history row: the epoch, the step and every val/* value (W&B's own _step,
+    _runtime, _timestamp left out: they count a process's calls and seconds)."""
+    rows = []
+    for row in history(records):
+        values = {k: v for k, v in row.items() if k.startswith("val/")}
+        if values:
+            rows.append({"epoch": row.get("epoch"), "step": row.get("trainer/global_step"), **values})
+    return rows
+
+
+def test_wandb_history_of_a_run_stopped_in_validation_equals_the_uninterrupted_run(
+    synthetic_root, tmp_path, monkeypatch
+):
+    """SIGTERM at epoch 0's first validation image, then --ckpt_path last: the W&B run (its files of
+    both processes, one run id) has one val row per epoch equal to the uninterrupted run's, and its
+    summary of the monitor is the same best value."""
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    straight_dir, stopped_dir = tmp_path / "straight", tmp_path / "stopped"
+    straight_dir.mkdir()
+    stopped_dir.mkdir()
+    main(["fit", "-c", str(wandb_fit_config(synthetic_root, straight_dir)), *FLAGS])
+    (straight_folder,) = (straight_dir / "wandb").glob("offline-run-*")
+    straight = run_records(straight_folder)
+
+    cfg = wandb_fit_config(synthetic_root, stopped_dir)
+    hook = {"class_path": "run_helpers.KillAt", "init_args": {"point": "val_image", "signal_name": "SIGTERM"}}
+    killer = write_yaml(stopped_dir / "kill.yaml", {"trainer": {"callbacks": [hook]}})
+    run = cli_subprocess(
+        ["fit", "-c", str(cfg), "-c", str(killer), *FLAGS],
+        cwd=stopped_dir,
+        timeout=600,
+        pythonpath=(HELPERS,),
+        WANDB_MODE="offline",
+        WANDB_SILENT="true",
+    )
+    assert run.returncode == 128 + signal.SIGTERM, run.stderr[-3000:]
+    (first,) = (stopped_dir / "wandb").glob("offline-run-*")
+    main(["fit", "-c", str(cfg), *FLAGS, "--ckpt_path", "last"])
+    second = [f for f in (stopped_dir / "wandb").glob("offline-run-*") if f != first]
+    assert len(second) == 1 and second[0].name.split("-")[-1] == first.name.split("-")[-1]  # the same run id
+    stopped, resumed = read_records(next(first.glob("*.wandb"))), run_records(second[0])
+
+    want = wandb_val_rows(straight)
+    assert [row["epoch"] for row in want] == [0, 1]
+    assert wandb_val_rows(stopped) == []  # its validation never finished: nothing logged for epoch 0
+    assert wandb_val_rows(stopped) + wandb_val_rows(resumed) == want
+    monitor = "val/auc_per_graph"
+    assert summary(resumed)[monitor] == summary(straight)[monitor] == max(row[monitor] for row in want)
