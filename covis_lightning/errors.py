@@ -47,6 +47,15 @@ class CheckpointError(InputError):
     image size than it was trained with)."""
 
 
+class UnreadableCheckpointError(CheckpointError):
+    """torch cannot read a checkpoint / weights file at all (empty, truncated, not a torch file).
+    ``reason`` is the short why; callers say what the file was for."""
+
+    def __init__(self, path, reason: str):
+        super().__init__(f"{path}: not a readable torch file ({reason})")
+        self.path, self.reason = path, reason
+
+
 class NonFiniteModelError(CheckpointError):
     """A head's weights or outputs hold NaN/inf (a diverged training, a damaged file, an overflow):
     it scores nothing meaningful, so the stage stops before writing anything. ``every_rank``: raised
@@ -109,6 +118,7 @@ __all__ = [
     "WeightLoadError",
     "UnsafeCheckpointError",
     "CheckpointError",
+    "UnreadableCheckpointError",
     "NonFiniteModelError",
     "PredictionsFormatError",
     "IncompleteOutputError",

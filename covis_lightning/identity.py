@@ -21,7 +21,7 @@ from typing import Any
 from covis_lightning.backbone import PRESETS, parse_layers
 from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.config_files import config_get
-from covis_lightning.errors import ConfigError
+from covis_lightning.errors import ConfigError, UnreadableCheckpointError, UnsafeCheckpointError
 
 log = logging.getLogger(__name__)
 
@@ -171,13 +171,14 @@ def _other_experiment(ckpt_path: Path, config: Any) -> str | None:
     """Why the checkpoint belongs to another experiment than ``config`` (None = same one)."""
     try:
         ckpt = safe_torch_load(ckpt_path, what="checkpoint", mmap=True)
-    except Exception as err:
+    except (UnreadableCheckpointError, UnsafeCheckpointError, OSError) as err:
         # Unreadable (a save killed mid-write by an older version, a full disk, a copy cut short):
         # it may well be THIS run's newest state, so neither resume an older one nor start from
         # scratch without a word; the user decides.
-        reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]
-        if ckpt_path.stat().st_size == 0:
-            reason = "empty file"  # torch's own message for it is about mmap and the zip format
+        if isinstance(err, UnreadableCheckpointError):
+            reason = err.reason
+        else:  # the safe loader's refusal of code, or the OS's error: its first sentence
+            reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]
         raise ConfigError(
             f"--ckpt_path last: {ckpt_path} is not a readable checkpoint ({reason}; "
             f"{ckpt_path.stat().st_size} bytes). Move it away to resume from an older checkpoint, "

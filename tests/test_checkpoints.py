@@ -12,7 +12,7 @@ import torch
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights
 from covis_lightning.checkpoints import safe_torch_load
 from covis_lightning.cli import main
-from covis_lightning.errors import UnsafeCheckpointError
+from covis_lightning.errors import UnreadableCheckpointError, UnsafeCheckpointError
 from covis_lightning.model import CoVisModel
 
 
@@ -66,21 +66,59 @@ def test_safe_torch_load_refuses_code_in_one_message_even_when_the_environment_f
     assert not marker.exists()
 
 
-def test_a_refusal_without_a_named_global_ends_with_torchs_own_last_line(tmp_path):
-    """Bytes that are no pickle of tensors (no GLOBAL to name): the one line carries the last line of
-    torch's multi-paragraph error as its detail."""
+def _legacy_pickle(path: Path) -> Path:
     import pickle
 
-    path = tmp_path / "garbage.ckpt"
-    path.write_bytes(b"xyz: not a checkpoint")
-    with pytest.raises(pickle.UnpicklingError) as raw:
-        torch.load(path, map_location="cpu", weights_only=True)
-    last_line = str(raw.value).splitlines()[-1]
-    assert "GLOBAL" not in str(raw.value) and last_line.strip()
-    with pytest.raises(UnsafeCheckpointError) as err:
-        safe_torch_load(path)
-    assert str(err.value).startswith(f"checkpoint {path}: refused to load: ")
-    assert f"({last_line})" in str(err.value)
+    with open(path, "wb") as handle:
+        pickle.dump({"epoch": 3, "weights": [1.0, 2.0]}, handle, protocol=4)
+    return path
+
+
+def _truncated_zip(path: Path) -> Path:
+    torch.save({"state_dict": {"w": torch.ones(64)}}, path)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    return path
+
+
+@pytest.mark.parametrize(
+    ("make", "reason"),
+    [
+        (lambda p: p.write_bytes(b"xyz: not a checkpoint") and p, "not a torch file"),
+        (lambda p: p.write_bytes(bytes(range(7, 250))) and p, "not a torch file"),
+        (lambda p: p.write_text("epoch: 3\nlr: 0.001\n") and p, "not a torch file"),
+        (lambda p: p.write_bytes(b"") or p, "empty file"),
+        (_truncated_zip, "damaged or truncated zip archive"),
+        (_legacy_pickle, "a pickle, not a zip-format torch.save file"),
+    ],
+    ids=["pickle-like bytes", "random bytes", "a YAML file", "empty", "truncated zip", "plain pickle"],
+)
+def test_a_file_torch_cannot_read_is_unreadable_never_called_unsafe(tmp_path, make, reason):
+    """Damage is not danger: bytes torch cannot parse get one short reason, and never the 'could
+    run code' refusal that belongs to a pickle naming a global (which once misled users about a
+    truncated download)."""
+    path = make(tmp_path / "file.ckpt")
+    for mmap in (False, True):
+        with pytest.raises(UnreadableCheckpointError) as err:
+            safe_torch_load(path, mmap=mmap)
+        assert str(err.value) == f"{path}: not a readable torch file ({reason})"
+        assert err.value.reason == reason and "run code" not in str(err.value)
+
+
+def test_cli_names_an_unreadable_ckpt_path_and_its_reason(tmp_path, capsys):
+    path = tmp_path / "download.ckpt"
+    path.write_bytes(bytes(range(7, 250)))
+    line = _cli_error(capsys, ["validate", "-c", "experiments/demo.yaml", "--ckpt_path", str(path)])
+    assert line.endswith(f"--ckpt_path {path}: not a readable checkpoint (not a torch file)"), line
+
+
+def test_legacy_non_zip_weights_load_without_mmap(tmp_path):
+    """torch.save(..., _use_new_zipfile_serialization=False) files cannot be memory-mapped: the
+    weights loader retries them without mmap instead of calling them unreadable."""
+    src, dst = build_aggregator("tiny"), build_aggregator("tiny")
+    torch.save(src.state_dict(), tmp_path / "legacy.pt", _use_new_zipfile_serialization=False)
+    load_aggregator_weights(dst, tmp_path / "legacy.pt")
+    for key, value in src.state_dict().items():
+        torch.testing.assert_close(dst.state_dict()[key], value, rtol=0, atol=0)
 
 
 def test_a_checkpoint_saved_on_a_gpu_loads_onto_the_cpu(tmp_path, monkeypatch):

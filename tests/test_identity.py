@@ -270,14 +270,15 @@ def _unreadable_reason(tmp_path, monkeypatch=None, error=None) -> str:
     return str(err.value).split("is not a readable checkpoint (", 1)[1].rsplit("; ", 1)[0]
 
 
-def test_the_reason_an_unreadable_last_checkpoint_gives_is_the_first_sentence_of_the_error(tmp_path, monkeypatch):
+def test_the_reason_an_unreadable_last_checkpoint_gives_is_the_safe_loaders_or_the_errors_first_sentence(
+    tmp_path, monkeypatch
+):
     path = tmp_path / "last.ckpt"
+    # bytes torch cannot parse: checkpoints.safe_torch_load's short reason (never "could run code")
     path.write_bytes(b"not a zip at all")
-    try:
-        torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    except Exception as err:
-        first_sentence = str(err).splitlines()[0].split(". ")[0]
-    assert first_sentence and _unreadable_reason(tmp_path) == first_sentence
+    assert _unreadable_reason(tmp_path) == "not a torch file"
+    path.write_bytes(b"PK\x03\x04 cut short")
+    assert _unreadable_reason(tmp_path) == "damaged or truncated zip archive"
     # a checkpoint that carries pickled code: the safe loader's own one-line refusal
     torch.save({"hyper_parameters": Path("x")}, path)
     assert _unreadable_reason(tmp_path).startswith(f"checkpoint {path}: refused to load: it contains pickled")

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from covis_lightning.checkpoints import safe_torch_load
-from covis_lightning.errors import UnsafeCheckpointError, WeightLoadError
+from covis_lightning.errors import UnreadableCheckpointError, UnsafeCheckpointError, WeightLoadError
 from covis_lightning.io import file_sha256
 
 logger = logging.getLogger(__name__)
@@ -198,14 +198,13 @@ def _read_torch(path: Path, wanted) -> tuple[dict[str, torch.Tensor], Counter]:
     try:
         try:
             obj = safe_torch_load(path, what="weights file", mmap=True)
-        except RuntimeError:  # legacy (non-zip) files cannot be memory-mapped
+        except UnreadableCheckpointError:  # legacy (non-zip) files cannot be memory-mapped
             obj = safe_torch_load(path, what="weights file")
     except UnsafeCheckpointError as err:  # a pickle that would run code: one clear error
         raise WeightLoadError(str(err)) from None
-    except Exception as err:  # truncated zip, not a torch file at all, ...
-        reason = (str(err).splitlines() or [type(err).__name__])[0].split(". ")[0]  # torch adds a paragraph
+    except UnreadableCheckpointError as err:
         raise WeightLoadError(
-            f"weights file {path}: not a readable torch file ({reason}); truncated, or not .pt/.safetensors?"
+            f"weights file {path}: not a readable torch file ({err.reason}); truncated, or not .pt/.safetensors?"
         ) from None
     for wrapper in ("model", "state_dict"):
         if isinstance(obj, dict) and isinstance(obj.get(wrapper), dict):
