@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from covis_lightning.backbone import build_aggregator, load_aggregator_weights
-from covis_lightning.checkpoints import safe_torch_load
+from covis_lightning.checkpoints import load_lightning_checkpoint, safe_torch_load
 from covis_lightning.cli import main
-from covis_lightning.errors import UnreadableCheckpointError, UnsafeCheckpointError
+from covis_lightning.errors import CheckpointError, UnreadableCheckpointError, UnsafeCheckpointError
 from covis_lightning.model import CoVisModel
 
 
@@ -102,6 +102,72 @@ def test_a_file_torch_cannot_read_is_unreadable_never_called_unsafe(tmp_path, ma
             safe_torch_load(path, mmap=mmap)
         assert str(err.value) == f"{path}: not a readable torch file ({reason})"
         assert err.value.reason == reason and "run code" not in str(err.value)
+
+
+@pytest.mark.parametrize("protocol", [2, 3, 4, 5])
+def test_every_pickle_protocol_is_named_a_pickle(tmp_path, protocol):
+    import pickle
+
+    path = tmp_path / "plain.pkl"
+    path.write_bytes(pickle.dumps({"epoch": 3}, protocol=protocol))
+    with pytest.raises(UnreadableCheckpointError) as err:
+        safe_torch_load(path)
+    assert err.value.reason == "a pickle, not a zip-format torch.save file"
+
+
+@pytest.mark.parametrize("head", [b"\x80\x09", b"A\x02", b"Pk"], ids=["0x80 + no protocol", "protocol byte only", "Pk"])
+def test_only_a_pickle_marker_and_its_protocol_together_make_a_pickle(tmp_path, head):
+    path = tmp_path / "file.bin"
+    path.write_bytes(head + b" and more bytes")
+    with pytest.raises(UnreadableCheckpointError) as err:
+        safe_torch_load(path)
+    assert err.value.reason == "not a torch file"
+
+
+def test_mmap_is_passed_on_to_torch_load(tmp_path, monkeypatch):
+    """Weights are memory-mapped (no second copy of a 5 GB file in RAM): the flag must reach torch."""
+    path = tmp_path / "w.pt"
+    torch.save({"w": torch.ones(2)}, path)
+    seen, real_load = [], torch.load
+    monkeypatch.setattr(
+        torch, "load", lambda *args, **kwargs: seen.append(kwargs.get("mmap")) or real_load(*args, **kwargs)
+    )
+    safe_torch_load(path, mmap=True)
+    safe_torch_load(path)
+    assert seen == [True, False]
+
+
+def test_load_lightning_checkpoint_says_in_one_line_what_is_wrong_with_the_file(tmp_path):
+    what = "model.init_head_from"
+    missing = tmp_path / "nope.ckpt"
+    with pytest.raises(CheckpointError) as err:
+        load_lightning_checkpoint(missing, what)
+    assert str(err.value) == f"{what} {missing}: no such checkpoint file"
+    path = tmp_path / "file.ckpt"
+    path.write_bytes(b"\x80\x02 cut short")
+    with pytest.raises(CheckpointError) as err:
+        load_lightning_checkpoint(path, what)
+    assert str(err.value) == f"{what} {path}: not a readable checkpoint (a pickle, not a zip-format torch.save file)"
+    both = "'state_dict' / 'pytorch-lightning_version'"
+    for saved, absent in [
+        ({"state_dict": {}}, "'pytorch-lightning_version'"),
+        ({"pytorch-lightning_version": "2.6.6"}, "'state_dict'"),
+        ({"epoch": 1}, both),
+        ([1, 2], both),
+    ]:
+        torch.save(saved, path)
+        with pytest.raises(CheckpointError) as err:
+            load_lightning_checkpoint(path, what)
+        assert str(err.value) == (
+            f"{what} {path}: not a Lightning checkpoint (no {absent}); a backbone weights file belongs in model.weights"
+        )
+    torch.save({"state_dict": {"w": torch.ones(2)}, "pytorch-lightning_version": "2.6.6"}, path)
+    assert torch.equal(load_lightning_checkpoint(path, what)["state_dict"]["w"], torch.ones(2))
+    evil = _malicious_checkpoint(tmp_path / "evil.ckpt", tmp_path / "pwned")
+    with pytest.raises(UnsafeCheckpointError) as refused:
+        load_lightning_checkpoint(evil, what)
+    assert str(refused.value).startswith(f"{what} {evil}: refused to load: ")
+    assert not (tmp_path / "pwned").exists()
 
 
 def test_cli_names_an_unreadable_ckpt_path_and_its_reason(tmp_path, capsys):
