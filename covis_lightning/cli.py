@@ -35,6 +35,7 @@ from covis_lightning.backbone.precision import check_trainer_precision
 from covis_lightning.checkpoint_merge import merge_checkpoint
 from covis_lightning.config_files import add_extends_option, expand_args
 from covis_lightning.errors import USER_ERRORS, ConfigError, InputError
+from covis_lightning.model.checkpoint_fit import check_init_head_from
 from covis_lightning.model.module import CoVisModel
 from covis_lightning.run_callbacks import (
     FIT_ONLY_OPTIONS,
@@ -203,34 +204,6 @@ def check_inputs_exist(subcommand: str, data: Any, model: Any) -> None:
         from covis_lightning.model.predict_writer import check_predict_dir
 
         check_predict_dir(Path(predict_dir).expanduser())  # a file, or a user folder predict would replace
-
-
-def check_init_head_from(subcommand: str, cfg: Any, resuming: bool) -> None:
-    """``model.init_head_from``: the file read and checked now, before the weights load and before
-    any run folder exists (missing, unreadable, another head: one line naming key and file); the
-    model loads it when the fit starts and checks the backbone fingerprint then."""
-    from covis_lightning.checkpoints import load_lightning_checkpoint
-    from covis_lightning.model.checkpoint_fit import INIT_KEY, check_init_checkpoint
-
-    path = cfg.model.get("init_head_from")
-    if not path:
-        return
-    if subcommand != "fit":
-        if not cfg.get("ckpt_path"):
-            log.warning(
-                "%s is read by fit only: %s evaluates the config's fresh heads (--ckpt_path %s evaluates that file)",
-                INIT_KEY,
-                subcommand,
-                path,
-            )
-        return
-    if resuming:
-        return  # the resumed checkpoint's weights win (the model logs that the file is not read)
-    path = str(Path(path).expanduser())
-    allow = bool(cfg.model.get("allow_backbone_mismatch"))
-    check_init_checkpoint(
-        load_lightning_checkpoint(path, INIT_KEY), path, cfg.model, None, cfg.data.get("image_size"), allow
-    )
 
 
 def backbone_patch_size(preset: str) -> int:

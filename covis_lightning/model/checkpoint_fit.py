@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
 
 from covis_lightning.backbone.weights import state_dict_mismatches
+from covis_lightning.checkpoints import load_lightning_checkpoint
 from covis_lightning.errors import CheckpointError
 from covis_lightning.identity import init_contradiction
 
@@ -106,10 +108,36 @@ def check_init_checkpoint(
     check_backbone_identity(checkpoint, fingerprint, image_size, allow_mismatch, f"{INIT_KEY} {path}")
 
 
+def check_init_head_from(subcommand: str, cfg: Any, resuming: bool) -> None:
+    """``model.init_head_from``: the file read and checked now, before the weights load and before
+    any run folder exists (missing, unreadable, another head: one line naming key and file); the
+    model loads it when the fit starts and checks the backbone fingerprint then."""
+    path = cfg.model.get("init_head_from")
+    if not path:
+        return
+    if subcommand != "fit":
+        if not cfg.get("ckpt_path"):
+            log.warning(
+                "%s is read by fit only: %s evaluates the config's fresh heads (--ckpt_path %s evaluates that file)",
+                INIT_KEY,
+                subcommand,
+                path,
+            )
+        return
+    if resuming:
+        return  # the resumed checkpoint's weights win (the model logs that the file is not read)
+    path = str(Path(path).expanduser())
+    allow = bool(cfg.model.get("allow_backbone_mismatch"))
+    check_init_checkpoint(
+        load_lightning_checkpoint(path, INIT_KEY), path, cfg.model, None, cfg.data.get("image_size"), allow
+    )
+
+
 __all__ = [
     "INIT_KEY",
     "check_backbone_identity",
     "check_init_checkpoint",
+    "check_init_head_from",
     "check_state_fits",
     "checked_state",
     "random_backbone_fingerprint",
