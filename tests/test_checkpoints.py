@@ -154,6 +154,8 @@ def test_load_lightning_checkpoint_says_in_one_line_what_is_wrong_with_the_file(
         ({"pytorch-lightning_version": "2.6.6"}, "'state_dict'"),
         ({"epoch": 1}, both),
         ([1, 2], both),
+        (3, both),
+        (torch.ones(2), both),
     ]:
         torch.save(saved, path)
         with pytest.raises(CheckpointError) as err:
@@ -167,6 +169,9 @@ def test_load_lightning_checkpoint_says_in_one_line_what_is_wrong_with_the_file(
     with pytest.raises(UnsafeCheckpointError) as refused:
         load_lightning_checkpoint(evil, what)
     assert str(refused.value).startswith(f"{what} {evil}: refused to load: ")
+    with pytest.raises(UnsafeCheckpointError) as refused:
+        safe_torch_load(evil)
+    assert str(refused.value).startswith(f"checkpoint {evil}: refused to load: ")  # the default ``what``
     assert not (tmp_path / "pwned").exists()
 
 
