@@ -14,7 +14,9 @@ from covis_lightning.identity import (
     ARCHITECTURE_FIELDS,
     CHECKPOINT_FIELDS,
     DATA_FIELDS,
+    INIT_FIELDS,
     contradicts_checkpoint,
+    init_contradiction,
     mismatch,
     normalised,
     resolve_last_checkpoint,
@@ -285,3 +287,30 @@ def test_the_reason_an_unreadable_last_checkpoint_gives_is_the_safe_loaders_or_t
     # an error without a message is named by its type
     assert _unreadable_reason(tmp_path, monkeypatch, OSError()) == "OSError"
     assert _unreadable_reason(tmp_path, monkeypatch, OSError("disk gone. Retry")) == "disk gone"
+
+
+def test_a_head_started_from_a_file_shares_every_architecture_field_but_finetune_blocks():
+    """model.init_head_from: the head tensors come from the file, so every field that shapes them must
+    agree; finetune_blocks shapes the backbone (a frozen run's head may start a fine-tune)."""
+    assert INIT_FIELDS == tuple(f for f in ARCHITECTURE_FIELDS if f != "finetune_blocks")
+    saved = {"backbone": "tiny", "layers": "all", "head": "moe", "proj_dim": 32, "num_queries": 2, "finetune_blocks": 0}
+    assert init_contradiction(saved, dict(saved, layers="1-4"), "tiny") is None  # "all" on 4 layers
+    assert init_contradiction(saved, dict(saved, finetune_blocks=2), "tiny") is None
+    assert init_contradiction(saved, dict(saved, proj_dim=64), "tiny") == "model.proj_dim=32 there, 64 here"
+    assert init_contradiction(saved, dict(saved, head="standard", num_queries=4), "tiny") == (
+        "model.head='moe' there, 'standard' here"  # the first contradicting field, in INIT_FIELDS order
+    )
+    # a field the file lacks (an older version) is not compared; one the config lacks reads as None
+    assert init_contradiction({"proj_dim": 32}, {"proj_dim": 32, "summary_heads": 8}, "tiny") is None
+    assert init_contradiction({"summary_heads": 2}, {}, "tiny") == "model.summary_heads=2 there, None here"
+
+
+def test_a_folder_where_last_ckpt_should_be_stops_naming_it(tmp_path):
+    (tmp_path / "last.ckpt").mkdir()
+    with pytest.raises(ConfigError) as err:
+        resolve_last_checkpoint(_config({}, {"dirpath": str(tmp_path)}))
+    assert str(err.value) == (
+        f"--ckpt_path last: {tmp_path / 'last.ckpt'} is a folder, not a checkpoint file (a sharded checkpoint? "
+        "--ckpt_path reads single files: save with the strategy's state_dict_type: full). Move it away to resume "
+        "from an older checkpoint, or drop --ckpt_path to start from scratch"
+    )
