@@ -3,6 +3,7 @@
     nice -n 10 python tools/mutation.py                    # every core module (hours on a loaded 2-core host)
     nice -n 10 python tools/mutation.py metrics/ pairs/    # some of them
     python tools/mutation.py --table                       # only rewrite the tables from the last results
+    python tools/mutation.py --pin-equivalents             # pin new lines of mutation_equivalents.txt
 
 Each module of ``[tool.covis_mutation.modules]`` (pyproject.toml) runs in its own work copy,
 ``mutants/<module>/`` (covis_lightning/, tests/ and a pyproject.toml whose ``[tool.mutmut]`` mutates
@@ -16,12 +17,20 @@ first run) and "current": killed, survived, no test reaching the code, timeouts,
 (listed with a reason in tools/mutation_equivalents.txt) and the score,
 (killed + timeout) / (mutants - equivalent). mutants/ is git-ignored, so a module not run in this
 checkout keeps its rows from docs/testing.md (a module's first complete run is recorded once).
+
+Each equivalent is pinned (``diff=PIN``) to the diff of the mutant it was judged on: mutmut
+renumbers a function's mutants when the function changes, and the table step refuses a name whose
+mutant no longer has that diff rather than count a real survivor as equivalent.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import difflib
 import filecmp
+import fnmatch
+import hashlib
 import json
 import os
 import re
@@ -30,6 +39,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 if sys.version_info >= (3, 11):
@@ -45,6 +55,7 @@ MARKERS = "<!-- mutation-table:{block}:begin (tools/mutation.py) -->", "<!-- mut
 # mutmut's exit-code verdicts (mutmut.stats.status_by_exit_code), folded into the table's columns
 VERDICT = {1: "killed", 3: "killed", 37: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped"}
 TIMEOUT_CODES = {36, -24, 24, 152, 255}
+PIN = re.compile(r"diff=([0-9a-f]{12})")  # an equivalent's pin to its mutant (pin_of)
 
 
 def modules() -> dict[str, dict]:
@@ -119,24 +130,171 @@ def run_module(module: str, spec: dict) -> float:
     return seconds
 
 
-def equivalents() -> dict[str, str]:
-    """mutant name -> why it cannot be told apart from the original."""
-    found = {}
-    if EQUIVALENTS.is_file():
-        for line in EQUIVALENTS.read_text().splitlines():
+@dataclass
+class Equivalent:
+    """One line of tools/mutation_equivalents.txt: ``mutant_name [diff=PIN] reason``."""
+
+    lineno: int
+    name: str
+    pin: str | None  # pin_of() of the mutant it was judged on; None on a line not pinned yet
+    reason: str
+
+
+def read_equivalents(path: Path | None = None) -> list[Equivalent]:
+    path = path or EQUIVALENTS
+    found = []
+    if path.is_file():
+        for lineno, line in enumerate(path.read_text().splitlines(), start=1):
             if line.strip() and not line.startswith("#"):
-                name, _, reason = line.partition(" ")
-                if not reason.strip():
-                    sys.exit(f"{EQUIVALENTS}: {name} has no reason")
-                found[name] = reason.strip()
+                name, _, rest = line.partition(" ")
+                first, _, after = rest.strip().partition(" ")
+                pin = PIN.fullmatch(first)
+                reason = after.strip() if pin else rest.strip()
+                if not reason:
+                    sys.exit(f"{path} line {lineno}: {name} has no reason")
+                found.append(Equivalent(lineno, name, pin.group(1) if pin else None, reason))
     return found
 
 
-def results(module: str, before: bool = False) -> tuple[dict[str, int], str] | None:
+def equivalents(path: Path | None = None) -> dict[str, str]:
+    """mutant name -> why it cannot be told apart from the original."""
+    return {line.name: line.reason for line in read_equivalents(path)}
+
+
+def mutated_file(name: str) -> str:
+    """covis_lightning.sfm.colmap.x_f__mutmut_3 -> covis_lightning/sfm/colmap.py (a method's
+    mangled name, xǁClassǁmethod__mutmut_3, holds no dot)."""
+    return name.rpartition(".")[0].replace(".", "/") + ".py"
+
+
+def function_sources(source: str) -> dict[str, str]:
+    """name -> source of every function and method of a mutated file (mutmut writes each mutant,
+    and the unmutated copy ``<mangled>__mutmut_orig``, as a function of its own)."""
+    lines = source.splitlines()
+    found = {}
+    for node in ast.parse(source).body:
+        for item in [node, *(node.body if isinstance(node, ast.ClassDef) else [])]:
+            if isinstance(item, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                found[item.name] = "\n".join(lines[item.lineno - 1 : item.end_lineno])
+    return found
+
+
+def pin_of(functions: dict[str, str], name: str) -> str | None:
+    """12 hex digits of the SHA-256 of what a mutant changes: its function's name and the lines
+    that differ from the unmutated copy (indentation stripped), so a pin survives edits of other
+    lines and breaks when the number names another mutation. None when there is no such mutant."""
+    mangled = name.rpartition(".")[2]
+    base = re.sub(r"__mutmut_\d+$", "", mangled)
+    mutant, original = functions.get(mangled), functions.get(base + "__mutmut_orig")
+    if mutant is None or original is None:
+        return None
+    mutant = mutant.replace(mangled, base)
+    original = original.replace(base + "__mutmut_orig", base)
+    changed = [
+        line[0] + line[1:].strip()
+        for line in difflib.unified_diff(original.splitlines(), mutant.splitlines(), n=0, lineterm="")
+        if line[:1] in "+-" and not line.startswith(("+++", "---"))
+    ]
+    return hashlib.sha256("\n".join([base, *changed]).encode()).hexdigest()[:12]
+
+
+class MutantPins:
+    """The pins of the mutants in one results folder (``mutants/`` of a checkout: one work copy
+    per module, as run_module leaves them), read lazily, one mutated file at a time."""
+
+    def __init__(self, root: Path, known: dict[str, dict]) -> None:
+        self.root, self.known = root, known
+        self._functions: dict[Path, dict[str, str]] = {}
+
+    def module_of(self, name: str) -> str | None:
+        path = mutated_file(name)
+        for module, spec in self.known.items():
+            if any(fnmatch.fnmatch(path, pattern) for pattern in spec["mutate"]):
+                return module
+        return None
+
+    def mutated_path(self, name: str) -> Path | None:
+        """The module's mutated copy of the file, None when that module has no results here."""
+        module = self.module_of(name)
+        if module is None:
+            return None
+        path = self.root / slug(module) / "mutants" / mutated_file(name)
+        return path if Path(f"{path}.meta").is_file() else None
+
+    def pin(self, name: str) -> str | None:
+        path = self.mutated_path(name)
+        assert path is not None
+        if path not in self._functions:
+            self._functions[path] = function_sources(path.read_text(encoding="utf-8"))
+        return pin_of(self._functions[path], name)
+
+    def named(self, path: Path, pin: str) -> list[str]:
+        """The mutants of that file whose pin is ``pin`` (where a renumbered one went)."""
+        codes = json.loads(Path(f"{path}.meta").read_text())["exit_code_by_key"]
+        return sorted(name for name in codes if self.pin(name) == pin)
+
+
+def pin_problems(lines: list[Equivalent], pins: MutantPins, path: Path | None = None) -> list[str]:
+    """One line per equivalent that no longer names the mutant it was judged on (or was never
+    pinned), among the modules with results in ``pins``; the others cannot be checked here."""
+    path = path or EQUIVALENTS
+    problems = []
+    for line in lines:
+        where = f"{path.name} line {line.lineno}: {line.name}"
+        mutated = pins.mutated_path(line.name)
+        if mutated is None:
+            continue
+        now = pins.pin(line.name)
+        if now is None:
+            problems.append(f"{where} is no mutant of {mutated} now: triage the line again")
+        elif line.pin is None:
+            problems.append(
+                f"{where} is not pinned to its mutant: check it (`mutmut show {line.name}` in "
+                f"{pins.root / slug(pins.module_of(line.name) or '')}), then run "
+                "`python tools/mutation.py --pin-equivalents`"
+            )
+        elif now != line.pin:
+            moved = [name for name in pins.named(mutated, line.pin) if name != line.name]
+            problems.append(
+                f"{where} was judged on the mutant with diff={line.pin}, but that name is diff={now} now "
+                f"(mutmut renumbers the mutants of a changed function): "
+                + (f"that diff is {', '.join(moved)} now; " if moved else "")
+                + "triage the line again (`mutmut show` both)"
+            )
+    return problems
+
+
+def pin_equivalents(root: Path, path: Path | None = None) -> int:
+    """Write diff=PIN into each line of ``path`` that has none, from the results under ``root``;
+    lines of modules without results there stay as they are. A wrong pin is never rewritten."""
+    path = path or EQUIVALENTS
+    pins = MutantPins(root, modules())
+    lines = {line.lineno: line for line in read_equivalents(path)}
+    text, pinned, left = path.read_text().splitlines(), 0, []
+    for lineno, line in lines.items():
+        if line.pin is not None:
+            continue
+        pin = pins.pin(line.name) if pins.mutated_path(line.name) else None
+        if pin is None:
+            left.append(line.name)
+            continue
+        text[lineno - 1] = f"{line.name} diff={pin} {line.reason}"
+        pinned += 1
+    path.write_text("\n".join(text) + "\n")
+    print(f"{path}: pinned {pinned} line(s) from {root}")
+    if left:
+        print(f"not pinned (no results of their module under {root}, or no such mutant): {', '.join(left)}")
+    problems = pin_problems(read_equivalents(path), pins, path)
+    if problems:
+        print(*problems, sep="\n")
+    return 1 if problems else 0
+
+
+def results(module: str, before: bool = False, root: Path = WORK) -> tuple[dict[str, int], str] | None:
     """(mutant name -> mutmut exit code, wall minutes) of the module's last run, or of its first
     one (``before``: the score before any triage; kept in ``first_run.json`` the first time the
-    results are read); None when it never ran."""
-    work = WORK / slug(module)
+    results of this checkout's mutants/ are read); None when it never ran."""
+    work = root / slug(module)
     first = work / "first_run.json"
     if before and first.is_file():
         saved = json.loads(first.read_text())
@@ -149,7 +307,7 @@ def results(module: str, before: bool = False) -> tuple[dict[str, int], str] | N
         codes.update(json.loads(meta.read_text())["exit_code_by_key"])
     wall = work / "wall_seconds"
     minutes = f"{int(wall.read_text()) / 60:.0f}" if wall.is_file() else "-"
-    if not first.is_file() and all(code is not None for code in codes.values()):
+    if root == WORK and not first.is_file() and all(code is not None for code in codes.values()):
         first.write_text(json.dumps({"codes": codes, "minutes": minutes}))
     return codes, minutes
 
@@ -193,7 +351,7 @@ def recorded_rows(block: str) -> dict[str, list[str]]:
     return rows
 
 
-def table(before: bool, equivalent: dict[str, str]) -> tuple[list[str], list[str]]:
+def table(before: bool, equivalent: dict[str, str], root: Path = WORK) -> tuple[list[str], list[str]]:
     """The table's lines, and the modules whose row was kept from docs/testing.md."""
     header = [
         "module",
@@ -214,7 +372,7 @@ def table(before: bool, equivalent: dict[str, str]) -> tuple[list[str], list[str
     for module in modules():
         # a module's first complete run is recorded once: that "before" row is not rewritten
         complete = module in recorded and recorded[module][7] == "0"  # nothing "not checked"
-        found = None if before and complete else results(module, before)
+        found = None if before and complete else results(module, before, root)
         if found is not None:
             cells, survivors = row(module, *found, equivalent if not before else {})
             left += len(survivors)
@@ -232,14 +390,18 @@ def table(before: bool, equivalent: dict[str, str]) -> tuple[list[str], list[str
     return lines, kept
 
 
-def write_tables() -> None:
-    """The "before" (first run of each module, nothing marked equivalent) and "current" tables."""
+def write_tables(root: Path = WORK) -> None:
+    """The "before" (first run of each module, nothing marked equivalent) and "current" tables of
+    the results under ``root``. Refused while an equivalent's pin does not match its mutant there."""
+    problems = pin_problems(read_equivalents(), MutantPins(root, modules()))
+    if problems:
+        sys.exit("\n".join(problems))
     equivalent = equivalents()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     text = DOC.read_text()
     for block in ("current", "before"):  # current first: reading it keeps each module's first run
-        lines, kept = table(block == "before", equivalent)
+        lines, kept = table(block == "before", equivalent, root)
         if block == "current":
             lines.append(f"Written by `tools/mutation.py` at {stamp}, commit {commit.stdout.strip() or '?'}.")
             if kept:
@@ -258,7 +420,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help="core modules to run (keys of [tool.covis_mutation.modules])")
     parser.add_argument("--table", action="store_true", help="only rewrite the table in docs/testing.md")
+    parser.add_argument(
+        "--pin-equivalents",
+        action="store_true",
+        help="write diff=PIN into each line of tools/mutation_equivalents.txt that has none (check those first)",
+    )
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=WORK,
+        help="the mutants/ folder --table and --pin-equivalents read (default: this checkout's)",
+    )
     args = parser.parse_args(argv)
+    if args.pin_equivalents:
+        return pin_equivalents(args.results)
     known = modules()
     unknown = [m for m in args.modules if m not in known]
     if unknown:
@@ -268,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         for module in args.modules or list(known):
             run_module(module, known[module])
         print(f"mutation pass: {(time.monotonic() - start) / 60:.1f} min", flush=True)
-    write_tables()
+    write_tables(args.results if args.table else WORK)
     return 0
 
 

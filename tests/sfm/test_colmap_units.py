@@ -272,6 +272,20 @@ def test_progress_reader_process_counts_the_keypoints_rows_of_a_wal_database(tmp
     assert [line.split(" in ")[0] for line in lines] == ["SIFT features: 1/4 images", "SIFT features: 2/4 images"]
     assert reader is not None and reader.poll() is not None  # stopped with the block
     assert not progress._thread.is_alive()
+    # named in a traceback of its own, and never what keeps the interpreter from exiting
+    assert progress._thread.name == "sift-progress" and progress._thread.daemon
+
+
+def test_a_failing_progress_reader_is_silent_and_extraction_goes_on(tmp_path, monkeypatch, capfd, caplog):
+    """The reader process writes nothing but counts: its own failure (here: a poll interval it
+    cannot read) reaches neither the terminal nor the log, and the block ends normally."""
+    monkeypatch.setattr(colmap, "PROGRESS_POLL_S", "soon")
+    with caplog.at_level(logging.INFO, logger="covis_lightning.sfm.colmap"):
+        with ExtractionProgress(tmp_path / "features.db", total=3) as progress:
+            assert progress._reader is not None
+            progress._reader.wait(timeout=60)  # the reader stops at once (float("soon"))
+    assert progress._reader.returncode == 1
+    assert capfd.readouterr() == ("", "") and caplog.records == []
 
 
 def test_a_pair_is_verified_with_a_valid_geometry_and_enough_inliers(tmp_path):
@@ -369,6 +383,8 @@ def test_matching_asks_colmap_for_exactly_the_pairs_on_the_cpu_and_times_it(tmp_
 
     def spy(*args, **kwargs):
         asked.update(kwargs)
+        # a dropped option must fail here, not abort the process inside COLMAP
+        assert set(kwargs) == {"matching_options", "pairing_options", "verification_options", "device"}
         return real(*args, **kwargs)
 
     monkeypatch.setattr(pycolmap, "match_image_pairs", spy)
@@ -400,3 +416,187 @@ def test_matching_asks_colmap_for_exactly_the_pairs_on_the_cpu_and_times_it(tmp_
         assert (run.n_images, run.registered_images, run.points3d, run.n_models) == (2, 0, 0, 0)
         assert run.model_dir == "" and run.extra == {} and math.isnan(run.mean_reproj_error)
         assert run.time_s == pytest.approx(run.time_extract_s + run.time_match_s + run.time_map_s)
+
+
+class _FakeModel:
+    """What match_and_map reads of a pycolmap Reconstruction."""
+
+    def __init__(self, registered: int, points: int, reprojection: float) -> None:
+        self.registered, self.points, self.reprojection = registered, points, reprojection
+
+    def num_reg_images(self) -> int:
+        return self.registered
+
+    def num_points3D(self) -> int:
+        return self.points
+
+    def compute_mean_reprojection_error(self) -> float:
+        return self.reprojection
+
+
+def _stats_of_models(tmp_path, monkeypatch, models: dict, options: ColmapOptions | None = None) -> SfMStats:
+    """match_and_map of two pairs (one verified) with COLMAP's matching and mapping replaced:
+    matching takes 1.5 s, mapping 3.25 s and returns ``models``; extraction took 0.5 s."""
+    features = tmp_path / "features.db"
+    features.write_bytes(b"copied, never read: matching and mapping are stand-ins")
+    monkeypatch.setattr(colmap, "match_pairs", lambda database, pairs_path, options: 1.5)
+    monkeypatch.setattr(colmap, "verified_pairs", lambda database, pairs, min_num_inliers=15: [True, False])
+    monkeypatch.setattr(colmap, "map_incremental", lambda database, root, output, options: (models, 3.25))
+    names = ["a.png", "b.png", "c.png"]
+    pairs = [("a.png", "b.png"), ("b.png", "c.png")]
+    return match_and_map(features, tmp_path, names, pairs, tmp_path / "work", options or ColmapOptions(), 0.5)
+
+
+def test_the_reported_model_is_the_first_of_the_largest_and_its_figures_are_the_stats(tmp_path, monkeypatch):
+    """Of the models COLMAP returns the one with most registered images is reported (the first
+    of two equal ones), with its points and mean reprojection error; the times add up."""
+    models = {0: _FakeModel(3, 40, 0.25), 1: _FakeModel(5, 1, 0.75), 2: _FakeModel(5, 90, 0.5)}
+    stats = _stats_of_models(tmp_path, monkeypatch, models)
+    assert stats.to_dict() == {
+        "n_images": 3,
+        "n_pairs": 2,
+        "verified_pairs": 1,
+        "verification_ratio": 0.5,
+        "registered_images": 5,
+        "points3d": 1,  # one point is enough for a reprojection error
+        "mean_reproj_error": 0.75,
+        "n_models": 3,
+        "time_extract_s": 0.5,
+        "time_match_s": 1.5,
+        "time_map_s": 3.25,
+        "time_s": 5.25,
+        "model_dir": str(tmp_path / "work" / "sparse" / "1"),
+        "extra": {},
+    }
+
+
+def test_a_model_without_points_has_no_reprojection_error(tmp_path, monkeypatch):
+    """COLMAP says 0.0 px for a model without 3D points: reported as nan (undefined)."""
+    stats = _stats_of_models(tmp_path, monkeypatch, {4: _FakeModel(3, 0, 0.0)})
+    assert (stats.registered_images, stats.points3d, stats.n_models) == (3, 0, 1)
+    assert math.isnan(stats.mean_reproj_error)
+    assert stats.model_dir == str(tmp_path / "work" / "sparse" / "4") and stats.extra == {}
+
+
+def test_colmaps_only_model_below_min_model_size_is_named_apart_not_reported(tmp_path, monkeypatch):
+    """A model smaller than min_model_size is no model: model_dir stays empty and its folder is
+    named in extra["small_model_dir"] (its own figures are still the stats')."""
+    stats = _stats_of_models(tmp_path, monkeypatch, {7: _FakeModel(2, 12, 0.5)}, ColmapOptions(min_model_size=3))
+    assert stats.model_dir == ""
+    assert stats.extra == {"small_model_dir": str(tmp_path / "work" / "sparse" / "7")}
+    assert (stats.registered_images, stats.points3d, stats.mean_reproj_error, stats.n_models) == (2, 12, 0.5, 1)
+    # the same model with min_model_size 2 is the reported model
+    stats = _stats_of_models(tmp_path, monkeypatch, {7: _FakeModel(2, 12, 0.5)}, ColmapOptions(min_model_size=2))
+    assert stats.model_dir == str(tmp_path / "work" / "sparse" / "7") and stats.extra == {}
+
+
+def test_extraction_asks_colmap_for_exactly_the_named_images_on_the_cpu(tmp_path, monkeypatch, caplog):
+    """Two of a folder's three images into a database in a new nested folder: COLMAP gets the
+    names, the resolved camera mode, our reader and SIFT options and the CPU; the progress counts
+    the named images; a large photo is named once (by image_facts, not again by the decode check)."""
+    pycolmap = import_pycolmap()
+    root, _ = make_room(tmp_path / "data", "Tiny", n_views=3, width=64, height=48)
+    names = ["best_color_0.png", "best_color_2.png"]
+    asked = {}
+    real = pycolmap.extract_features
+
+    def spy(*args, **kwargs):
+        asked.update(kwargs)
+        # a dropped option must fail here, not abort the process inside COLMAP
+        assert set(kwargs) == {"image_names", "camera_mode", "reader_options", "extraction_options", "device"}
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pycolmap, "extract_features", spy)
+    totals = []
+
+    class CountedProgress(ExtractionProgress):
+        def __init__(self, database_path, total):
+            totals.append(total)
+            super().__init__(database_path, total)
+
+    monkeypatch.setattr(colmap, "ExtractionProgress", CountedProgress)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 2000)  # 64x48 is over the warning limit, not the error one
+    options = ColmapOptions(camera_model="PINHOLE", num_threads=1, max_image_size=640, max_num_features=500)
+    database = tmp_path / "new" / "nested" / "features.db"
+    with caplog.at_level(logging.WARNING):
+        seconds = extract_features(root, names, database, options)
+    assert sorted(colmap.database_image_names(database)) == names  # not the third image of the folder
+    assert asked["image_names"] == names and asked["camera_mode"] == pycolmap.CameraMode.SINGLE
+    assert asked["reader_options"].camera_model == "PINHOLE"
+    extraction = asked["extraction_options"]
+    assert extraction.use_gpu is False and (extraction.num_threads, extraction.max_image_size) == (1, 640)
+    assert extraction.sift.max_num_features == 500 and asked["device"] == pycolmap.Device.cpu
+    assert totals == [2] and 0.0 < seconds < 600.0
+    large = [r for r in caplog.records if "more pixels than PIL's" in r.getMessage()]
+    assert len(large) == 1 and large[0].name == "covis_lightning.sfm.colmap"
+
+
+def _extract_with_counts(tmp_path, monkeypatch, sizes: list[tuple[int, int]], counts: dict, mode: str = "auto"):
+    """extract_features of images n00.png... of ``sizes`` with COLMAP's extraction replaced: it
+    writes an empty database and the database then holds ``counts`` (name -> keypoints)."""
+    root = tmp_path / f"photos_{len(list(tmp_path.iterdir()))}"
+    root.mkdir()
+    names = [f"n{i:02d}.png" for i in range(len(sizes))]
+    for name, size in zip(names, sizes):
+        Image.new("RGB", size, (120, 30, 200)).save(root / name)
+    pycolmap = import_pycolmap()
+    monkeypatch.setattr(pycolmap, "extract_features", lambda database, *args, **kwargs: Path(database).write_bytes(b""))
+    monkeypatch.setattr(colmap, "database_keypoint_counts", lambda database: counts)
+    database = root / "features.db"
+    return root, database, lambda: extract_features(root, names, database, ColmapOptions(camera_mode=mode))
+
+
+def test_photos_without_keypoints_are_named_in_one_warning_ten_at_most(tmp_path, monkeypatch, caplog):
+    counts = {f"n{i:02d}.png": 0 for i in range(12)} | {"n00.png": 1}  # one keypoint is enough
+    root, database, extract = _extract_with_counts(tmp_path, monkeypatch, [(4, 4)] * 12, counts)
+    with caplog.at_level(logging.WARNING, logger="covis_lightning.sfm.colmap"):
+        extract()
+    said = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert [r.getMessage() for r in said] == [
+        f"11 photo(s) of {root} have no SIFT keypoints (blank, blurred or too small?) and cannot be registered: "
+        + ", ".join(f"n{i:02d}.png" for i in range(1, 11))
+        + " and 1 more"
+    ]
+    caplog.clear()
+    counts["n01.png"] = 5  # ten of them: all named, nothing more
+    root, database, extract = _extract_with_counts(tmp_path, monkeypatch, [(4, 4)] * 12, counts)
+    with caplog.at_level(logging.WARNING, logger="covis_lightning.sfm.colmap"):
+        extract()
+    assert [r.getMessage().split(": ", 1)[1] for r in caplog.records if r.levelno == logging.WARNING] == [
+        ", ".join(f"n{i:02d}.png" for i in range(2, 12))
+    ]
+    caplog.clear()
+    _extract_with_counts(tmp_path, monkeypatch, [(4, 4)] * 2, {"n00.png": 3, "n01.png": 1})[2]()
+    assert not [r for r in caplog.records if r.levelno == logging.WARNING]
+
+
+def test_images_colmap_did_not_import_are_an_error_naming_them_and_the_database_is_removed(tmp_path, monkeypatch):
+    sizes = [(4, 3)] * 6 + [(3, 4)] * 6
+    root, database, extract = _extract_with_counts(tmp_path, monkeypatch, sizes, {"n00.png": 9}, mode="per_image")
+    with pytest.raises(ValueError) as eleven:
+        extract()
+    listed = ", ".join(f"n{i:02d}.png ({'4x3' if i < 6 else '3x4'})" for i in range(1, 11))
+    assert str(eleven.value) == (
+        f"COLMAP imported 1 of 12 images of {root}; not imported: {listed} and 1 more "
+        "(run with -v to see COLMAP's reason)"
+    )
+    assert not database.exists()
+    counts = {"n00.png": 9, "n01.png": 9}  # ten missing: all named, nothing more
+    root, database, extract = _extract_with_counts(tmp_path, monkeypatch, sizes, counts, mode="per_image")
+    with pytest.raises(ValueError, match=r"not imported: n02.png \(4x3\), .*, n11.png \(3x4\) \(run with -v"):
+        extract()
+    # the hint: mode single with two sizes is the likely reason, not with one size
+    single_hint = "(camera mode 'single' needs one image size: use camera mode auto or per_image)"
+    for mode, two_sizes, hint in [
+        ("single", True, single_hint),
+        ("single", False, "(run with -v to see COLMAP's reason)"),
+        ("auto", True, "(run with -v to see COLMAP's reason)"),  # auto -> per_image
+    ]:
+        sizes = [(4, 3), (3, 4)] if two_sizes else [(4, 3), (4, 3)]
+        root, database, extract = _extract_with_counts(tmp_path, monkeypatch, sizes, {"n00.png": 9}, mode=mode)
+        with pytest.raises(ValueError) as caught:
+            extract()
+        size = "3x4" if two_sizes else "4x3"
+        assert str(caught.value) == (
+            f"COLMAP imported 1 of 2 images of {root}; not imported: n01.png ({size}) {hint}"
+        ), mode
