@@ -307,7 +307,7 @@ def results(module: str, before: bool = False, root: Path = WORK) -> tuple[dict[
         codes.update(json.loads(meta.read_text())["exit_code_by_key"])
     wall = work / "wall_seconds"
     minutes = f"{int(wall.read_text()) / 60:.0f}" if wall.is_file() else "-"
-    if root == WORK and not first.is_file() and all(code is not None for code in codes.values()):
+    if root.resolve() == WORK and not first.is_file() and all(code is not None for code in codes.values()):
         first.write_text(json.dumps({"codes": codes, "minutes": minutes}))
     return codes, minutes
 
