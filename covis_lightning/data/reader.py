@@ -427,11 +427,6 @@ class _WarningLog(logging.Handler):
         self.messages.append(record.getMessage())
 
 
-def build_root_index(root: Path, settings: OverlapSettings, skip_bad_graphs: bool = False) -> list[GraphRecord]:
-    graphs, _warnings = build_root_index_with_warnings(root, settings, skip_bad_graphs)
-    return graphs
-
-
 def build_root_index_with_warnings(
     root: Path, settings: OverlapSettings, skip_bad_graphs: bool = False
 ) -> tuple[list[GraphRecord], list[str]]:
