@@ -102,7 +102,8 @@ def module_pyproject(spec: dict) -> str:
 
 def prepare(module: str, spec: dict) -> Path:
     work = WORK / slug(module)
-    for name in ("covis_lightning", "tests", "experiments"):  # experiments: configs and splits tests read
+    # experiments: configs and splits tests read; docs: pages tests check against the code (metrics)
+    for name in ("covis_lightning", "tests", "experiments", "docs"):
         sync_tree(REPO / name, work / name)
     pyproject = module_pyproject(spec)
     target = work / "pyproject.toml"

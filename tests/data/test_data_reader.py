@@ -661,3 +661,63 @@ def test_the_large_photos_line_rounds_megapixels_from_a_million(monkeypatch):
     assert reader.large_photos_line("f", [("b.jpg", 1000, 1000)]) is None
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", None)
     assert reader.large_photos_line("f", [("c.jpg", 2000, 1000)]) is None
+
+
+# ----------------------------------------------------------------------------- photo folders, exact
+def test_a_photo_folder_graph_is_named_after_the_real_folder_or_root(tmp_path):
+    (tmp_path / "photos").mkdir()
+    assert reader.folder_graph_name(f"{tmp_path / 'photos'}/") == "photos"
+    assert reader.folder_graph_name("/") == "root"
+
+
+def test_list_images_messages_count_and_name_every_file(tmp_path, caplog):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for name in ("a.jpg", "b.png", "my photo.jpg", "#3.jpg", "x.webp", "y.heic"):
+        (folder / name).write_bytes(b"x")  # listing reads names only; decoding is check_images_decode's
+    (folder / "sub1").mkdir()
+    (folder / "sub2").mkdir()
+    with pytest.raises(DataFormatError) as err:
+        reader.list_images(folder)
+    assert str(err.value) == (
+        f"image folder {folder}: 2 file(s) cannot be used, rename or remove them (e.g. spaces to '_'): "
+        "'#3.jpg' (starts with '#' (a comment line in pairs.txt)), 'my photo.jpg' (contains white space)"
+    )
+    (folder / "my photo.jpg").unlink()
+    (folder / "#3.jpg").unlink()
+    with caplog.at_level(logging.INFO, logger="covis_lightning.data.reader"):
+        assert reader.list_images(folder) == ["a.jpg", "b.png"]
+    assert [r.getMessage() for r in caplog.records] == [
+        f"image folder {folder}: ignoring 2 file(s) COLMAP cannot read (use .jpg/.jpeg/.png/.bmp/.tif/.tiff): "
+        "x.webp, y.heic",
+        f"image folder {folder}: 2 subfolder(s) not searched (top level only)",
+    ]
+    (folder / "b.png").unlink()
+    with pytest.raises(DataFormatError) as err:
+        reader.list_images(folder)
+    assert (
+        str(err.value)
+        == f"image folder {folder} needs at least 2 images (.jpg, .jpeg, .png, .bmp, .tif, .tiff), found 1"
+    )
+
+
+def test_check_images_decode_lists_every_bad_photo_and_is_quiet_when_all_were_checked(tmp_path, caplog):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for name in ("a.png", "b.png"):
+        Image.new("RGB", (4, 4)).save(folder / name)
+    (folder / "c.png").write_bytes(b"")
+    (folder / "d.png").write_text("notes")
+    with pytest.raises(DataFormatError) as err:
+        reader.check_images_decode(folder, ["a.png", "c.png", "d.png"])
+    assert str(err.value) == (
+        f"image folder {folder}: 2 image(s) of 3 cannot be read, fix or remove them: c.png (empty file (0 bytes)); "
+        "d.png (cannot identify image file (not an image, or a format PIL cannot read))"
+    )
+    with caplog.at_level(logging.INFO, logger="covis_lightning.data.reader"):
+        reader.check_images_decode(folder, ["a.png", "b.png"])  # a.png decoded above, b.png now
+        said = [r.getMessage() for r in caplog.records]
+        caplog.clear()
+        reader.check_images_decode(folder, ["a.png", "b.png"])  # both decoded before: nothing to say
+    assert len(said) == 1 and said[0].startswith(f"image folder {folder}: 2 image(s) decode (checked in ")
+    assert caplog.records == []
