@@ -656,9 +656,10 @@ def test_the_large_photos_line_rounds_megapixels_from_a_million(monkeypatch):
         "PIL.Image.MAX_IMAGE_PIXELS) and are read anyway: a.jpg (1135x1000, 1.14 MP), c.jpg (2000x1000, 2 MP); "
         "a photo over 2 MP is refused"
     )
-    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1_135_000)
-    assert "limit (1.14 MP," in (reader.large_photos_line("f", [("c.jpg", 2000, 1000)]) or "")
-    assert reader.large_photos_line("f", [("b.jpg", 1000, 1000)]) is None
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 567_500)  # 0.5675 and 1.135 MP: 3 digits tell 1e6 apart
+    line = reader.large_photos_line("f", [("c.jpg", 2000, 1000)]) or ""
+    assert "limit (0.568 MP," in line and line.endswith("a photo over 1.14 MP is refused")
+    assert reader.large_photos_line("f", [("b.jpg", 500, 1000)]) is None
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", None)
     assert reader.large_photos_line("f", [("c.jpg", 2000, 1000)]) is None
 
