@@ -1,7 +1,7 @@
 """Predict's candidate stage against scoring every pair, on synthetic photo folders with known
 co-visibility (a script, not a timed test).
 
-    python benchmarks/predict_candidates.py [--views 24 48 96] [--ckpt DEMO_HEAD.ckpt] [--per-photo 10]
+    python benchmarks/predict_candidates.py [--views 24 48 96] [--ckpt DEMO_HEAD.ckpt] [--per-photo 10] [--expand 4]
 
 For each N: one synthetic house (covis_lightning.data.synthetic: make_floor + render_graph, the
 demo's renderer, exact ray-cast co-visibility labels) rendered as N photos into a folder; then
@@ -56,7 +56,9 @@ def render_folder(folder: Path, n: int, seed: int) -> set[tuple[int, int]]:
     return {pair for pair, label in zip(pairs, graph.labels) if label == 1}
 
 
-def run_predict(folder: Path, out: Path, candidates: str, per_photo: int, budget: float, ckpt: str | None) -> dict:
+def run_predict(
+    folder: Path, out: Path, candidates: str, per_photo: int, expand: int, budget: float, ckpt: str | None
+) -> dict:
     model = CoVisModel(
         backbone="tiny",
         layers="all",
@@ -71,6 +73,7 @@ def run_predict(folder: Path, out: Path, candidates: str, per_photo: int, budget
         predict_budget=budget,
         predict_candidates=candidates,
         predict_candidates_per_photo=per_photo,
+        predict_candidates_expand=expand,
     )
     calls = {"pairs": 0}
     forward_batch = model.forward_batch
@@ -108,8 +111,9 @@ def bf16_matmul_rate() -> tuple[float, int]:
     return matmul_rate(torch.bfloat16, n=n, repeats=1), n
 
 
-def cost_model(rate_fp32: float, rate_bf16: float, per_photo: int) -> list[str]:
-    """vggt-1b at 518 px: all pairs vs the retrieval shortlist (upper bound N*k + N - 1 pairs), in
+def cost_model(rate_fp32: float, rate_bf16: float, per_photo: int, expand: int) -> list[str]:
+    """vggt-1b at 518 px: all pairs vs the retrieval candidates (upper bound N*k + N - 1 shortlist
+    pairs + expand*N expanded ones), in
     hours on this CPU (fp32 and bf16, each measured matmul rate x FORWARD_EFFICIENCY) and in
     minutes on an H100 (bf16, calibrated on H100_SECONDS_PER_2_FRAMES)."""
     with torch.device("meta"):
@@ -131,7 +135,7 @@ def cost_model(rate_fp32: float, rate_bf16: float, per_photo: int) -> list[str]:
     ]
     for n in (100, 1000):
         m = n * (n - 1) // 2
-        shortlist = min(m, n * per_photo + n - 1)
+        shortlist = min(m, n * per_photo + n - 1 + n * expand)
         all_flops = n * patch + m * pair_blocks
         retrieval_flops = n * patch + n * single + shortlist * pair_blocks
         for mode, pairs, flops in (("all", m, all_flops), ("retrieval", shortlist, retrieval_flops)):
@@ -148,6 +152,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--views", type=int, nargs="+", default=[24, 48, 96])
     parser.add_argument("--per-photo", type=int, default=10)
+    parser.add_argument("--expand", type=int, default=4, help="model.predict_candidates_expand (the default)")
     parser.add_argument("--ckpt", default=None, help="a demo head checkpoint (fit -c experiments/demo.yaml)")
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--cost-only", action="store_true", help="only the matmul rates and the cost model")
@@ -159,10 +164,11 @@ def main() -> None:
     rates = {"float32": matmul_rate(torch.float32, n=4096, repeats=1)}
     print(f"CPU {model_name}; 4096^3 matmul fp32 {rates['float32'] / 1e9:.1f} GFLOP/s (bf16 at the end)", flush=True)
     if args.cost_only:
-        print_cost_model(model_name, rates["float32"], args.per_photo)
+        print_cost_model(model_name, rates["float32"], args.per_photo, args.expand)
         return
     head = f"demo head {args.ckpt}" if args.ckpt else "randomly initialised MoE head (demo size)"
-    print(f"tiny backbone, 56 px, {head}; budget {PER_PHOTO_BUDGET} pairs per photo (mst_budget); k={args.per_photo}")
+    print(f"tiny backbone, 56 px, {head}; budget {PER_PHOTO_BUDGET} pairs per photo (mst_budget)")
+    print(f"retrieval: k = {args.per_photo} nearest per photo + spanning tree, then {args.expand} x N pairs by score")
     table = [
         "| N | pairs | all s | retrieval s | ratio | head pairs all / retrieval | all's selection kept | "
         "recall all / retrieval | precision all / retrieval | connected all / retrieval |",
@@ -176,7 +182,9 @@ def main() -> None:
             m = n * (n - 1) // 2
             budget = min(1.0, PER_PHOTO_BUDGET * n / m)
             runs = {
-                mode: run_predict(folder, Path(tmp) / f"pred_{mode}_{n}", mode, args.per_photo, budget, args.ckpt)
+                mode: run_predict(
+                    folder, Path(tmp) / f"pred_{mode}_{n}", mode, args.per_photo, args.expand, budget, args.ckpt
+                )
                 for mode in ("all", "retrieval")
             }
             a, r = runs["all"], runs["retrieval"]
@@ -212,17 +220,17 @@ def main() -> None:
             print(table[-1], flush=True)
     print("\n".join(table))
     print(json.dumps(results, default=float), flush=True)
-    print_cost_model(model_name, rates["float32"], args.per_photo)
+    print_cost_model(model_name, rates["float32"], args.per_photo, args.expand)
 
 
-def print_cost_model(model_name: str, rate_fp32: float, per_photo: int) -> None:
+def print_cost_model(model_name: str, rate_fp32: float, per_photo: int, expand: int) -> None:
     # bf16 last: on a CPU without bf16 kernels even the probe takes a while
     rate_bf16, n = bf16_matmul_rate()
     fp32, bf16 = f"{rate_fp32 / 1e9:.1f}", f"{rate_bf16 / 1e9:.2f}"
     print(f"CPU {model_name}; 4096^3 matmul fp32 {fp32} GFLOP/s, {n}^3 bf16 {bf16} GFLOP/s")
     efficiency = {str(dtype).removeprefix("torch."): share for dtype, share in FORWARD_EFFICIENCY.items()}
-    print(f"\ncost model (backbone/cost.py), vggt-1b at 518 px, k = {per_photo}, matmul rate x {efficiency}:")
-    print("\n".join(cost_model(rate_fp32, rate_bf16, per_photo)))
+    print(f"\ncost model (backbone/cost.py), vggt-1b at 518 px, k = {per_photo}, expand = {expand}, x {efficiency}:")
+    print("\n".join(cost_model(rate_fp32, rate_bf16, per_photo, expand)))
 
 
 if __name__ == "__main__":

@@ -184,8 +184,9 @@ def cli_error(capsys, args: list[str]) -> str:
     return errors[0]
 
 
-def photo_predict_args(photos, out, devices: int) -> list[str]:
-    """A real CLI predict of a photo folder: tiny zero-shot head, retrieval shortlist, 2 pairs a batch."""
+def photo_predict_args(photos, out, devices: int, expand: int = 0) -> list[str]:
+    """A real CLI predict of a photo folder: tiny zero-shot head, retrieval shortlist (2 nearest per
+    photo, ``expand`` more per photo by score), 2 pairs a batch."""
     return [
         "predict",
         "--model.backbone=tiny",
@@ -196,6 +197,7 @@ def photo_predict_args(photos, out, devices: int) -> list[str]:
         f"--model.predict_dir={out}",
         "--model.predict_candidates=retrieval",
         "--model.predict_candidates_per_photo=2",
+        f"--model.predict_candidates_expand={expand}",
         "--data.eval_batch_size=2",
         "--trainer.accelerator=cpu",
         f"--trainer.devices={devices}",

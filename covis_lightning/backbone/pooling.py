@@ -22,9 +22,11 @@ def view_descriptors(
     layer: int,
     images: torch.Tensor | None = None,
     patch_tokens: torch.Tensor | None = None,
+    pooling: str = "mean",
 ) -> torch.Tensor:
     """Global retrieval descriptors [B, S, 2C] (fp32): the patch tokens of 1-based ``layer``
-    (camera / register tokens dropped), mean-pooled as the zero-shot scorer pools them.
+    (camera / register tokens dropped), pooled as the zero-shot scorer pools them (``pool_tokens``;
+    "mean" [B, S, 2C], "mean_max" [B, S, 4C]).
 
     Give each image alone (S = 1) for a descriptor that does not depend on the other images:
     SfM's retrieval baseline (``sfm.retrieval``) and predict's candidate stage both do.
@@ -36,4 +38,4 @@ def view_descriptors(
             tokens = layer_tokens
     if tokens is None:
         raise RuntimeError(f"backbone yielded no tokens for layer {layer}")
-    return pool_tokens(tokens.float(), "mean")
+    return pool_tokens(tokens.float(), pooling)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal, cast
 
@@ -32,6 +33,7 @@ from covis_lightning.backbone.precision import (
 )
 from covis_lightning.checkpoints import load_lightning_checkpoint
 from covis_lightning.data.batch import Batch
+from covis_lightning.data.datasets import FolderDataset
 from covis_lightning.errors import CheckpointError, ConfigError, check_number
 from covis_lightning.identity import ARCHITECTURE_FIELDS, CHECKPOINT_FIELDS, contradicts_checkpoint
 from covis_lightning.metrics.collection import MONITORED_METRIC, EvalMetrics, build_eval_metrics
@@ -53,6 +55,7 @@ from covis_lightning.model.finite import (
 )
 from covis_lightning.model.head import CoVisOutput, Head, HeadSpec, HeadType, PairFeatures, ZeroShotPooling
 from covis_lightning.model.predict_candidates import DescriptorSource, FolderPlan, check_candidate_settings
+from covis_lightning.model.predict_expansion import check_expand_setting
 from covis_lightning.model.predict_journal import PredictJournal
 from covis_lightning.model.predict_plan import PredictModel, PredictSettings, plan_predict
 from covis_lightning.model.predict_windows import check_window_setting
@@ -125,6 +128,9 @@ class CoVisModel(L.LightningModule):
             ``predict_candidates_per_photo`` nearest + the descriptor graph's spanning tree) or
             "auto" (all up to 32 photos, retrieval above; model/predict_candidates.py).
         predict_candidates_per_photo: k, the retrieval shortlist's nearest photos per photo.
+        predict_candidates_expand: retrieval only: after the shortlist is scored, this many more
+            pairs per photo, chosen by the head's own scores in rounds (the best two-hop path
+            through scored pairs; model/predict_expansion.py); 0 = the shortlist alone.
         predict_window: multiview predict of a folder in windows of at most this many photos per
             backbone pass, every pair in at least one window, a pair in several getting the mean
             probability (model/predict_windows.py); None = all photos in one pass.
@@ -174,6 +180,7 @@ class CoVisModel(L.LightningModule):
         predict_dir: str | None = None,
         predict_candidates: Literal["auto", "all", "retrieval"] = "auto",
         predict_candidates_per_photo: int = 10,
+        predict_candidates_expand: int = 4,
         predict_window: int | None = None,
         save_predictions: bool = True,
         bank: dict[str, dict[str, Any] | None] | list[dict[str, Any]] | None = None,
@@ -237,6 +244,7 @@ class CoVisModel(L.LightningModule):
         check_precision(hp.backbone_precision, "model.backbone_precision")
         check_policy(hp.predict_policy, hp.predict_budget, "model.predict_policy", "model.predict_budget")
         check_candidate_settings(hp.predict_candidates, hp.predict_candidates_per_photo)
+        check_expand_setting(hp.predict_candidates_expand)
         check_window_setting(hp.predict_window)
         return specs
 
@@ -347,10 +355,23 @@ class CoVisModel(L.LightningModule):
         self._patch_cache.clear()  # the candidate stage may fill it for the pair passes
         dataset = getattr(getattr(self.trainer, "datamodule", None), "datasets", {}).get("predict")
         descriptors = DescriptorSource(self.backbone, max(self.layers), self._patch_cache)
-        model = PredictModel.of(descriptors, self.weights_fingerprint, self.hparams)
+        model = PredictModel.of(descriptors, self.weights_fingerprint, self.hparams, self._score_planned_pairs)
+        self.predict_journal, self._predict_windows = None, False  # the planning stage's own head passes see neither
         plan = plan_predict(self.trainer, dataset, PredictSettings.from_hparams(self.hparams), model)
         # read by predict_step and by the writer (model/predict_writer.py)
         self.predict_plans, self.predict_journal, self._predict_windows = plan.folders, plan.journal, plan.windowed
+
+    def _score_planned_pairs(self, dataset: FolderDataset, pairs: list[tuple[int, int]]) -> Iterator[dict]:
+        """The planning stage's head passes (model/predict_expansion.py): this rank's share of
+        ``pairs`` through the predict loader and ``predict_step``, as the predict loop runs them;
+        yields each batch's output as it finishes (the caller journals it before the next runs)."""
+        trainer = self.trainer
+        self.to(trainer.strategy.root_device)  # setup runs before the strategy moves the model
+        dataset.set_pairs(pairs)
+        for index, batch in enumerate(cast(Any, trainer).datamodule.predict_dataloader()):
+            with torch.no_grad(), trainer.precision_plugin.forward_context():
+                output = self.predict_step(trainer.strategy.batch_to_device(batch), index)
+            yield output
 
     def apply_backbone_precision(self, device: torch.device | str) -> str:
         """Resolve ``backbone_precision`` for ``device`` and cast the backbone if that changes

@@ -37,6 +37,9 @@ log = logging.getLogger(__name__)
 CANDIDATE_SETTINGS = ("auto", "all", "retrieval")
 # `auto` scores every pair up to this many photos (496 pairs), the retrieval shortlist above it.
 AUTO_RETRIEVAL_ABOVE = 32
+# Mean and max of the patch tokens, concatenated: with the score-guided expansion it kept 94 % of
+# every-pair predict's selection at N = 96 against 85 % for the mean alone (benchmarks/RESULTS.md).
+DESCRIPTOR_POOLING = "mean_max"
 
 
 @dataclass
@@ -51,6 +54,9 @@ class FolderPlan:
     per_photo: int
     pairs: list[tuple[int, int]] = field(default_factory=list)
     descriptor_s: float = 0.0
+    expand: int = 0  # model.predict_candidates_expand (retrieval only; model/predict_expansion.py)
+    expanded: int = 0  # pairs the expansion added to the shortlist
+    expand_s: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """The plan as predict.json records it."""
@@ -58,9 +64,12 @@ class FolderPlan:
             "candidates": self.candidates,
             "reason": self.reason,
             "per_photo": self.per_photo if self.candidates == "retrieval" else None,
+            "expand": self.expand if self.candidates == "retrieval" else None,
+            "expanded_pairs": self.expanded if self.candidates == "retrieval" else None,
             "candidate_pairs": len(self.pairs),
             "all_pairs": num_pairs(len(self.names)),
             "descriptor_s": round(self.descriptor_s, 3),
+            "expand_s": round(self.expand_s, 3),
         }
 
 
@@ -100,7 +109,10 @@ def retrieval_similarity(source: DescriptorSource, dataset: FolderDataset, devic
             image = dataset.loader(path)[None, None].to(device)
             patch = source.patch_cache.tokens(image, [[(dataset.name, index)]])
             rows.append(
-                view_descriptors(source.backbone, source.layer, patch_tokens=patch)[0, 0].cpu().double().numpy()
+                view_descriptors(source.backbone, source.layer, patch_tokens=patch, pooling=DESCRIPTOR_POOLING)[0, 0]
+                .cpu()
+                .double()
+                .numpy()
             )
     desc = np.stack(rows)
     desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)

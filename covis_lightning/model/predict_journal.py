@@ -57,6 +57,7 @@ class PredictJournal:
         self.model_key = model_key
         self.photos = photos
         self.rows: dict[PairKey, dict[str, Any]] = {}
+        self.resumed: set[PairKey] = set()  # the rows kept from the predict this one resumes
 
     # ------------------------------------------------------------------ open / resume
     @classmethod
@@ -67,21 +68,23 @@ class PredictJournal:
         photos: dict[str, str],
         graph: str,
         names: list[str],
-        pairs: list[tuple[int, int]],
+        pairs: list[tuple[int, int]] | None,
     ) -> PredictJournal:
         """Read what an earlier, unfinished predict of folder ``graph`` left in ``folder``; keep
-        what is still valid among this run's ``pairs`` (photos found by name: an added photo
-        shifts the indices of the others) and start this run's journal with it (written back
-        before any pair is scored)."""
+        what is still valid among this run's ``pairs`` (None: any pair; the candidate expansion
+        knows its pairs only as it scores them) (photos found by name: an added photo shifts the
+        indices of the others) and start this run's journal with it (written back before any pair
+        is scored)."""
         journal = cls(folder, json.loads(json.dumps(model_key, default=str)), photos)
         earlier = journal._read_earlier()
         if earlier is not None:
             index = {name: k for k, name in enumerate(names)}
-            wanted = set(pairs)
+            wanted = None if pairs is None else set(pairs)
             for row in journal._still_valid(*earlier).values():
                 i, j = sorted((index.get(row["name_i"], -1), index.get(row["name_j"], -1)))
-                if row["graph"] == graph and i >= 0 and (i, j) in wanted:
+                if row["graph"] == graph and i >= 0 and (wanted is None or (i, j) in wanted):
                     journal.rows[(graph, i, j)] = {**row, "i": i, "j": j, "name_i": names[i], "name_j": names[j]}
+        journal.resumed = set(journal.rows)
         journal._start()
         return journal
 
@@ -151,6 +154,14 @@ class PredictJournal:
     def done(self, graph: str) -> set[tuple[int, int]]:
         """The journaled pairs (i, j) of ``graph``."""
         return {(i, j) for g, i, j in self.rows if g == graph}
+
+    def keep_only(self, graph: str, pairs: list[tuple[int, int]]) -> None:
+        """Forget the rows of ``graph`` outside ``pairs`` (an expansion resumed on changed photos may
+        have journaled pairs this plan no longer holds: they must not reach the outputs)."""
+        wanted = {(graph, i, j) for i, j in pairs}
+        for key in [k for k in self.rows if k[0] == graph and k not in wanted]:
+            del self.rows[key]
+        self.resumed &= set(self.rows)
 
     def as_columns(self, keys: list[PairKey] | None = None) -> dict[str, np.ndarray]:
         """Journaled rows in ``pair_rows`` columns (what ``GraphScoreCollector.add_rows`` reads)."""

@@ -2,8 +2,9 @@
 
 For a ``data.predict_folder`` it decides what the head scores and restricts the folder dataset to it:
 
-- pairwise: the candidate pairs (model/predict_candidates.py), less the pairs an unfinished predict
-  of the same folder and model already scored (its journal, model/predict_journal.py);
+- pairwise: the candidate pairs (model/predict_candidates.py; with retrieval, the shortlist grown
+  by its own scores, model/predict_expansion.py, which scores them here), less the pairs an
+  unfinished predict of the same folder and model already scored (its journal, model/predict_journal.py);
 - multiview: the windows of at most ``model.predict_window`` photos (model/predict_windows.py).
 
 A Co-VisiON test set (not a ``FolderDataset``) has no planning stage. The planner reads only what
@@ -13,8 +14,9 @@ A Co-VisiON test set (not a ``FolderDataset``) has no planning stage. The planne
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +27,7 @@ from covis_lightning.errors import ConfigError
 from covis_lightning.identity import ARCHITECTURE_FIELDS
 from covis_lightning.io import file_sha256
 from covis_lightning.model.predict_candidates import DescriptorSource, FolderPlan, plan_folder
+from covis_lightning.model.predict_expansion import expand_candidates
 from covis_lightning.model.predict_journal import PredictJournal, journal_dir
 from covis_lightning.model.predict_windows import plan_windows
 from covis_lightning.model.predict_writer import output_root
@@ -39,6 +42,7 @@ class PredictSettings:
 
     candidates: str = "auto"
     per_photo: int = 10
+    expand: int = 4
     window: int | None = None
     predict_dir: str | None = None
 
@@ -48,6 +52,7 @@ class PredictSettings:
         return cls(
             candidates=hp.get("predict_candidates", "auto"),
             per_photo=int(hp.get("predict_candidates_per_photo", 10)),
+            expand=int(hp.get("predict_candidates_expand", 0)),  # a checkpoint from before the expansion: none
             window=hp.get("predict_window"),
             predict_dir=hp.get("predict_dir"),
         )
@@ -55,17 +60,25 @@ class PredictSettings:
 
 @dataclass(frozen=True)
 class PredictModel:
-    """What the planning stage reads of the model: the descriptor pass's inputs and what the
+    """What the planning stage reads of the model: the descriptor pass's inputs, what the
     journal's scores depend on besides the checkpoint file (the backbone weights' fingerprint
-    and the ``identity.ARCHITECTURE_FIELDS`` hyper-parameters)."""
+    and the ``identity.ARCHITECTURE_FIELDS`` hyper-parameters), and the head passes of the
+    candidate expansion (``score_rows``: given the dataset and pairs, this rank's batches' rows)."""
 
     descriptors: DescriptorSource
     weights_fingerprint: str | None
     architecture: dict[str, Any]
+    score_rows: Callable[[FolderDataset, list[tuple[int, int]]], Iterator[dict]] | None = None
 
     @classmethod
-    def of(cls, descriptors: DescriptorSource, weights_fingerprint: str | None, hp: Mapping[str, Any]) -> PredictModel:
-        return cls(descriptors, weights_fingerprint, {name: hp.get(name) for name in ARCHITECTURE_FIELDS})
+    def of(
+        cls,
+        descriptors: DescriptorSource,
+        weights_fingerprint: str | None,
+        hp: Mapping[str, Any],
+        score_rows: Callable[[FolderDataset, list[tuple[int, int]]], Iterator[dict]] | None = None,
+    ) -> PredictModel:
+        return cls(descriptors, weights_fingerprint, {name: hp.get(name) for name in ARCHITECTURE_FIELDS}, score_rows)
 
 
 @dataclass
@@ -107,17 +120,24 @@ def _plan_pairs(
     # Under DDP every rank ran the descriptor pass (filling its own patch cache); rank 0's
     # shortlist is the one, so every rank's dataset holds the same pairs (a no-op on one device).
     plan.pairs = strategy.broadcast(plan.pairs, src=0)
-    journal = _open_journal(trainer, plan, dataset, settings, model)  # rank 0 only
+    expanding = plan.candidates == "retrieval" and settings.expand > 0 and model.score_rows is not None
+    journal = _open_journal(trainer, plan, dataset, settings, model, any_pair=expanding)  # rank 0 only
+    if expanding:
+        plan.expand = settings.expand
+        assert model.score_rows is not None
+        expand_candidates(plan, settings.expand, partial(model.score_rows, dataset), strategy, journal)
+        if journal is not None:
+            journal.keep_only(plan.graph, plan.pairs)
     todo = plan.pairs
     if journal is not None:
         done = journal.done(plan.graph)
         todo = [pair for pair in plan.pairs if pair not in done]
-        if done:
+        if journal.resumed:
             log.info(
                 "predict journal %s: reusing %d scored pair(s) of an unfinished predict; %d left to score",
                 journal.folder,
-                len(done),
-                len(todo),
+                len(journal.resumed),
+                len(plan.pairs) - len(journal.resumed),
             )
     todo = strategy.broadcast(todo, src=0)
     # Every pair journaled (killed while writing): one replayed pair keeps the loop, and so the writer, running.
@@ -126,7 +146,12 @@ def _plan_pairs(
 
 
 def _open_journal(
-    trainer: L.Trainer, plan: FolderPlan, dataset: FolderDataset, settings: PredictSettings, model: PredictModel
+    trainer: L.Trainer,
+    plan: FolderPlan,
+    dataset: FolderDataset,
+    settings: PredictSettings,
+    model: PredictModel,
+    any_pair: bool = False,
 ) -> PredictJournal | None:
     """The folder's predict journal (model/predict_journal.py), keyed on everything its scores
     depend on; None where predict writes nothing and on every rank but 0 (under DDP the writer
@@ -142,10 +167,11 @@ def _open_journal(
         "images": {"size": dataset.loader.size, "mode": dataset.loader.mode, "patch": dataset.loader.patch_size},
         "candidates": plan.candidates,
         "candidates_per_photo": plan.per_photo if plan.candidates == "retrieval" else None,
+        "candidates_expand": settings.expand if plan.candidates == "retrieval" else None,
     }
     photos = {name: file_sha256(path) for name, path in zip(plan.names, plan.files)}
     folder = journal_dir(output_root(settings.predict_dir, trainer))
-    return PredictJournal.open(folder, model_key, photos, plan.graph, plan.names, plan.pairs)
+    return PredictJournal.open(folder, model_key, photos, plan.graph, plan.names, None if any_pair else plan.pairs)
 
 
 __all__ = ["PredictModel", "PredictPlan", "PredictSettings", "plan_predict"]

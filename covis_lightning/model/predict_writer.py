@@ -321,8 +321,8 @@ class PredictScoreWriter(BasePredictionWriter):
         self._start = time.perf_counter()
         journal = getattr(pl_module, "predict_journal", None)
         self.reused = 0
-        if journal is not None and journal.rows:  # pairs an unfinished predict scored (model/predict_journal.py)
-            self.reused = len(journal.rows)
+        if journal is not None and journal.rows:  # pairs an unfinished predict (or the planning stage) scored
+            self.reused = len(journal.resumed)
             self.collector.add_rows(journal.as_columns(), uniform_top=False)
 
     def write_on_batch_end(self, trainer, pl_module, prediction, batch_indices, batch, batch_idx, dataloader_idx):

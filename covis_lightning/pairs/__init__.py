@@ -17,6 +17,7 @@ from covis_lightning.pairs.selection import (
     random_pairs,
     select_pairs,
     select_scored_pairs,
+    transitive_candidates,
 )
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "read_pairs",
     "select_pairs",
     "select_scored_pairs",
+    "transitive_candidates",
     "write_index_pairs",
     "write_pairs",
 ]

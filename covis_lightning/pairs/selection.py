@@ -285,6 +285,46 @@ def candidate_shortlist(similarity: np.ndarray, per_image: int) -> list[Pair]:
     return sorted(shortlist)
 
 
+def transitive_candidates(scores: np.ndarray, count: int) -> list[Pair]:
+    """The ``count`` unscored pairs most likely co-visible through a scored photo in between.
+
+    ``scores`` [N, N] holds the scored pairs' probabilities and NaN for a pair not scored yet
+    (predict's candidate stage). An unscored pair (a, c) is ranked by its best two-hop path,
+    ``max_b p(a, b) p(b, c)`` over photos b scored with both: two photos that each overlap a
+    third likely overlap each other (COLMAP's transitive matching, here weighted by the head's
+    calibrated scores). Pairs without such a path (priority 0) are never returned.
+
+    Returns pairs ``(i, j)``, ``i < j``, by descending priority, ties by (i, j).
+
+    >>> s = np.full((4, 4), np.nan)
+    >>> s[0, 1] = s[1, 0] = 0.9; s[1, 2] = s[2, 1] = 0.8; s[2, 3] = s[3, 2] = 0.1
+    >>> transitive_candidates(s, 5)  # 0-2 via 1 (0.72), 1-3 via 2 (0.08); 0-3 has no two-hop path
+    [(0, 2), (1, 3)]
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.ndim != 2 or scores.shape[0] != scores.shape[1]:
+        raise ValueError(f"scores must be a square [N, N] matrix, got shape {scores.shape}")
+    n = scores.shape[0]
+    scored = np.isfinite(scores)
+    np.fill_diagonal(scored, False)
+    prob = np.where(scored, scores, 0.0)
+    via = np.zeros((n, n))
+    # sparse over each photo's scored partners: O(sum of degree^2), not O(N^3)
+    for middle in range(n):
+        partners = np.flatnonzero(scored[middle])
+        if len(partners) < 2:
+            continue
+        p = prob[middle, partners]
+        block = np.ix_(partners, partners)
+        via[block] = np.maximum(via[block], np.outer(p, p))
+    via[scored] = 0.0  # scored already
+    iu, ju = np.triu_indices(n, k=1)
+    priority = via[iu, ju]
+    order = np.lexsort((ju, iu, -priority))
+    order = order[priority[order] > 0][: max(int(count), 0)]
+    return _as_list(iu[order], ju[order])
+
+
 def random_scores(n_images: int, seed: int) -> np.ndarray:
     """A seeded symmetric matrix of uniform random scores: the random baseline under any policy.
 

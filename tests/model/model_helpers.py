@@ -21,9 +21,10 @@ def random_photos(folder: Path, n: int = 9, seed: int = 1) -> Path:
     return folder
 
 
-def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str):
+def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str, expand: int = 0):
     """A tiny zero-shot predict of ``photos`` into ``tmp_path / out`` with ``model.predict_candidates``
-    ``candidates``: (the model, the (i, j) pairs its head scored, the views whose patches it embedded)."""
+    ``candidates`` (2 nearest per photo, ``expand`` more by score): (the model, the (i, j) pairs its
+    head scored, the views whose patches it embedded)."""
     model = CoVisModel(
         backbone="tiny",
         head="zero_shot",
@@ -32,6 +33,7 @@ def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str):
         predict_dir=str(tmp_path / out),
         predict_candidates=candidates,
         predict_candidates_per_photo=2,
+        predict_candidates_expand=expand,
     )
     scored: list[tuple[int, int]] = []
     forward_batch = model.forward_batch

@@ -23,11 +23,13 @@ def test_retrieval_descriptors_come_from_the_deepest_layer_a_head_reads(tmp_path
     real = predict_candidates.view_descriptors
 
     def recording(backbone, layer, **kwargs):
-        layers_asked.append(layer)
+        layers_asked.append((layer, kwargs.get("pooling")))
         return real(backbone, layer, **kwargs)
 
     monkeypatch.setattr(predict_candidates, "view_descriptors", recording)
     photos = random_photos(tmp_path / "photos")
     model, _, _ = counted_predict(tmp_path, photos, "retrieval", "pred")  # tiny, layers "all"
     assert model.layers == [1, 2, 3, 4]
-    assert layers_asked == [4] * 9  # one descriptor per photo, at layer 4 (not the first layer a head reads)
+    # one descriptor per photo, at layer 4 (not the first layer a head reads), mean and max pooled
+    # (with the expansion it kept more of every-pair predict's selection than the mean: benchmarks/RESULTS.md)
+    assert layers_asked == [(4, "mean_max")] * 9

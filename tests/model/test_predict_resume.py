@@ -29,8 +29,11 @@ class Interrupted(Exception):
     pass
 
 
-def predict(photos: str, out: str, stop_after: int = -1, kill: bool = False, log_file: str | None = None):
-    """Retrieval-candidate predict of ``photos`` into ``out`` (tiny zero-shot, 2 pairs a batch);
+def predict(
+    photos: str, out: str, stop_after: int = -1, kill: bool = False, log_file: str | None = None, expand: int = 0
+):
+    """Retrieval-candidate predict of ``photos`` into ``out`` (tiny zero-shot, 2 pairs a batch, 2
+    nearest per photo and ``expand`` more per photo by score: model/predict_expansion.py);
     returns the pairs the head scored. The head's ``stop_after``-th call, before it runs, ends
     the process (SIGKILL, ``kill``) or raises ``Interrupted``. ``log_file`` gets one line per scored pair."""
     model = CoVisModel(
@@ -41,6 +44,7 @@ def predict(photos: str, out: str, stop_after: int = -1, kill: bool = False, log
         predict_dir=out,
         predict_candidates="retrieval",
         predict_candidates_per_photo=2,
+        predict_candidates_expand=expand,
     )
     scored: list[tuple[int, int]] = []
     forward_batch = model.forward_batch

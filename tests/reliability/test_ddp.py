@@ -115,3 +115,29 @@ def test_two_rank_predict_resumes_a_journal_and_writes_the_bytes_of_one_device(t
     assert not journal_dir(tmp_path / "two").exists()
     for name in ("scores.npy", "edges.csv", "pairs.txt", "graph.json"):
         assert (tmp_path / "two" / "photos" / name).read_bytes() == (tmp_path / "one" / "photos" / name).read_bytes()
+
+
+def test_two_rank_predict_with_the_score_guided_expansion_writes_the_bytes_of_one_device(tmp_path):
+    """The expansion rounds run in the planning stage: each rank scores its share of a round, every
+    rank gets all of its scores (the next round is computed alike on each), rank 0 journals them.
+    9 photos, 2 nearest + 1 expanded pair per photo: rounds of 3 pairs, odd on 2 ranks (padding)."""
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(1)
+    for k in range(9):
+        Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(photos / f"img{k}.png")
+    main(photo_predict_args(photos, tmp_path / "one", devices=1, expand=1))
+    one = json.loads((tmp_path / "one" / "predict.json").read_text())["graphs"]["photos"]
+    assert one["candidates"]["expanded_pairs"] == 9
+
+    done = cli_subprocess(photo_predict_args(photos, tmp_path / "two", devices=2, expand=1), cwd=tmp_path, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stderr.count("predict: wrote 1 graph(s)") == 1
+    two = json.loads((tmp_path / "two" / "predict.json").read_text())["graphs"]["photos"]
+    assert two["candidates"] | {"descriptor_s": 0, "expand_s": 0} == one["candidates"] | {
+        "descriptor_s": 0,
+        "expand_s": 0,
+    }
+    assert not journal_dir(tmp_path / "two").exists()
+    for name in ("scores.npy", "edges.csv", "pairs.txt", "graph.json"):
+        assert (tmp_path / "two" / "photos" / name).read_bytes() == (tmp_path / "one" / "photos" / name).read_bytes()

@@ -1,0 +1,102 @@
+"""Predict's score-guided candidate expansion (model/predict_expansion.py, pairs.transitive_candidates):
+the retrieval shortlist grown by the head's own scores in rounds, each pair scored once, on resume too."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from model_helpers import counted_predict, random_photos
+from test_predict_resume import predict
+
+from covis_lightning.model.predict_expansion import ROUNDS_PER_PAIR_PER_PHOTO, check_expand_setting
+from covis_lightning.model.predict_journal import journal_dir
+from covis_lightning.pairs import transitive_candidates
+
+
+def _scores(n: int, pairs: dict[tuple[int, int], float]) -> np.ndarray:
+    s = np.full((n, n), np.nan)
+    for (i, j), p in pairs.items():
+        s[i, j] = s[j, i] = p
+    return s
+
+
+def test_transitive_candidates_rank_by_the_best_two_hop_path_and_never_return_a_scored_pair():
+    # via photo 1 (partners 0, 2 at 0.8 and 3, 5 at 0.6) and photo 4 (partners 3, 5 at 0.6); photo 6
+    # is scored with nobody. 3-5 has two paths of 0.36 (0.72 if paths were summed), 0-2 one of 0.64.
+    s = _scores(7, {(0, 1): 0.8, (1, 2): 0.8, (1, 3): 0.6, (1, 5): 0.6, (3, 4): 0.6, (4, 5): 0.6})
+    ranked = transitive_candidates(s, 100)
+    # 0.64, then 0.48 x 4 and 0.36 x 2 in (i, j) order; none scored, none without a path (0-4, 6)
+    assert ranked == [(0, 2), (0, 3), (0, 5), (2, 3), (2, 5), (1, 4), (3, 5)]
+    assert transitive_candidates(s, 2) == [(0, 2), (0, 3)] and transitive_candidates(s, 0) == []
+    with pytest.raises(ValueError, match=r"square \[N, N\]"):
+        transitive_candidates(np.zeros((3, 4)), 1)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "4"])
+def test_a_negative_or_fractional_expansion_is_refused_naming_the_key(bad):
+    with pytest.raises(ValueError, match=r"model\.predict_candidates_expand must be an integer >= 0"):
+        check_expand_setting(bad)
+
+
+def test_expansion_adds_expand_x_n_pairs_chosen_round_by_round_from_the_scores(tmp_path):
+    photos = random_photos(tmp_path / "photos")  # 9 photos, 36 pairs
+    shortlist_model, _, _ = counted_predict(tmp_path, photos, "retrieval", "short", expand=0)
+    shortlist = shortlist_model.predict_plans["photos"].pairs
+    model, scored, patch_views = counted_predict(tmp_path, photos, "retrieval", "grown", expand=1)
+    plan = model.predict_plans["photos"]
+    assert len(scored) == len(set(scored)) and sorted(scored) == plan.pairs  # each candidate scored once
+    assert len(plan.pairs) == len(shortlist) + 9 < 36 and set(shortlist) < set(plan.pairs)
+    assert patch_views == 9  # the expansion's pairs reuse the descriptor pass's patch stage too
+    # the same rounds replayed from the written scores: ceil(9 / 4) = 3 pairs a round, each round
+    # ranked on the scores of the shortlist and the rounds before it (not on all of them at once)
+    written = np.load(tmp_path / "grown" / "photos" / "scores.npy")
+    planned = list(shortlist)
+    while len(planned) < len(shortlist) + 9:
+        known = _scores(9, {pair: written[pair] for pair in planned})
+        planned += transitive_candidates(
+            known, min(math.ceil(9 / ROUNDS_PER_PAIR_PER_PHOTO), len(shortlist) + 9 - len(planned))
+        )
+    assert sorted(planned) == plan.pairs
+    summary = json.loads((tmp_path / "grown" / "predict.json").read_text())["graphs"]["photos"]["candidates"]
+    assert summary["expand"] == 1 and summary["expanded_pairs"] == 9 and summary["candidate_pairs"] == len(plan.pairs)
+    # the shortlisted pairs keep the scores the shortlist-only predict gave them
+    short_scores = np.load(tmp_path / "short" / "photos" / "scores.npy")
+    i, j = np.asarray(shortlist).T
+    assert written[i, j] == pytest.approx(short_scores[i, j], abs=1e-6)
+
+
+def test_sigkill_mid_expansion_then_resume_is_byte_identical_and_scores_no_pair_twice(tmp_path, caplog):
+    """Killed in the expansion's first round (after the 13-pair shortlist and 2 of its 3 pairs);
+    the resumed predict recomputes the same rounds from the journaled scores and scores only the rest."""
+    photos = random_photos(tmp_path / "photos")
+    out, heads = tmp_path / "pred", tmp_path / "head_calls.txt"
+    script = (
+        "import sys; sys.path.insert(0, sys.argv[1]); from test_predict_resume import predict; "
+        "predict(sys.argv[2], sys.argv[3], stop_after=7, kill=True, log_file=sys.argv[4], expand=1)"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(Path(__file__).parent), str(photos), str(out), str(heads)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+    assert not out.exists()
+    killed = [tuple(map(int, line.split())) for line in heads.read_text().splitlines()]
+    assert len(killed) == 15  # 7 shortlist batches (13 pairs) and the first of the round's 3 pairs
+    resumed, model = predict(str(photos), str(out), expand=1)
+    plan = model.predict_plans["photos"].pairs
+    assert sorted(killed + resumed) == plan and not set(killed) & set(resumed)
+    assert json.loads((out / "predict.json").read_text())["reused_pairs"] == 15
+    assert not journal_dir(out).exists()
+    uninterrupted, _ = predict(str(photos), str(tmp_path / "once"), expand=1)
+    assert sorted(uninterrupted) == plan
+    for name in ("scores.npy", "edges.csv", "pairs.txt"):
+        assert (out / "photos" / name).read_bytes() == (tmp_path / "once" / "photos" / name).read_bytes()
