@@ -445,7 +445,18 @@ class CoVisionDataModule(L.LightningDataModule):
         return self._loader(self.datasets["test"], self.eval_batch_size, shuffle=False)
 
     def predict_dataloader(self) -> DataLoader:
-        # under DDP padded, so every rank runs as many batches (the writer gathers each one; data/samplers.py)
+        dataset = self.datasets["predict"]
+        # The model's predict planning (CoVisModel.plan_predict: candidate pairs, multiview windows,
+        # the journal) restricts the dataset first. It runs here, not in setup: Lightning restores
+        # --ckpt_path between the two, and the plan's head passes need the checkpoint's weights.
+        plan = getattr(self.trainer.lightning_module, "plan_predict", None) if self.trainer is not None else None
+        if callable(plan):
+            plan(dataset)
+        return self.predict_loader()
+
+    def predict_loader(self) -> DataLoader:
+        """The predict loader over the predict dataset as it is now (no planning). Under DDP padded,
+        so every rank runs as many batches (the writer gathers each one; data/samplers.py)."""
         dataset = self.datasets["predict"]
         sampler = predict_sampler(dataset, self.trainer)
         return self._loader(dataset, self.eval_batch_size, shuffle=False, sampler=sampler)

@@ -346,14 +346,13 @@ class CoVisModel(L.LightningModule):
         except ValueError as err:
             raise ConfigError(str(err)) from None
         self.apply_backbone_precision(self.trainer.strategy.root_device)
-        if stage == "predict":
-            self._plan_predict()
 
-    def _plan_predict(self) -> None:
-        """Predict's planning stage (model/predict_plan.py), before the predict loader is built: it
-        restricts a photo folder's dataset to the pairs (or windows) the head will score."""
+    def plan_predict(self, dataset: object) -> None:
+        """Predict's planning stage (model/predict_plan.py): restricts a photo folder's dataset to
+        the pairs (or windows) the head will score. Called by ``CoVisionDataModule.predict_dataloader``,
+        i.e. after Lightning restored ``--ckpt_path``: the candidate expansion scores pairs with the
+        checkpoint's heads, and the journal is keyed on the checkpoint file."""
         self._patch_cache.clear()  # the candidate stage may fill it for the pair passes
-        dataset = getattr(getattr(self.trainer, "datamodule", None), "datasets", {}).get("predict")
         descriptors = DescriptorSource(self.backbone, max(self.layers), self._patch_cache)
         model = PredictModel.of(descriptors, self.weights_fingerprint, self.hparams, self._score_planned_pairs)
         self.predict_journal, self._predict_windows = None, False  # the planning stage's own head passes see neither
@@ -366,9 +365,9 @@ class CoVisModel(L.LightningModule):
         ``pairs`` through the predict loader and ``predict_step``, as the predict loop runs them;
         yields each batch's output as it finishes (the caller journals it before the next runs)."""
         trainer = self.trainer
-        self.to(trainer.strategy.root_device)  # setup runs before the strategy moves the model
+        self.eval()  # as the predict loop will (dropout off), which it does after building its loader
         dataset.set_pairs(pairs)
-        for index, batch in enumerate(cast(Any, trainer).datamodule.predict_dataloader()):
+        for index, batch in enumerate(cast(Any, trainer).datamodule.predict_loader()):
             with torch.no_grad(), trainer.precision_plugin.forward_context():
                 output = self.predict_step(trainer.strategy.batch_to_device(batch), index)
             yield output

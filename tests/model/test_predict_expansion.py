@@ -100,3 +100,67 @@ def test_sigkill_mid_expansion_then_resume_is_byte_identical_and_scores_no_pair_
     assert sorted(uninterrupted) == plan
     for name in ("scores.npy", "edges.csv", "pairs.txt"):
         assert (out / "photos" / name).read_bytes() == (tmp_path / "once" / "photos" / name).read_bytes()
+
+
+def test_a_trained_heads_expansion_scores_with_the_checkpoints_weights(trained_run, tmp_path):
+    """Lightning restores --ckpt_path after setup, where the planning stage scores the shortlist and
+    the expansion rounds: those scores must be the checkpoint's, equal to an every-pair predict's."""
+    from covis_lightning.cli import main
+
+    photos = random_photos(tmp_path / "photos")
+
+    def run(out: str, *extra: str) -> np.ndarray:
+        common = ["predict", "-c", str(trained_run.cfg), "--ckpt_path", str(trained_run.ckpt)]
+        main([*common, f"--data.predict_folder={photos}", f"--model.predict_dir={tmp_path / out}", *extra])
+        return np.load(tmp_path / out / "photos" / "scores.npy")
+
+    grown = run(
+        "grown",
+        "--model.predict_candidates=retrieval",
+        "--model.predict_candidates_per_photo=2",
+        "--model.predict_candidates_expand=1",
+    )
+    every = run("all", "--model.predict_candidates=all")
+    scored = np.isfinite(grown) & ~np.eye(9, dtype=bool)
+    assert scored.sum() // 2 > 13  # the shortlist and the expansion
+    assert grown[scored] == pytest.approx(every[scored], abs=1e-5)
+
+
+def test_a_journal_of_another_checkpoint_file_is_discarded_naming_it(trained_run, tmp_path, monkeypatch, caplog):
+    """The journal's key holds the --ckpt_path file's sha256, known only once Lightning has taken the
+    path (after setup; the planning stage runs when the predict loader is built)."""
+    import logging
+
+    from covis_lightning.cli import main
+    from covis_lightning.model.predict_writer import PredictScoreWriter
+
+    photos = random_photos(tmp_path / "photos", n=4)
+    out = tmp_path / "pred"
+
+    def run(ckpt: Path) -> None:
+        main(
+            [
+                "predict",
+                "-c",
+                str(trained_run.cfg),
+                "--ckpt_path",
+                str(ckpt),
+                f"--data.predict_folder={photos}",
+                f"--model.predict_dir={out}",
+            ]
+        )
+
+    def killed_before_writing(self, trainer, pl_module):
+        raise KeyboardInterrupt  # Lightning's graceful stop: the journal holds every pair, no output
+
+    with monkeypatch.context() as patch:
+        patch.setattr(PredictScoreWriter, "on_predict_epoch_end", killed_before_writing)
+        with pytest.raises(SystemExit):
+            run(trained_run.ckpt)
+    key = json.loads((journal_dir(out) / "key.json").read_text())["model"]
+    assert key["checkpoint_sha256"] and len(key["checkpoint_sha256"]) == 64
+    other = trained_run.ckpt.with_name("best-epoch000.ckpt")
+    with caplog.at_level(logging.WARNING, logger="covis_lightning.model.predict_journal"):
+        run(other)
+    assert "6 scored pair(s) discarded, the input changed: checkpoint_sha256" in caplog.text
+    assert json.loads((out / "predict.json").read_text())["reused_pairs"] == 0
