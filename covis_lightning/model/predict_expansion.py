@@ -8,7 +8,7 @@ scores the unscored pairs with the best two-hop path through already-scored pair
 other), and its scores steer the next round. Small rounds beat one large one (4 rounds per
 pair-per-photo, measured offline on the demo houses).
 
-The rounds run in predict's planning stage (``setup("predict")``), through the predict loader and
+The rounds run in predict's planning stage (``CoVisModel.plan_predict``), through the predict loader and
 ``predict_step`` (so the same batches, precision and patch-stage reuse as the loop): under DDP
 each rank scores its share of a round, every rank receives all the round's scores (each computes
 the same next round), and rank 0 journals them (model/predict_journal.py), so a killed predict
@@ -37,6 +37,9 @@ Pair = tuple[int, int]
 RowScorer = Callable[[list[Pair]], Iterator[dict]]
 
 ROUNDS_PER_PAIR_PER_PHOTO = 4
+# The planning stage's head passes have no progress bar (they run before the predict loop): a
+# log line at most this often says how far they are.
+PROGRESS_EVERY_S = 10.0
 
 
 def check_expand_setting(expand: object) -> None:
@@ -64,7 +67,13 @@ def expand_candidates(
         known = {(i, j): float(row["prob"]) for (g, i, j), row in journal.rows.items() if g == plan.graph}
     known = strategy.broadcast(known, src=0)
 
+    start = last_report = time.perf_counter()
+    planned = list(plan.pairs)
+    shortlist = len(planned)
+    target = min(shortlist + expand * n, num_pairs(n))
+
     def score(pairs: list[Pair]) -> None:
+        nonlocal last_report
         todo = [pair for pair in pairs if pair not in known]
         if not todo:
             return
@@ -75,12 +84,22 @@ def expand_candidates(
                     journal.append(rows, batch["uniform_top"])  # skips a pair the DDP padding repeated
                 for i, j, prob in zip(rows["i"].tolist(), rows["j"].tolist(), rows["prob"].tolist()):
                     known.setdefault((int(i), int(j)), float(prob))
+            now = time.perf_counter()
+            if now - last_report >= PROGRESS_EVERY_S:
+                done = sum(pair in known for pair in planned) + sum(
+                    pair in known for pair in pairs if pair not in planned
+                )
+                log.info("predict candidates: %d of ~%d pairs scored (%.0f s)", done, target, now - start)
+                last_report = now
 
-    start = time.perf_counter()
-    planned = list(plan.pairs)
+    log.info(
+        "predict candidates: scoring the %d-pair shortlist, then up to %d pair(s) chosen by its scores "
+        "(~%d pairs in all, before the predict loop)",
+        shortlist,
+        target - shortlist,
+        target,
+    )
     score(planned)
-    shortlist = len(planned)
-    target = min(shortlist + expand * n, num_pairs(n))
     step = max(1, math.ceil(n / ROUNDS_PER_PAIR_PER_PHOTO))
     rounds = 0
     while len(planned) < target:

@@ -1,4 +1,8 @@
-"""Predict's planning stage, run by ``CoVisModel.setup("predict")`` before the predict loader is built.
+"""Predict's planning stage, run by ``CoVisModel.plan_predict`` when the predict loader is built.
+
+``CoVisionDataModule.predict_dataloader`` calls it, after Lightning restored ``--ckpt_path`` (which
+happens after ``setup``): the candidate expansion scores pairs with the checkpoint's heads and the
+journal is keyed on the checkpoint file.
 
 For a ``data.predict_folder`` it decides what the head scores and restricts the folder dataset to it:
 

@@ -164,3 +164,19 @@ def test_a_journal_of_another_checkpoint_file_is_discarded_naming_it(trained_run
         run(other)
     assert "6 scored pair(s) discarded, the input changed: checkpoint_sha256" in caplog.text
     assert json.loads((out / "predict.json").read_text())["reused_pairs"] == 0
+
+
+def test_the_planning_stages_head_passes_log_their_progress(tmp_path, monkeypatch, caplog):
+    import logging
+
+    from covis_lightning.model import predict_expansion
+
+    monkeypatch.setattr(predict_expansion, "PROGRESS_EVERY_S", 0.0)  # a line after every batch
+    photos = random_photos(tmp_path / "photos")
+    with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_expansion"):
+        model, scored, _ = counted_predict(tmp_path, photos, "retrieval", "grown", expand=1)
+    total = len(model.predict_plans["photos"].pairs)
+    lines = [r.getMessage() for r in caplog.records if "pairs scored (" in r.getMessage()]
+    counts = [int(line.split()[2]) for line in lines]
+    assert counts == sorted(counts) and counts[-1] == total == len(scored)  # batches of 4 pairs, in order
+    assert all(f"of ~{total} pairs scored" in line for line in lines) and len(lines) >= total // 4
