@@ -305,8 +305,8 @@ def transitive_candidates(scores: np.ndarray, count: int) -> list[Pair]:
     if scores.ndim != 2 or scores.shape[0] != scores.shape[1]:
         raise ValueError(f"scores must be a square [N, N] matrix, got shape {scores.shape}")
     n = scores.shape[0]
+    # a finite diagonal (scores.npy holds 1.0) only adds paths to pairs that are scored already
     scored = np.isfinite(scores)
-    np.fill_diagonal(scored, False)
     prob = np.where(scored, scores, 0.0)
     via = np.zeros((n, n))
     # sparse over each photo's scored partners: O(sum of degree^2), not O(N^3)

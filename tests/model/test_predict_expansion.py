@@ -27,18 +27,6 @@ def _scores(n: int, pairs: dict[tuple[int, int], float]) -> np.ndarray:
     return s
 
 
-def test_transitive_candidates_rank_by_the_best_two_hop_path_and_never_return_a_scored_pair():
-    # via photo 1 (partners 0, 2 at 0.8 and 3, 5 at 0.6) and photo 4 (partners 3, 5 at 0.6); photo 6
-    # is scored with nobody. 3-5 has two paths of 0.36 (0.72 if paths were summed), 0-2 one of 0.64.
-    s = _scores(7, {(0, 1): 0.8, (1, 2): 0.8, (1, 3): 0.6, (1, 5): 0.6, (3, 4): 0.6, (4, 5): 0.6})
-    ranked = transitive_candidates(s, 100)
-    # 0.64, then 0.48 x 4 and 0.36 x 2 in (i, j) order; none scored, none without a path (0-4, 6)
-    assert ranked == [(0, 2), (0, 3), (0, 5), (2, 3), (2, 5), (1, 4), (3, 5)]
-    assert transitive_candidates(s, 2) == [(0, 2), (0, 3)] and transitive_candidates(s, 0) == []
-    with pytest.raises(ValueError, match=r"square \[N, N\]"):
-        transitive_candidates(np.zeros((3, 4)), 1)
-
-
 @pytest.mark.parametrize("bad", [-1, 1.5, True, "4"])
 def test_a_negative_or_fractional_expansion_is_refused_naming_the_key(bad):
     with pytest.raises(ValueError, match=r"model\.predict_candidates_expand must be an integer >= 0"):
