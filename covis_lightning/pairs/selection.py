@@ -307,14 +307,13 @@ def transitive_candidates(scores: np.ndarray, count: int) -> list[Pair]:
     n = scores.shape[0]
     # a finite diagonal (scores.npy holds 1.0) only adds paths to pairs that are scored already
     scored = np.isfinite(scores)
-    prob = np.where(scored, scores, 0.0)
     via = np.zeros((n, n))
     # sparse over each photo's scored partners: O(sum of degree^2), not O(N^3)
     for middle in range(n):
         partners = np.flatnonzero(scored[middle])
         if len(partners) < 2:
             continue
-        p = prob[middle, partners]
+        p = scores[middle, partners]
         block = np.ix_(partners, partners)
         via[block] = np.maximum(via[block], np.outer(p, p))
     via[scored] = 0.0  # scored already

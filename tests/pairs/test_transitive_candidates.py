@@ -33,3 +33,13 @@ def test_a_finite_diagonal_gives_no_pair_and_leaves_the_ranking():
     ranked = transitive_candidates(s, 100)
     np.fill_diagonal(s, 1.0)  # as scores.npy holds it
     assert transitive_candidates(s, 100) == ranked
+
+
+def test_paths_are_ranked_in_float64_even_for_float32_scores():
+    # scores.npy is float32: two paths whose float64 products differ but whose float32 products are
+    # equal must keep their float64 order (1-2 via 0: a x b; 4-5 via 3: the next float32s, a bit more)
+    a, b = np.float32(0.6), np.float32(0.7)
+    c, d = np.nextafter(a, np.float32(1)), np.nextafter(b, np.float32(0))
+    assert a * b == c * d and float(a) * float(b) < float(c) * float(d)  # the premise
+    s = _scores(6, {(0, 1): a, (0, 2): b, (3, 4): c, (3, 5): d}).astype(np.float32)
+    assert transitive_candidates(s, 10) == [(4, 5), (1, 2)]
