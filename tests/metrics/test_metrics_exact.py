@@ -1,0 +1,216 @@
+"""Exact values of the metric helpers that the other metric tests check only loosely: the plots'
+every artist, the DDP sync blocks (dtype, shape, device, what reaches the gather), the empty and
+one-pair edge cases of the functional forms, and the logged key names. Each test was written
+against a survivor of the metrics/ mutation run (docs/testing.md)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from covis_lightning.metrics import functional as F  # noqa: E402
+from covis_lightning.metrics.calibration import _AUROC, CalibrationMetrics  # noqa: E402
+from covis_lightning.metrics.collection import scalar_keys  # noqa: E402
+from covis_lightning.metrics.graph_iou import GraphIoU  # noqa: E402
+from covis_lightning.metrics.plotting import plot_iou_curve, plot_reliability  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    yield
+    plt.close("all")
+
+
+# ----------------------------------------------------------------------------- plots
+def test_the_iou_curve_plot_draws_every_part_exactly():
+    x = torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0], dtype=torch.float32)
+    y = torch.tensor([0.5, 0.75, float("nan"), 0.25, 0.0], dtype=torch.float32)
+    fig, ax = plot_iou_curve(x, y, label="run", floor=0.4)
+    assert tuple(fig.get_size_inches()) == (5.5, 4.0)
+    curve, best, floor = ax.lines
+    assert curve.get_xdata().dtype == y.numpy().astype("float64").dtype  # drawn as float64
+    assert curve.get_xdata().tolist() == x.double().tolist()
+    assert curve.get_ydata()[[0, 1, 3, 4]].tolist() == [0.5, 0.75, 0.25, 0.0]
+    # IoU* at the best FINITE point (the nan is passed over), auc of the finite trapezoids: nan here
+    assert curve.get_label() == "run: IoU*=0.750 @ 0.25, AUC=nan"
+    assert (list(best.get_xdata()), list(best.get_ydata()), best.get_marker()) == ([0.25], [0.75], "o")
+    assert best.get_color() == curve.get_color() == floor.get_color()
+    assert (list(floor.get_ydata()), floor.get_linestyle(), floor.get_linewidth()) == ([0.4, 0.4], ":", 1.0)
+    assert floor.get_label() == "IoU floor 0.400"
+    assert (ax.get_xlim(), ax.get_ylim()) == ((0.0, 1.0), (0.0, 1.0))
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("threshold tau", "graph IoU")
+    legend = ax.get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == [curve.get_label(), "IoU floor 0.400"]
+    assert legend.get_texts()[0].get_fontsize() == 7.0 and legend._loc == 3  # "lower left"
+
+
+def test_the_iou_curve_plot_without_label_floor_or_finite_point():
+    x = torch.tensor([0.0, 0.5, 1.0])
+    _, ax = plot_iou_curve(x, torch.tensor([0.25, 0.5, 0.0]))
+    (curve, best) = ax.lines  # no floor line
+    assert curve.get_label() == "IoU*=0.500 @ 0.50, AUC=0.312"
+    _, ax = plot_iou_curve(x, torch.full((3,), float("nan")))
+    assert ax.lines[0].get_label() == "IoU*=nan @ 0.00, AUC=nan"  # best defaults to the first point
+    _, ax = plot_iou_curve(x, torch.tensor([-0.5, -1.5, float("nan")]))  # below the -1 fill: still finite
+    assert ax.lines[0].get_label().startswith("IoU*=-0.500 @ 0.00")
+
+
+def test_the_reliability_plot_draws_the_filled_bins_only():
+    reliability = {
+        "edges": torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0]),
+        "confidence": torch.tensor([0.1, float("nan"), 0.6, 0.9]),
+        "accuracy": torch.tensor([0.2, float("nan"), 0.5, 1.0]),
+        "count": torch.tensor([3, 0, 2, 1]),
+    }
+    fig, ax = plot_reliability(reliability)
+    assert tuple(fig.get_size_inches()) == (5.5, 4.0)
+    bars = ax.patches
+    assert [round(b.get_x() + b.get_width() / 2, 6) for b in bars] == [0.125, 0.625, 0.875]
+    assert [b.get_width() for b in bars] == [0.25, 0.25, 0.25]
+    assert [b.get_height() for b in bars] == pytest.approx([0.2, 0.5, 1.0])
+    assert all(b.get_edgecolor() == (0.0, 0.0, 0.0, 0.7) and b.get_alpha() == 0.7 for b in bars)
+    diagonal, points = ax.lines
+    assert (list(diagonal.get_xdata()), list(diagonal.get_ydata())) == ([0, 1], [0, 1])
+    assert (diagonal.get_linestyle(), diagonal.get_color()) == ("--", "k")
+    assert points.get_xdata().tolist() == pytest.approx([0.1, 0.6, 0.9])
+    assert points.get_ydata().tolist() == pytest.approx([0.2, 0.5, 1.0])
+    assert (points.get_marker(), points.get_linestyle(), points.get_color()) == ("o", "-", "tab:orange")
+    assert (ax.get_xlim(), ax.get_ylim()) == ((0.0, 1.0), (0.0, 1.0))
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_title()) == (
+        "predicted probability",
+        "fraction positive",
+        "reliability diagram",
+    )
+    legend = ax.get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == [
+        "perfect calibration",
+        "(bin mean confidence, positive rate)",
+        "positive rate",
+    ]
+    assert legend.get_texts()[0].get_fontsize() == 7.0 and legend._loc == 2  # "upper left"
+
+
+def test_metric_plots_pass_their_values_label_and_axes():
+    probs = torch.tensor([0.9, 0.2, 0.7, 0.4])
+    labels = torch.tensor([1.0, 0.0, 1.0, 1.0])
+    metric = GraphIoU(protocol="pooled", thresholds=5)
+    metric.update(probs, labels)
+    fig, ax = plt.subplots()
+    assert metric.plot(ax=ax) == (fig, ax)
+    assert ax.lines[0].get_label().startswith("GraphIoU (pooled): IoU*=")
+    assert ax.lines[2].get_label() == f"IoU floor {float(metric.summary()['iou_floor']):.3f}"
+    given = (torch.tensor([0.0, 1.0]), torch.tensor([0.5, 0.5]))
+    _, ax = metric.plot(given)
+    assert len(ax.lines) == 2 and ax.lines[0].get_ydata().tolist() == [0.5, 0.5]  # a given curve: no floor
+    calibration = CalibrationMetrics(n_bins=4)
+    calibration.update(probs, labels)
+    values = calibration.reliability()
+    values["accuracy"] = torch.tensor([0.0, 0.25, 0.5, 0.75])  # the plot draws what it is given
+    values["count"] = torch.tensor([1, 1, 1, 1])
+    _, ax = calibration.plot(values)
+    assert [b.get_height() for b in ax.patches] == [0.0, 0.25, 0.5, 0.75]
+    _, ax = calibration.reliability_bins.plot(values)
+    assert [b.get_height() for b in ax.patches] == [0.0, 0.25, 0.5, 0.75]
+
+
+# ----------------------------------------------------------------------------- DDP sync blocks
+def test_list_state_blocks_have_their_dtype_shape_and_the_metrics_device():
+    metric = _AUROC()
+    empty = metric._sync_blocks()
+    assert {k: (v.dtype, tuple(v.shape)) for k, v in empty.items()} == {
+        "preds": (torch.float32, (0,)),
+        "target": (torch.long, (0,)),
+    }
+    with torch.device("meta"):  # another default device: the block still goes where the metric is
+        assert {v.device.type for v in metric._sync_blocks().values()} == {"cpu"}
+    metric.update(torch.tensor([0.2, 0.8]), torch.tensor([0, 1]))
+    metric.target = [torch.tensor([0.0]), torch.tensor([1.0])]  # a float list state is sent as long
+    blocks = metric._sync_blocks()
+    assert blocks["preds"].tolist() == pytest.approx([0.2, 0.8]) and blocks["preds"].dtype == torch.float32
+    assert blocks["target"].tolist() == [0, 1] and blocks["target"].dtype == torch.long
+
+
+def test_sync_dist_gathers_one_typed_block_per_state_even_from_an_idle_rank():
+    sent = []
+
+    def two_ranks(tensor, group=None):
+        sent.append((tensor.dtype, tuple(tensor.shape), group))
+        return [tensor, tensor]
+
+    idle = _AUROC()
+    idle._sync_dist(dist_sync_fn=two_ranks, process_group="group-1")
+    assert sorted(sent, key=str) == sorted([(torch.float32, (0,), "group-1"), (torch.long, (0,), "group-1")], key=str)
+    sent.clear()
+    busy = _AUROC()
+    busy.update(torch.tensor([0.2, 0.8, 0.6]), torch.tensor([0, 1, 1]))
+    busy._sync_dist(dist_sync_fn=two_ranks)
+    assert sorted(sent, key=str) == sorted([(torch.float32, (3,), None), (torch.long, (3,), None)], key=str)
+    assert torch.cat(list(busy.target) if isinstance(busy.target, list) else [busy.target]).tolist() == [0, 1, 1] * 2
+
+
+def test_row_state_blocks_are_the_compacted_rows():
+    metric = GraphIoU(protocol="per_graph", thresholds=3)
+    metric.update(torch.tensor([0.9, 0.2]), torch.tensor([1.0, 0.0]), torch.tensor([4, 2]))
+    metric.update(torch.tensor([0.6]), torch.tensor([1.0]), torch.tensor([4]))
+    (name,) = metric._row_specs
+    blocks = metric._sync_blocks()
+    assert list(blocks) == [name] and torch.equal(blocks[name], metric._rows(name))
+    assert blocks[name][:, 0].tolist() == [2, 4]  # one row per graph after compaction
+
+
+# ----------------------------------------------------------------------------- functional edge cases
+def test_no_labelled_pair_gives_a_zero_curve_and_a_nan_brier():
+    curve = F.graph_iou_curve(torch.tensor([0.3]), torch.tensor([float("nan")]), [0.0, 0.5, 1.0], protocol="pooled")
+    assert curve.dtype == torch.float64 and curve.tolist() == [0.0, 0.0, 0.0]
+    curve = F.graph_iou_curve(torch.tensor([0.3]), torch.tensor([float("nan")]), 4, torch.tensor([1]))
+    assert curve.dtype == torch.float64 and curve.tolist() == [0.0, 0.0, 0.0, 0.0]
+    brier = F.brier_score(torch.tensor([0.3]), torch.tensor([float("nan")]))
+    assert brier.dtype == torch.float64 and torch.isnan(brier)
+    one = F.brier_score(torch.tensor([0.75]), torch.tensor([1.0]))  # one pair is a score, not "none"
+    assert one.dtype == torch.float64 and float(one) == 0.0625
+
+
+def test_a_label_of_exactly_one_half_is_negative():
+    assert F.brier_score(torch.tensor([0.0]), torch.tensor([0.5])).item() == 0.0  # target 0
+    out = F.reliability_diagram(torch.tensor([0.9]), torch.tensor([0.5]), n_bins=2)
+    assert out["accuracy"].tolist()[1] == 0.0
+
+
+def test_functional_defaults_are_the_documented_ones():
+    probs = torch.tensor([0.405, 0.9, 0.1])
+    labels = torch.tensor([1.0, 1.0, 0.0])
+    # 101 points (0.00, 0.01, ...): 0.405 is predicted positive up to tau = 0.40
+    assert float(F.graph_iou(probs, labels, protocol="pooled")) == float(
+        F.graph_iou(probs, labels, protocol="pooled", thresholds=101)
+    )
+    assert F.graph_iou_summary(probs, labels, protocol="pooled")["tau_star"].item() == pytest.approx(0.11)
+    out = F.reliability_diagram(probs, labels)
+    assert len(out["count"]) == 15 and out["edges"].dtype == torch.float64 and len(out["edges"]) == 16
+    # every bin counted, the empty ones too (bincount's minlength)
+    assert F.reliability_diagram(torch.tensor([0.1]), torch.tensor([1.0]), n_bins=4)["count"].tolist() == [1, 0, 0, 0]
+
+
+def test_ece_is_the_mean_not_the_max_calibration_error():
+    probs = torch.tensor([0.9, 0.8, 0.3, 0.1])
+    out = F.calibration_scores(probs, torch.tensor([1.0, 1.0, 0.0, 0.0]))
+    assert (round(float(out["ece"]), 4), round(float(out["mce"]), 4)) == (0.175, 0.3)
+
+
+def test_calibration_forward_of_one_pair_returns_its_scores():
+    metric = CalibrationMetrics(n_bins=2)
+    out = metric(torch.tensor([0.75]), torch.tensor([1.0]))
+    assert float(out["brier"]) == 0.0625
+    assert metric(torch.tensor([0.75]), torch.tensor([float("nan")])) == {}
+
+
+# ----------------------------------------------------------------------------- logged names
+def test_scalar_keys_prefix_is_joined_with_one_slash():
+    assert scalar_keys("val/", difficulty=False)[0] == "val/iou_star_per_graph"
+    assert scalar_keys("/val", difficulty=False)[0] == "/val/iou_star_per_graph"
+    assert scalar_keys("", difficulty=False)[0] == "iou_star_per_graph"
+    assert scalar_keys("XX", difficulty=False)[0] == "XX/iou_star_per_graph"
