@@ -13,7 +13,9 @@ however bad, became "best"), and metrics.csv was split across two folders.
 - ``continue_metrics_csv``: Lightning's CSV writer deletes an existing metrics.csv when it starts;
   the rows the checkpoint covers are read first and written back, and the rows the killed run
   logged after that checkpoint (which the resumed run logs again) are dropped, so the file equals
-  an uninterrupted run's.
+  an uninterrupted run's. The rows are moved aside to ``metrics.csv.before-resume`` first and that
+  file is removed only once they are written back: a resume killed in between keeps them there,
+  and the next resume reads them from it.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ log = logging.getLogger(__name__)
 
 VERSIONED_LOGGERS = ("CSVLogger", "TensorBoardLogger")  # <save_dir>/<name>/version_N (their log_dir)
 METRICS_FILE = "metrics.csv"
+HELD_SUFFIX = ".before-resume"  # metrics.csv's rows while a resumed fit's CSV writer starts
 
 
 def _logger_items(config: Any) -> list[Any]:
@@ -113,16 +116,24 @@ def continue_metrics_csv(trainer: Any, ckpt_path: str | os.PathLike | None) -> N
         if not isinstance(logger, CSVLogger):
             continue
         path = Path(logger.log_dir) / METRICS_FILE
-        if not path.is_file() or not _same_folder(Path(ckpt_path).parent.parent, logger.log_dir):
+        # Lightning's writer deletes metrics.csv and writes it back later: the rows wait in this file
+        # meanwhile, so a kill in between loses none (the next resume reads them from here).
+        held = path.with_name(METRICS_FILE + HELD_SUFFIX)
+        if not _same_folder(Path(ckpt_path).parent.parent, logger.log_dir):
             continue
-        with open(path, newline="", encoding="utf-8") as handle:
+        if not held.is_file():
+            if not path.is_file():
+                continue
+            os.replace(path, held)
+        with open(held, newline="", encoding="utf-8") as handle:
             rows = list(csv.DictReader(handle))
         kept = rows_to_keep(rows, safe_torch_load(ckpt_path, what="--ckpt_path", mmap=True))
-        with warnings.catch_warnings():  # "previous log files ... will be deleted": we write them back
+        with warnings.catch_warnings():  # "previous log files ... will be deleted": there are none now
             warnings.filterwarnings("ignore", message=".*Previous log files in this directory will be deleted")
-            writer = logger.experiment  # Lightning's writer: it deletes metrics.csv here
+            writer = logger.experiment
         writer.metrics = [dict(row) for row in kept]
         writer.save()
+        held.unlink()
         if len(kept) != len(rows):
             log.info(
                 "%s: kept the %d rows the checkpoint covers, dropped %d logged after it",

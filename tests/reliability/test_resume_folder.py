@@ -139,3 +139,35 @@ def test_a_resume_into_another_folder_carries_the_best_score(tmp_path, caplog):
     assert not moved.check_monitor_top_k(one_process, torch.tensor(0.59))  # a worse epoch is not "best"
     assert moved.check_monitor_top_k(one_process, torch.tensor(0.61))
     assert any("is carried over" in r.getMessage() for r in caplog.records)
+
+
+def test_a_resume_killed_while_the_csv_writer_starts_loses_no_metrics_row(tmp_path, monkeypatch):
+    """Lightning's CSV writer deletes metrics.csv when it starts and writes the kept rows back only
+    in its save(): a kill in between used to lose the whole file. The rows wait in
+    metrics.csv.before-resume until they are written back, and the next resume reads them there."""
+    from lightning.pytorch.loggers import CSVLogger
+    from lightning.pytorch.loggers.csv_logs import ExperimentWriter
+
+    from covis_lightning.training.run_continuation import continue_metrics_csv
+
+    folder = tmp_path / "runs" / "x" / "version_0"
+    (folder / "checkpoints").mkdir(parents=True)
+    lines = ["epoch,step,train/loss_step,val/auc_per_graph", "0,2,0.7,", "0,2,,0.4", "1,3,0.6,"]
+    (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
+    ckpt = folder / "checkpoints" / "last.ckpt"
+    torch.save({"global_step": 3, "epoch": 0, PENDING_KEY: False}, ckpt)
+
+    def trainer():  # a fresh logger each time, as each resumed process has
+        return SimpleNamespace(is_global_zero=True, loggers=[CSVLogger(str(tmp_path / "runs"), name="x", version=0)])
+
+    def killed(self):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(ExperimentWriter, "save", killed)
+        with pytest.raises(KeyboardInterrupt):
+            continue_metrics_csv(trainer(), ckpt)
+    held = folder / "metrics.csv.before-resume"
+    assert not (folder / "metrics.csv").exists() and held.read_text().splitlines() == lines
+    continue_metrics_csv(trainer(), ckpt)  # the next resume
+    assert (folder / "metrics.csv").read_text().splitlines() == lines[:3] and not held.exists()
