@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 from pathlib import Path
 
 import lightning as L
@@ -58,3 +60,49 @@ def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str, exp
     )
     trainer.predict(model, datamodule=data, return_predictions=False)
     return model, scored, sum(patch_calls)
+
+
+class Interrupted(Exception):
+    pass
+
+
+def resumable_predict(
+    photos: str, out: str, stop_after: int = -1, kill: bool = False, log_file: str | None = None, expand: int = 0
+):
+    """Retrieval-candidate predict of ``photos`` into ``out`` (tiny zero-shot, 2 pairs a batch, 2
+    nearest per photo and ``expand`` more per photo by score: model/predict_expansion.py);
+    returns the pairs the head scored. The head's ``stop_after``-th call, before it runs, ends
+    the process (SIGKILL, ``kill``) or raises ``Interrupted``. ``log_file`` gets one line per scored pair."""
+    model = CoVisModel(
+        backbone="tiny",
+        head="zero_shot",
+        layers="all",
+        image_size=28,
+        predict_dir=out,
+        predict_candidates="retrieval",
+        predict_candidates_per_photo=2,
+        predict_candidates_expand=expand,
+    )
+    scored: list[tuple[int, int]] = []
+    forward_batch = model.forward_batch
+
+    def counting(batch, patch_tokens=None):
+        if len(scored) // 2 == stop_after:
+            if kill:
+                os.kill(os.getpid(), signal.SIGKILL)
+            raise Interrupted
+        out_ = forward_batch(batch, patch_tokens=patch_tokens)
+        pairs = [(int(batch.view_index[b, i]), int(batch.view_index[b, j])) for b, i, j in batch.pairs.tolist()]
+        scored.extend(pairs)
+        if log_file:
+            with open(log_file, "a") as handle:
+                handle.writelines(f"{i} {j}\n" for i, j in pairs)
+        return out_
+
+    model.forward_batch = counting  # type: ignore[method-assign]
+    data = CoVisionDataModule(predict_folder=photos, image_size=28, eval_batch_size=2)
+    trainer = L.Trainer(
+        accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_checkpointing=False
+    )
+    trainer.predict(model, datamodule=data, return_predictions=False)
+    return scored, model

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from model_helpers import counted_predict, random_photos
-from test_predict_resume import predict
+from model_helpers import resumable_predict as predict
 
 from covis_lightning.model.predict_expansion import ROUNDS_PER_PAIR_PER_PHOTO, check_expand_setting
 from covis_lightning.model.predict_journal import journal_dir
@@ -66,7 +66,7 @@ def test_sigkill_mid_expansion_then_resume_is_byte_identical_and_scores_no_pair_
     photos = random_photos(tmp_path / "photos")
     out, heads = tmp_path / "pred", tmp_path / "head_calls.txt"
     script = (
-        "import sys; sys.path.insert(0, sys.argv[1]); from test_predict_resume import predict; "
+        "import sys; sys.path.insert(0, sys.argv[1]); from model_helpers import resumable_predict as predict; "
         "predict(sys.argv[2], sys.argv[3], stop_after=7, kill=True, log_file=sys.argv[4], expand=1)"
     )
     done = subprocess.run(

@@ -6,69 +6,20 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 import pytest
-from model_helpers import random_photos
+from model_helpers import Interrupted, random_photos
+from model_helpers import resumable_predict as predict
 from PIL import Image
 
-from covis_lightning.data.datamodule import CoVisionDataModule
-from covis_lightning.model.module import CoVisModel
 from covis_lightning.model.predict_journal import PredictJournal, journal_dir
 
 GRAPH_FILES = ("scores.npy", "edges.csv", "pairs.txt")
-
-
-class Interrupted(Exception):
-    pass
-
-
-def predict(
-    photos: str, out: str, stop_after: int = -1, kill: bool = False, log_file: str | None = None, expand: int = 0
-):
-    """Retrieval-candidate predict of ``photos`` into ``out`` (tiny zero-shot, 2 pairs a batch, 2
-    nearest per photo and ``expand`` more per photo by score: model/predict_expansion.py);
-    returns the pairs the head scored. The head's ``stop_after``-th call, before it runs, ends
-    the process (SIGKILL, ``kill``) or raises ``Interrupted``. ``log_file`` gets one line per scored pair."""
-    model = CoVisModel(
-        backbone="tiny",
-        head="zero_shot",
-        layers="all",
-        image_size=28,
-        predict_dir=out,
-        predict_candidates="retrieval",
-        predict_candidates_per_photo=2,
-        predict_candidates_expand=expand,
-    )
-    scored: list[tuple[int, int]] = []
-    forward_batch = model.forward_batch
-
-    def counting(batch, patch_tokens=None):
-        if len(scored) // 2 == stop_after:
-            if kill:
-                os.kill(os.getpid(), signal.SIGKILL)
-            raise Interrupted
-        out_ = forward_batch(batch, patch_tokens=patch_tokens)
-        pairs = [(int(batch.view_index[b, i]), int(batch.view_index[b, j])) for b, i, j in batch.pairs.tolist()]
-        scored.extend(pairs)
-        if log_file:
-            with open(log_file, "a") as handle:
-                handle.writelines(f"{i} {j}\n" for i, j in pairs)
-        return out_
-
-    model.forward_batch = counting  # type: ignore[method-assign]
-    data = CoVisionDataModule(predict_folder=photos, image_size=28, eval_batch_size=2)
-    trainer = L.Trainer(
-        accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_checkpointing=False
-    )
-    trainer.predict(model, datamodule=data, return_predictions=False)
-    return scored, model
 
 
 def _graph_bytes(out: Path) -> dict[str, bytes]:
@@ -79,7 +30,7 @@ def test_sigkill_mid_predict_then_resume_is_byte_identical_and_scores_no_pair_tw
     photos = random_photos(tmp_path / "photos")
     out, heads = tmp_path / "pred", tmp_path / "head_calls.txt"
     script = (
-        "import sys; sys.path.insert(0, sys.argv[1]); from test_predict_resume import predict; "
+        "import sys; sys.path.insert(0, sys.argv[1]); from model_helpers import resumable_predict as predict; "
         "predict(sys.argv[2], sys.argv[3], stop_after=3, kill=True, log_file=sys.argv[4])"
     )
     done = subprocess.run(
