@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import lightning as L
@@ -106,3 +108,19 @@ def resumable_predict(
     )
     trainer.predict(model, datamodule=data, return_predictions=False)
     return scored, model
+
+
+def sigkilled_predict(photos: Path, out: Path, stop_after: int, expand: int = 0) -> list[tuple[int, int]]:
+    """``resumable_predict`` in a new process, SIGKILLed at the head's ``stop_after``-th call: the pairs
+    its head scored before (one line each in a log beside ``out``)."""
+    heads = out.with_name(out.name + "_head_calls.txt")
+    script = (
+        "import sys; sys.path.insert(0, sys.argv[1]); from model_helpers import resumable_predict; "
+        "resumable_predict(sys.argv[2], sys.argv[3], stop_after=int(sys.argv[5]), kill=True, log_file=sys.argv[4], "
+        "expand=int(sys.argv[6]))"
+    )
+    here = str(Path(__file__).parent)
+    args = [str(photos), str(out), str(heads), str(stop_after), str(expand)]
+    done = subprocess.run([sys.executable, "-c", script, here, *args], capture_output=True, text=True, timeout=600)
+    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+    return [tuple(map(int, line.split())) for line in heads.read_text().splitlines()]  # type: ignore[misc]

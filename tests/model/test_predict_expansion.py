@@ -5,14 +5,11 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from model_helpers import counted_predict, random_photos
+from model_helpers import counted_predict, random_photos, sigkilled_predict
 from model_helpers import resumable_predict as predict
 
 from covis_lightning.model.predict_expansion import ROUNDS_PER_PAIR_PER_PHOTO, check_expand_setting
@@ -64,20 +61,9 @@ def test_sigkill_mid_expansion_then_resume_is_byte_identical_and_scores_no_pair_
     """Killed in the expansion's first round (after the 13-pair shortlist and 2 of its 3 pairs);
     the resumed predict recomputes the same rounds from the journaled scores and scores only the rest."""
     photos = random_photos(tmp_path / "photos")
-    out, heads = tmp_path / "pred", tmp_path / "head_calls.txt"
-    script = (
-        "import sys; sys.path.insert(0, sys.argv[1]); from model_helpers import resumable_predict as predict; "
-        "predict(sys.argv[2], sys.argv[3], stop_after=7, kill=True, log_file=sys.argv[4], expand=1)"
-    )
-    done = subprocess.run(
-        [sys.executable, "-c", script, str(Path(__file__).parent), str(photos), str(out), str(heads)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+    out = tmp_path / "pred"
+    killed = sigkilled_predict(photos, out, stop_after=7, expand=1)
     assert not out.exists()
-    killed = [tuple(map(int, line.split())) for line in heads.read_text().splitlines()]
     assert len(killed) == 15  # 7 shortlist batches (13 pairs) and the first of the round's 3 pairs
     resumed, model = predict(str(photos), str(out), expand=1)
     plan = model.predict_plans["photos"].pairs

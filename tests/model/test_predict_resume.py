@@ -6,14 +6,11 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from model_helpers import Interrupted, random_photos
+from model_helpers import Interrupted, random_photos, sigkilled_predict
 from model_helpers import resumable_predict as predict
 from PIL import Image
 
@@ -28,20 +25,9 @@ def _graph_bytes(out: Path) -> dict[str, bytes]:
 
 def test_sigkill_mid_predict_then_resume_is_byte_identical_and_scores_no_pair_twice(tmp_path, caplog):
     photos = random_photos(tmp_path / "photos")
-    out, heads = tmp_path / "pred", tmp_path / "head_calls.txt"
-    script = (
-        "import sys; sys.path.insert(0, sys.argv[1]); from model_helpers import resumable_predict as predict; "
-        "predict(sys.argv[2], sys.argv[3], stop_after=3, kill=True, log_file=sys.argv[4])"
-    )
-    done = subprocess.run(
-        [sys.executable, "-c", script, str(Path(__file__).parent), str(photos), str(out), str(heads)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+    out = tmp_path / "pred"
+    killed = sigkilled_predict(photos, out, stop_after=3)
     assert not out.exists()  # complete or nothing: no output of the killed run
-    killed = [tuple(map(int, line.split())) for line in heads.read_text().splitlines()]
     assert len(killed) == 6  # three batches of 2 pairs finished before the kill
     with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_plan"):
         resumed, model = predict(str(photos), str(out))
