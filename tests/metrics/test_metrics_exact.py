@@ -33,7 +33,7 @@ def test_the_iou_curve_plot_draws_every_part_exactly():
     fig, ax = plot_iou_curve(x, y, label="run", floor=0.4)
     assert tuple(fig.get_size_inches()) == (5.5, 4.0)
     curve, best, floor = ax.lines
-    assert curve.get_xdata().dtype == y.numpy().astype("float64").dtype  # drawn as float64
+    assert curve.get_xdata().dtype == curve.get_ydata().dtype == y.numpy().astype("float64").dtype  # float64
     assert curve.get_xdata().tolist() == x.double().tolist()
     assert curve.get_ydata()[[0, 1, 3, 4]].tolist() == [0.5, 0.75, 0.25, 0.0]
     # IoU* at the best FINITE point (the nan is passed over), auc of the finite trapezoids: nan here
@@ -109,9 +109,9 @@ def test_metric_plots_pass_their_values_label_and_axes():
     assert len(ax.lines) == 2 and ax.lines[0].get_ydata().tolist() == [0.5, 0.5]  # a given curve: no floor
     calibration = CalibrationMetrics(n_bins=4)
     calibration.update(probs, labels)
-    values = calibration.reliability()
-    values["accuracy"] = torch.tensor([0.0, 0.25, 0.5, 0.75])  # the plot draws what it is given
-    values["count"] = torch.tensor([1, 1, 1, 1])
+    # a new dict: torchmetrics hands back its cached compute() result, which must stay as it is
+    values = {**calibration.reliability(), "accuracy": torch.tensor([0.0, 0.25, 0.5, 0.75])}
+    values["count"] = torch.tensor([1, 1, 1, 1])  # the plot draws what it is given
     _, ax = calibration.plot(values)
     assert [b.get_height() for b in ax.patches] == [0.0, 0.25, 0.5, 0.75]
     _, ax = calibration.reliability_bins.plot(values)
@@ -214,3 +214,56 @@ def test_scalar_keys_prefix_is_joined_with_one_slash():
     assert scalar_keys("/val", difficulty=False)[0] == "/val/iou_star_per_graph"
     assert scalar_keys("", difficulty=False)[0] == "iou_star_per_graph"
     assert scalar_keys("XX", difficulty=False)[0] == "XX/iou_star_per_graph"
+
+
+def test_graph_iou_inputs_protocol_and_grid_are_checked_and_used():
+    probs = torch.tensor([0.9, 0.2])
+    with pytest.raises(ValueError, match=r"^labels must have the shape of probs \(2,\), got \(1,\)$"):
+        F.graph_iou(probs, torch.tensor([1.0]), protocol="pooled")
+    with pytest.raises(ValueError, match=r"^graph must have the shape of probs \(2,\), got \(3,\)$"):
+        F.graph_iou(probs, torch.tensor([1.0, 0.0]), torch.tensor([0, 0, 1]))
+    with pytest.raises(ValueError, match=r"^labels must have the shape of probs \(2,\), got \(1,\)$"):
+        F.brier_score(probs, torch.tensor([1.0]))
+    with pytest.raises(ValueError, match=r"^protocol must be 'per_graph' or 'pooled', got 'both'$"):
+        F.graph_iou(probs, torch.tensor([1.0, 0.0]), protocol="both")
+    with pytest.raises(ValueError, match=r"^protocol 'per_graph' needs graph ids$"):
+        F.graph_iou(probs, torch.tensor([1.0, 0.0]))
+    # a label of exactly 0.5 is negative: the pair at 0.9 is then a false positive at every tau
+    assert float(F.graph_iou(probs, torch.tensor([0.5, 1.0]), protocol="pooled")) == 0.5
+    # the default grid is 101 points: tau = 0.40 and 0.41 cannot split 0.4 from 0.406 (102 points can)
+    split = (torch.tensor([0.406, 0.4]), torch.tensor([1.0, 0.0]))
+    assert float(F.graph_iou(*split, protocol="pooled")) == 0.5
+    assert float(F.graph_iou(*split, protocol="pooled", thresholds=102)) == 1.0
+
+
+def test_eval_metrics_keys_and_full_results():
+    from covis_lightning.metrics.collection import EvalMetrics
+
+    assert EvalMetrics("").key("auc") == "auc" and EvalMetrics("val/").key("auc") == "val/auc"
+    metric = EvalMetrics("val", thresholds=5, difficulty=False)
+    metric.update(torch.tensor([0.9, 0.2, 0.7, 0.4]), torch.tensor([1.0, 0.0, 1.0, 0.0]), torch.tensor([0, 0, 1, 1]))
+    full = metric.compute_full()
+    assert list(full) == ["per_graph", "pooled", "calibration", "difficulty"] and full["difficulty"] == {}
+    assert {"thresholds", "curve"} <= set(full["pooled"]) and full["pooled"]["curve"].shape == (5,)
+    assert {"reliability", "accuracy_at_tau_star", "f1_at_tau_star"} <= set(full["calibration"])
+    assert full["calibration"]["reliability"]["count"].sum() == 4
+
+
+def test_threshold_stats_of_no_pair_and_difficulty_curves_keep_their_keys_and_eps():
+    from covis_lightning.metrics.calibration import ThresholdStats
+    from covis_lightning.metrics.difficulty import DifficultyIoU
+
+    stats = ThresholdStats(thresholds=3).compute()
+    assert list(stats) == ["thresholds", "accuracy", "f1", "precision", "recall"]
+    assert all(v.dtype == torch.float64 for v in stats.values()) and torch.isnan(stats["f1"]).all()
+    empty = ThresholdStats(thresholds=3)
+    with torch.device("meta"):  # the nan fill is made where the counts are, not on the default device
+        f1 = empty.compute()["f1"]
+    assert f1.device.type == "cpu" and torch.isnan(f1).all()
+    args = (torch.tensor([0.9, 0.2]), torch.tensor([1.0, 0.0]), torch.tensor([0, 0]), torch.tensor([0.5, 0.5]))
+    plain, smoothed = DifficultyIoU(thresholds=3), DifficultyIoU(thresholds=3, eps=1.0)
+    plain.update(*args)
+    smoothed.update(*args)
+    a, b = plain.curves(), smoothed.curves()
+    assert "thresholds" in a and a["thresholds"].tolist() == [0.0, 0.5, 1.0]
+    assert any(k != "thresholds" and not torch.equal(a[k].nan_to_num(-1), b[k].nan_to_num(-1)) for k in a)
