@@ -267,3 +267,12 @@ def test_threshold_stats_of_no_pair_and_difficulty_curves_keep_their_keys_and_ep
     a, b = plain.curves(), smoothed.curves()
     assert "thresholds" in a and a["thresholds"].tolist() == [0.0, 0.5, 1.0]
     assert any(k != "thresholds" and not torch.equal(a[k].nan_to_num(-1), b[k].nan_to_num(-1)) for k in a)
+
+
+def test_threshold_stats_of_one_pair_is_a_number_not_nan():
+    from covis_lightning.metrics.calibration import ThresholdStats
+
+    stats = ThresholdStats(thresholds=[0.0, 0.5, 1.0])
+    stats.update(torch.tensor([0.7]), torch.tensor([1.0]))
+    out = stats.compute()
+    assert out["accuracy"].tolist() == [1.0, 1.0, 0.0] and out["f1"].tolist() == [1.0, 1.0, 0.0]
