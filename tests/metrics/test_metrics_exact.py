@@ -276,3 +276,27 @@ def test_threshold_stats_of_one_pair_is_a_number_not_nan():
     stats.update(torch.tensor([0.7]), torch.tensor([1.0]))
     out = stats.compute()
     assert out["accuracy"].tolist() == [1.0, 1.0, 0.0] and out["f1"].tolist() == [1.0, 1.0, 0.0]
+
+
+def test_threshold_stats_precision_and_recall_are_ratios():
+    from covis_lightning.metrics.calibration import ThresholdStats
+
+    stats = ThresholdStats(thresholds=[0.0, 0.5, 1.0])
+    stats.update(torch.tensor([0.7, 0.6, 0.2]), torch.tensor([1.0, 1.0, 0.0]))
+    out = stats.compute()
+    assert out["precision"][:2].tolist() == pytest.approx([2 / 3, 1.0]) and torch.isnan(out["precision"][2])
+    assert out["recall"].tolist() == [1.0, 1.0, 0.0]
+
+
+def test_eval_metrics_options_reach_every_part():
+    from covis_lightning.metrics.collection import EvalMetrics
+
+    grid = [0.0, 0.5, 1.0]
+    metric = EvalMetrics("a//", thresholds=grid, eps=0.5, n_bins=4, tau=0.3, difficulty=True)
+    assert metric.prefix == "a"
+    assert (metric.per_graph.protocol, metric.pooled.protocol) == ("per_graph", "pooled")
+    for part in (metric.per_graph, metric.pooled, metric.difficulty):
+        assert part.thresholds.tolist() == grid and part.eps == 0.5
+    assert metric.calibration.threshold_stats.thresholds.tolist() == grid
+    assert metric.calibration.reliability_bins.n_bins == 4 and metric.calibration.tau == 0.3
+    assert EvalMetrics("a", difficulty=False).difficulty is None
