@@ -86,9 +86,7 @@ def expand_candidates(
                     known.setdefault((int(i), int(j)), float(prob))
             now = time.perf_counter()
             if now - last_report >= PROGRESS_EVERY_S:
-                done = sum(pair in known for pair in planned) + sum(
-                    pair in known for pair in pairs if pair not in planned
-                )
+                done = sum(pair in known for pair in set(planned).union(pairs))
                 log.info("predict candidates: %d of ~%d pairs scored (%.0f s)", done, target, now - start)
                 last_report = now
 

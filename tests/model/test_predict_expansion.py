@@ -154,3 +154,17 @@ def test_the_planning_stages_head_passes_log_their_progress(tmp_path, monkeypatc
     counts = [int(line.split()[2]) for line in lines]
     assert counts == sorted(counts) and counts[-1] == total == len(scored)  # batches of 4 pairs, in order
     assert all(f"of ~{total} pairs scored" in line for line in lines) and len(lines) >= total // 4
+
+
+def test_the_expansion_rounds_load_their_photos_in_loader_workers_too(tmp_path):
+    """Each round builds the predict loader again over the dataset restricted to that round's
+    pairs: worker processes must see the restriction (they copy the dataset when they start)."""
+    photos = random_photos(tmp_path / "photos")
+    in_process, scored, _ = counted_predict(tmp_path, photos, "retrieval", "main", expand=1)
+    workers, scored_w, _ = counted_predict(tmp_path, photos, "retrieval", "workers", expand=1, num_workers=1)
+    assert workers.predict_plans["photos"].pairs == in_process.predict_plans["photos"].pairs
+    assert sorted(scored_w) == sorted(scored) and len(scored_w) == len(set(scored_w))
+    for name in ("scores.npy", "pairs.txt"):
+        assert (tmp_path / "workers" / "photos" / name).read_bytes() == (
+            tmp_path / "main" / "photos" / name
+        ).read_bytes()
