@@ -180,13 +180,14 @@ class ThresholdStats(Metric):
         pred_pos, true_pos, n_pos = (x.double() for x in F.counts_from_histograms(self.all_hist, self.pos_hist))
         total = self.all_hist.sum().double()
         true_neg = (total - n_pos) - (pred_pos - true_pos)
-        nan = torch.tensor(float("nan"), dtype=torch.float64, device=total.device)
+        # float64 division: a ratio with nothing to count (no pair, no positive, none predicted) is
+        # 0 / 0 = nan, as its numerator is a subset of its denominator; no guard (or GPU sync) needed
         return {
             "thresholds": self.thresholds.clone(),
-            "accuracy": (true_pos + true_neg) / total if total > 0 else torch.full_like(pred_pos, float("nan")),
-            "f1": torch.where(n_pos + pred_pos > 0, 2 * true_pos / (n_pos + pred_pos), nan),
-            "precision": torch.where(pred_pos > 0, true_pos / pred_pos, nan),
-            "recall": torch.where(n_pos > 0, true_pos / n_pos, nan).expand_as(pred_pos),
+            "accuracy": (true_pos + true_neg) / total,
+            "f1": 2 * true_pos / (n_pos + pred_pos),
+            "precision": true_pos / pred_pos,
+            "recall": (true_pos / n_pos).expand_as(pred_pos),
         }
 
     def at(self, tau: float | Tensor) -> dict[str, Tensor]:

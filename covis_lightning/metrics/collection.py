@@ -106,7 +106,7 @@ class EvalMetrics(WrapperMetric):
         """probs, labels [P] float, graph [P] long, overlap [P] float (nan unknown) or None."""
         probs, labels = probs.detach().float(), labels.detach().float()
         self.per_graph.update(probs, labels, graph)
-        self.pooled.update(probs, labels, graph)
+        self.pooled.update(probs, labels)  # one pool of all pairs; per_graph checked the graph ids
         self.calibration.update(probs, labels)
         if self.difficulty is not None:
             if overlap is None:

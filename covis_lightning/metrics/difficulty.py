@@ -38,7 +38,7 @@ GRAPH_BOUNDS = (0.04, 0.10)  # hard < 0.04 <= medium < 0.10 <= easy
 def difficulty_bin(values: Tensor, bounds: tuple[float, float]) -> Tensor:
     """Bin index per value: 0 easy (>= hi), 1 medium (lo <= v < hi), 2 hard (< lo); -1 for nan."""
     low, high = bounds
-    out = torch.full(values.shape, -1, dtype=torch.long, device=values.device)
+    out = torch.full_like(values, -1, dtype=torch.long)
     out[values >= high] = 0
     out[(values >= low) & (values < high)] = 1
     out[values < low] = 2

@@ -31,7 +31,8 @@ def plot_iou_curve(
     x = torch.as_tensor(thresholds, dtype=torch.float64).cpu()
     y = torch.as_tensor(curve, dtype=torch.float64).cpu()
     finite = torch.isfinite(y)
-    best = int(torch.argmax(torch.where(finite, y, torch.full_like(y, -1.0)))) if finite.any() else 0
+    # IoU lies in [0, 1]: a fill of -1 keeps nan points from being the best (all nan: the first point)
+    best = int(torch.argmax(torch.where(finite, y, torch.full_like(y, -1.0))))
     auc = float(trapezoid_auc(y, x))
     text = f"IoU*={float(y[best]):.3f} @ {float(x[best]):.2f}, AUC={auc:.3f}"
     (line,) = ax.plot(x.numpy(), y.numpy(), label=f"{label}: {text}" if label else text)

@@ -88,3 +88,24 @@ def test_no_overlap_gives_no_difficulty_keys_and_reset_works():
     metrics.reset()
     metrics.update(probs, 1 - labels, graph)
     assert metrics.compute()["test/auc_pooled"] != first
+
+
+def test_forwards_batch_metric_is_moved_to_the_inputs_device(monkeypatch):
+    """On a GPU the batch metric of forward() must hold its states where the batch is (a CPU metric
+    given CUDA tensors fails in update). CI has no GPU, so the move itself is recorded: the batch
+    metric is sent to exactly the inputs' device, once."""
+    from covis_lightning.metrics.collection import EvalMetrics
+
+    moved: list[object] = []
+    original = EvalMetrics.to
+
+    def record(self, *args, **kwargs):
+        moved.append((args, kwargs))
+        return original(self, *args, **kwargs)
+
+    metrics = build_eval_metrics("val", thresholds=11)
+    monkeypatch.setattr(EvalMetrics, "to", record)
+    probs, labels, graph, overlap = synthetic(n=40)
+    out = metrics(probs, labels, graph, overlap)
+    assert moved == [((probs.device,), {})]
+    assert out["val/auc_per_graph"].device == probs.device

@@ -73,9 +73,20 @@ def worker(rank, world, port, folder):
             part = slices[rank]
             update_all(metrics, probs[part], labels[part], graph[part], overlap[part])
             results[scenario] = compute_all(metrics)
+        results["forward"] = forward_of_rank(rank)
         torch.save(results, os.path.join(folder, f"rank{rank}.pt"))
     finally:
         dist.destroy_process_group()
+
+
+def forward_of_rank(rank):
+    """The batch values forward() returns on one rank: that rank's batch alone, never synced (both
+    ranks call it, so a synced batch metric would return the union of the two batches)."""
+    probs, labels, graph, overlap = data()
+    part = SCENARIOS["uneven"][rank]
+    batch = slice(part.start, part.start + 40)
+    out = build_eval_metrics("val", thresholds=23)(probs[batch], labels[batch], graph[batch], overlap[batch])
+    return {key: value.double() for key, value in out.items()}
 
 
 def free_port():
@@ -92,6 +103,10 @@ def test_two_ranks_equal_one(tmp_path):
     assert int(expected["per_graph/num_graphs"]) == 12
     for rank in range(2):
         results = torch.load(tmp_path / f"rank{rank}.pt")
+        forward, alone = results.pop("forward"), forward_of_rank(rank)
+        assert set(forward) == set(alone) and len(alone) > 10
+        for key, value in alone.items():
+            assert torch.allclose(forward[key], value, atol=1e-6, equal_nan=True), ("forward", rank, key)
         for scenario, got in results.items():
             assert set(got) == set(expected), scenario
             for key, value in expected.items():

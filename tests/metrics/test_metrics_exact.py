@@ -257,7 +257,7 @@ def test_threshold_stats_of_no_pair_and_difficulty_curves_keep_their_keys_and_ep
     assert list(stats) == ["thresholds", "accuracy", "f1", "precision", "recall"]
     assert all(v.dtype == torch.float64 for v in stats.values()) and torch.isnan(stats["f1"]).all()
     empty = ThresholdStats(thresholds=3)
-    with torch.device("meta"):  # the nan fill is made where the counts are, not on the default device
+    with torch.device("meta"):  # the ratios are made where the counts are, not on the default device
         f1 = empty.compute()["f1"]
     assert f1.device.type == "cpu" and torch.isnan(f1).all()
     args = (torch.tensor([0.9, 0.2]), torch.tensor([1.0, 0.0]), torch.tensor([0, 0]), torch.tensor([0.5, 0.5]))
@@ -276,6 +276,9 @@ def test_threshold_stats_of_one_pair_is_a_number_not_nan():
     stats.update(torch.tensor([0.7]), torch.tensor([1.0]))
     out = stats.compute()
     assert out["accuracy"].tolist() == [1.0, 1.0, 0.0] and out["f1"].tolist() == [1.0, 1.0, 0.0]
+    # one pair predicted positive, one positive label: ratios over a count of exactly 1
+    assert out["precision"][:2].tolist() == [1.0, 1.0] and torch.isnan(out["precision"][2])
+    assert out["recall"].tolist() == [1.0, 1.0, 0.0]
 
 
 def test_threshold_stats_precision_and_recall_are_ratios():
@@ -292,11 +295,99 @@ def test_eval_metrics_options_reach_every_part():
     from covis_lightning.metrics.collection import EvalMetrics
 
     grid = [0.0, 0.5, 1.0]
-    metric = EvalMetrics("a//", thresholds=grid, eps=0.5, n_bins=4, tau=0.3, difficulty=True)
-    assert metric.prefix == "a"
+    metric = EvalMetrics("aX//", thresholds=grid, eps=0.5, n_bins=4, tau=0.3, difficulty=True, sync_on_compute=False)
+    assert metric.prefix == "aX"
+    calibration = metric.calibration  # a wrapper: its children hold the states
+    for part in (metric.per_graph, metric.pooled, calibration.threshold_stats, calibration.reliability_bins):
+        assert part.sync_on_compute is False  # torchmetrics' options reach every part (default True)
+    assert metric.difficulty.sync_on_compute is False
+    assert EvalMetrics("a").pooled.sync_on_compute is True
     assert (metric.per_graph.protocol, metric.pooled.protocol) == ("per_graph", "pooled")
     for part in (metric.per_graph, metric.pooled, metric.difficulty):
         assert part.thresholds.tolist() == grid and part.eps == 0.5
     assert metric.calibration.threshold_stats.thresholds.tolist() == grid
     assert metric.calibration.reliability_bins.n_bins == 4 and metric.calibration.tau == 0.3
     assert EvalMetrics("a", difficulty=False).difficulty is None
+
+
+def test_eval_metrics_forward_returns_the_batch_under_the_same_options():
+    """forward() gives the batch's own values, computed with every option of the metric: each option
+    reset to its default alone gives other numbers (or keys), so a batch metric missing any one of
+    them differs."""
+    from covis_lightning.metrics.collection import EvalMetrics
+
+    options = dict(thresholds=[0.0, 0.3, 0.6, 1.0], eps=0.5, n_bins=3, tau=0.35, difficulty=False)
+    defaults = dict(thresholds=101, eps=0.0, n_bins=15, tau=0.5, difficulty=True)
+    probs = torch.tensor([0.9, 0.32, 0.5, 0.2, 0.62, 0.1])
+    labels = torch.tensor([1.0, 1.0, 0.0, 1.0, 0.0, 0.0])
+    graph = torch.tensor([0, 0, 0, 1, 1, 1])
+    overlap = torch.tensor([0.6, 0.3, 0.0, 0.2, 0.05, 0.0])
+
+    def computed(**chosen):
+        metric = EvalMetrics("v", **chosen)
+        metric.update(probs, labels, graph, overlap)
+        return {key: value.nan_to_num(-7) for key, value in metric.compute().items()}
+
+    metric = EvalMetrics("v", **options)
+    metric(probs[:2], labels[:2], graph[:2], overlap[:2])  # an earlier batch: forward returns the new batch alone
+    got = {key: value.nan_to_num(-7) for key, value in metric(probs, labels, graph, overlap).items()}
+    expected = computed(**options)
+    assert set(got) == set(expected) and not any(key.startswith("v/edge_") for key in got)
+    assert all(torch.equal(got[key], value) for key, value in expected.items())
+    for name, default in defaults.items():
+        other = computed(**{**options, name: default})
+        assert set(other) != set(expected) or any(not torch.equal(other[k], expected[k]) for k in expected), name
+
+
+def test_a_difficulty_bin_of_one_pair_is_logged():
+    from covis_lightning.metrics.collection import EvalMetrics
+
+    metric = EvalMetrics("v", thresholds=3)
+    overlap = torch.tensor([0.8, 0.7, 0.3])  # two easy pairs, ONE medium pair, no hard pair
+    metric.update(torch.tensor([0.9, 0.2, 0.6]), torch.tensor([1.0, 0.0, 1.0]), torch.tensor([0, 0, 0]), overlap)
+    out = metric.compute()
+    assert float(out["v/edge_medium_iou_star"]) == 1.0 and "v/edge_easy_iou_star" in out
+    assert not any(key.startswith("v/edge_hard") for key in out)
+
+
+def test_difficulty_bins_are_long_indices_with_minus_one_for_unknown():
+    from covis_lightning.metrics.difficulty import difficulty_bin
+
+    values = torch.tensor([0.7, 0.5, 0.49, 0.1, 0.09, float("nan")], dtype=torch.float64)
+    bins = difficulty_bin(values, (0.1, 0.5))
+    assert bins.dtype == torch.long and bins.tolist() == [0, 0, 1, 1, 2, -1]
+    with torch.device("meta"):  # made where the values are, not on the default device
+        assert difficulty_bin(values, (0.1, 0.5)).device.type == "cpu"
+
+
+def test_difficulty_update_checks_every_input_shape():
+    from covis_lightning.metrics.difficulty import DifficultyIoU
+
+    good = dict(probs=torch.tensor([0.5, 0.6]), labels=torch.tensor([1.0, 0.0]), graph=torch.tensor([0, 0]))
+    good["overlap"] = torch.tensor([0.2, 0.3])
+    for name in ("labels", "graph", "overlap"):
+        bad = {**good, name: good[name][:1]}
+        with pytest.raises(ValueError, match=rf"^{name} must have the shape of probs \(2,\), got \(1,\)$"):
+            DifficultyIoU(thresholds=3).update(**bad)
+
+
+def test_pooled_graph_difficulty_sums_the_bins_graphs_before_the_curve():
+    """graph_protocol="pooled": one curve from the summed pairs of the bin's graphs (per_graph: the mean
+    of the graphs' curves). Two easy graphs: graph 0 has 1 positive of 1 pair, graph 1 has 3 pairs, 1
+    positive; at tau = 0.5 the pooled IoU is 2 / 3, the per-graph mean (1 + 1/2) / 2."""
+    from covis_lightning.metrics.difficulty import DifficultyIoU
+
+    args = (
+        torch.tensor([0.9, 0.8, 0.6, 0.1]),
+        torch.tensor([1.0, 1.0, 0.0, 0.0]),
+        torch.tensor([0, 1, 1, 1]),
+        torch.tensor([0.5, 0.5, 0.5, 0.5]),
+    )
+    pooled, per_graph = DifficultyIoU(thresholds=3, graph_protocol="pooled"), DifficultyIoU(thresholds=3)
+    pooled.update(*args)
+    per_graph.update(*args)
+    assert pooled.curves()["graph_easy"].tolist() == pytest.approx([0.5, 2 / 3, 0.0])
+    assert per_graph.curves()["graph_easy"].tolist() == pytest.approx([(1 + 1 / 3) / 2, 0.75, 0.0])
+    out = pooled.compute()
+    assert int(out["graph_easy_num_graphs"]) == 2 and int(out["graph_easy_num_pairs"]) == 4
+    assert float(out["graph_easy_iou_star"]) == pytest.approx(2 / 3) and float(out["graph_easy_tau_star"]) == 0.5
