@@ -77,9 +77,7 @@ class BrierScore(Metric):
         self.count += probs.numel()
 
     def compute(self) -> Tensor:
-        if self.count == 0:
-            return torch.tensor(float("nan"), dtype=torch.float64)
-        return self.sum_sq / self.count
+        return self.sum_sq / self.count  # float64: 0 / 0 = nan before any pair (no GPU sync on count)
 
 
 class ReliabilityDiagram(Metric):
@@ -127,7 +125,7 @@ class ReliabilityDiagram(Metric):
     def compute(self) -> dict[str, Tensor]:
         count = self.count.double()
         return {
-            "edges": torch.linspace(0, 1, self.n_bins + 1, dtype=torch.float64),
+            "edges": torch.linspace(0, 1, self.n_bins + 1, dtype=torch.float64, device=count.device),
             "confidence": self.sum_conf / count,
             "accuracy": self.sum_pos / count,
             "count": self.count.clone(),

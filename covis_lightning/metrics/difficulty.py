@@ -119,7 +119,7 @@ class DifficultyIoU(RowStateMixin, Metric):
         self._append_rows("edge_rows", torch.cat([ids.unsqueeze(1), all_hist, pos_hist], dim=1))
 
         ids, inverse = torch.unique(graph, return_inverse=True)
-        overlap_sum = torch.zeros(ids.numel(), dtype=torch.float64, device=probs.device)
+        overlap_sum = overlap.new_zeros(ids.numel())  # float64, on the inputs' device
         overlap_sum.index_add_(0, inverse[known], overlap[known])
         overlap_count = torch.bincount(inverse[known], minlength=ids.numel()).double()
         _, all_hist, pos_hist = F.grouped_threshold_histograms(probs, positive, graph, self.thresholds)

@@ -391,3 +391,46 @@ def test_pooled_graph_difficulty_sums_the_bins_graphs_before_the_curve():
     out = pooled.compute()
     assert int(out["graph_easy_num_graphs"]) == 2 and int(out["graph_easy_num_pairs"]) == 4
     assert float(out["graph_easy_iou_star"]) == pytest.approx(2 / 3) and float(out["graph_easy_tau_star"]) == 0.5
+
+
+def test_difficulty_settings_are_checked_by_name():
+    from covis_lightning.metrics.difficulty import DifficultyIoU
+
+    for name in ("edge_protocol", "graph_protocol"):
+        with pytest.raises(ValueError, match=rf"^{name} must be 'per_graph' or 'pooled', got 'mean'$"):
+            DifficultyIoU(**{name: "mean"})
+    for name in ("edge_bounds", "graph_bounds"):
+        with pytest.raises(ValueError, match=rf"^{name} must be \(low, high\) with low < high, got \(0.3, 0.3\)$"):
+            DifficultyIoU(**{name: (0.3, 0.3)})
+    metric = DifficultyIoU(thresholds=3)
+    assert "thresholds" not in metric.state_dict()  # the grid is a setting, not a checkpointed state
+    assert metric.edge_unknown.dtype == torch.long
+
+
+def test_difficulty_counts_a_label_of_one_half_as_negative_and_unknown_overlap_as_long():
+    from covis_lightning.metrics.difficulty import DifficultyIoU
+
+    metric = DifficultyIoU(thresholds=[0.0, 0.5, 1.0])
+    metric.update(
+        torch.tensor([0.9, 0.8, 0.7]),
+        torch.tensor([1.0, 0.5, 0.0]),
+        torch.tensor([0, 0, 0]),
+        torch.tensor([0.6, 0.7, float("nan")]),
+    )
+    out = metric.compute()
+    # easy bin: pairs 0 (positive) and 1 (label 0.5: negative), both predicted positive at tau 0.5
+    assert metric.curves()["edge_easy"].tolist() == [0.5, 0.5, 0.0]
+    assert out["edge_unknown_overlap"].dtype == torch.long and int(out["edge_unknown_overlap"]) == 1
+
+
+def test_brier_before_any_pair_is_nan_and_reliability_edges_are_float64_where_the_counts_are():
+    from covis_lightning.metrics.calibration import BrierScore, ReliabilityDiagram
+
+    brier = BrierScore().compute()
+    assert brier.dtype == torch.float64 and brier.ndim == 0 and torch.isnan(brier)
+    diagram = ReliabilityDiagram(n_bins=4)
+    diagram.update(torch.tensor([0.1, 0.9]), torch.tensor([0.0, 1.0]))
+    with torch.device("meta"):  # not on the default device
+        edges = diagram.compute()["edges"]
+    assert edges.device.type == "cpu" and edges.dtype == torch.float64
+    assert edges.tolist() == [0.0, 0.25, 0.5, 0.75, 1.0]
