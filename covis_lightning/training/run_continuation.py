@@ -64,9 +64,11 @@ def continue_logger_version(config: Any, ckpt_path: str | os.PathLike) -> Path |
         if not _same_folder(root, folder.parent):
             return None  # another logger folder: a new run there (CovisCheckpoint carries the best score)
         version = config_get(args, "version")
-        wanted: int | str = int(m.group(1)) if (m := re.fullmatch(r"version_(\d+)", folder.name)) else folder.name
+        wanted: int | str = (
+            int(m.group(1)) if (m := re.fullmatch(r"version_(0|[1-9]\d*)", folder.name)) else folder.name
+        )
         if version is not None:
-            if str(version) != str(wanted) and f"version_{version}" != folder.name:
+            if (version if isinstance(version, str) else f"version_{version}") != folder.name:  # (the loggers' rule)
                 log.warning(
                     "fit --ckpt_path %s: the config's logger version %r writes into another folder than the "
                     "checkpoint's %s (the best score so far is carried over)",
