@@ -21,12 +21,10 @@ COMPACT_EVERY = 16
 
 def compact_rows(rows: Tensor) -> Tensor:
     """Sum rows that share the id in column 0. rows [n, 1+K] -> [g, 1+K], ids sorted."""
-    if rows.shape[0] == 0:
-        return rows
-    ids, inverse = torch.unique(rows[:, 0], return_inverse=True)
-    summed = torch.zeros(ids.numel(), rows.shape[1] - 1, dtype=rows.dtype, device=rows.device)
+    ids, inverse = torch.unique(rows[:, 0], return_inverse=True)  # ids keep the rows' dtype
+    summed = rows.new_zeros(ids.numel(), rows.shape[1] - 1)
     summed.index_add_(0, inverse, rows[:, 1:])
-    return torch.cat([ids.unsqueeze(1).to(rows.dtype), summed], dim=1)
+    return torch.cat([ids.unsqueeze(1), summed], dim=1)
 
 
 class RowStateMixin(ListStateSync):

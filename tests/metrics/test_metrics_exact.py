@@ -434,3 +434,45 @@ def test_brier_before_any_pair_is_nan_and_reliability_edges_are_float64_where_th
         edges = diagram.compute()["edges"]
     assert edges.device.type == "cpu" and edges.dtype == torch.float64
     assert edges.tolist() == [0.0, 0.25, 0.5, 0.75, 1.0]
+
+
+def test_compact_rows_sums_rows_of_one_id_keeping_dtype_device_and_empty_input():
+    from covis_lightning.metrics._rows import compact_rows
+
+    rows = torch.tensor([[3, 1, 2], [1, 5, 5], [3, 10, 20]], dtype=torch.long)
+    with torch.device("meta"):  # made where the rows are
+        out = compact_rows(rows)
+    assert out.device.type == "cpu" and out.dtype == torch.long and out.tolist() == [[1, 5, 5], [3, 11, 22]]
+    empty = compact_rows(torch.zeros(0, 4, dtype=torch.float64))
+    assert empty.shape == (0, 4) and empty.dtype == torch.float64
+    assert compact_rows(torch.tensor([[2.0, 0.5]])).tolist() == [[2.0, 0.5]]
+
+
+def test_row_states_compact_every_16_blocks_and_take_rows_after_a_tensor_state():
+    from covis_lightning.metrics._rows import COMPACT_EVERY
+
+    assert COMPACT_EVERY == 16
+    metric = GraphIoU(protocol="per_graph", thresholds=3)
+    for step in range(COMPACT_EVERY - 1):
+        metric.update(torch.tensor([0.7]), torch.tensor([1.0]), torch.tensor([step % 2]))
+    assert len(metric.graph_rows) == COMPACT_EVERY - 1  # not compacted yet
+    metric.update(torch.tensor([0.7]), torch.tensor([1.0]), torch.tensor([0]))
+    assert len(metric.graph_rows) == 1 and metric.graph_rows[0].shape[0] == 2  # one block, one row per graph
+
+    # after a sync or merge torchmetrics may leave the list state as one tensor: rows still add to it
+    merged = GraphIoU(protocol="per_graph", thresholds=3)
+    merged.update(torch.tensor([0.9]), torch.tensor([1.0]), torch.tensor([4]))
+    merged.graph_rows = merged._rows("graph_rows")
+    merged.update(torch.tensor([0.1]), torch.tensor([0.0]), torch.tensor([5]))
+    assert isinstance(merged.graph_rows, list) and len(merged.graph_rows) == 2
+    assert merged._rows("graph_rows")[:, 0].tolist() == [4, 5]
+    assert int(merged.summary()["num_graphs"]) == 2
+
+
+def test_calibration_checks_label_shape_and_counts_a_label_of_one_half_negative():
+    metric = CalibrationMetrics(n_bins=2, thresholds=[0.0, 0.5, 1.0])
+    with pytest.raises(ValueError, match=r"^labels must have the shape of probs \(2,\), got \(1,\)$"):
+        metric.update(torch.tensor([0.5, 0.6]), torch.tensor([1.0]))
+    metric.update(torch.tensor([0.9, 0.8]), torch.tensor([1.0, 0.5]))
+    assert float(metric.compute()["accuracy"]) == 0.5  # both predicted positive; 0.5 is a negative label
+    assert metric.reliability()["accuracy"].tolist()[1] == 0.5
