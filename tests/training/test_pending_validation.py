@@ -94,3 +94,56 @@ def test_which_fit_checkpoints_leave_a_validation_pending():
     assert not validation_pending(fake_trainer(completed=7), validating=False)
     assert not validation_pending(fake_trainer(fn="validate"), validating=True)
     assert not validation_pending(fake_trainer(sanity=True), validating=True)
+
+
+# ----------------------------------------------------------------------------- exact rewrites and refusals
+def test_the_rewritten_loop_state_in_full():
+    batches = {"total": progress(20, 20, 20, 19), "current": progress(7, 7, 7, 6), "is_last_batch": True}
+    val = {"total": progress(9, 9, 8, 8), "current": progress(2, 2, 1, 1), "is_last_batch": True, "other": 5}
+    loops = {"fit_loop": {"epoch_loop.batch_progress": batches, "epoch_loop.val_loop.batch_progress": val}}
+    assert rerun_validation_first(loops) is True
+    assert batches == {"total": progress(20, 20, 20, 20), "current": progress(7, 7, 7, 7), "is_last_batch": True}
+    assert val == {"total": progress(1, 1, 0, 0), "current": progress(1, 1, 0, 0), "is_last_batch": False, "other": 5}
+    assert val["is_last_batch"] is False
+
+
+@pytest.mark.parametrize(
+    "fit",
+    [
+        None,
+        [("epoch_loop.batch_progress", {})],  # not a dict
+        {"epoch_loop.val_loop.batch_progress": {"total": {}, "current": {}}},  # no training progress
+        {"epoch_loop.batch_progress": {"total": progress(7, 7, 7, 6), "current": progress(7, 7, 7, 6)}},  # no val
+        {"epoch_loop.batch_progress": [1], "epoch_loop.val_loop.batch_progress": {}},
+        {"epoch_loop.batch_progress": {}, "epoch_loop.val_loop.batch_progress": [1]},
+        {"epoch_loop.batch_progress": {"current": progress(7, 7, 7, 6)}, "epoch_loop.val_loop.batch_progress": {}},
+        {"epoch_loop.batch_progress": {"total": None}, "epoch_loop.val_loop.batch_progress": {}},  # TypeError
+        {"epoch_loop.batch_progress": {"total": {"ready": 7}}, "epoch_loop.val_loop.batch_progress": {}},  # KeyError
+    ],
+)
+def test_a_loop_layout_not_lightnings_is_refused(fit):
+    loops = {"fit_loop": copy.deepcopy(fit)}
+    assert rerun_validation_first(loops) is False
+    assert loops == {"fit_loop": fit}  # left as it was: nothing half rewritten
+
+
+def test_lightnings_decision_is_asked_about_the_fit_loops_fetcher():
+    asked = []
+    trainer = fake_trainer()
+    trainer.fit_loop.epoch_loop._should_check_val_fx = lambda fetcher: asked.append(fetcher) or 1
+    assert validation_pending(trainer, validating=False) is True
+    assert asked == [trainer.fit_loop._data_fetcher]
+
+
+def test_no_fetcher_no_pending_validation():
+    trainer = fake_trainer()
+    trainer.fit_loop._data_fetcher = None
+    trainer.fit_loop.epoch_loop._should_check_val_fx = lambda fetcher: True
+    assert validation_pending(trainer, validating=False) is False
+
+
+def test_the_answers_are_booleans():
+    assert validation_pending(fake_trainer(val_due=1), validating=False) is True
+    assert validation_pending(fake_trainer(val_due=0), validating=False) is False
+    assert validation_pending(fake_trainer(completed=7), validating=True) is True
+    assert validation_pending(fake_trainer(processed=7, completed=5), validating=False) is False  # not from a batch end
