@@ -301,6 +301,8 @@ def test_eval_metrics_options_reach_every_part():
     for part in (metric.per_graph, metric.pooled, calibration.threshold_stats, calibration.reliability_bins):
         assert part.sync_on_compute is False  # torchmetrics' options reach every part (default True)
     assert metric.difficulty.sync_on_compute is False
+    for name, score in calibration.scores.items():
+        assert score.sync_on_compute is False, name
     assert EvalMetrics("a").pooled.sync_on_compute is True
     assert (metric.per_graph.protocol, metric.pooled.protocol) == ("per_graph", "pooled")
     for part in (metric.per_graph, metric.pooled, metric.difficulty):
@@ -476,3 +478,41 @@ def test_calibration_checks_label_shape_and_counts_a_label_of_one_half_negative(
     metric.update(torch.tensor([0.9, 0.8]), torch.tensor([1.0, 0.5]))
     assert float(metric.compute()["accuracy"]) == 0.5  # both predicted positive; 0.5 is a negative label
     assert metric.reliability()["accuracy"].tolist()[1] == 0.5
+
+
+def test_reliability_bins_follow_the_rule_edges_b_le_p_lt_edges_b_plus_1_in_the_probs_dtype():
+    edges_hit = torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0])  # each edge joins the bin above; 1 the last
+    assert F.reliability_bins(edges_hit, 4).tolist() == [0, 1, 2, 3, 3]
+    assert F.reliability_bins(torch.tensor([-0.25, 1.5]), 4).tolist() == [0, 3]  # out of range: end bins
+    # float64 scores meet float64 edges: 0.1 is exactly edge 1 of 10 (a float32 edge 0.1 is larger)
+    assert F.reliability_bins(torch.tensor([0.1], dtype=torch.float64), 10).tolist() == [1]
+    scores = torch.tensor([0.3])
+    with torch.device("meta"):  # made where the scores are
+        bins = F.reliability_bins(scores, 4)
+    assert bins.device.type == "cpu" and bins.tolist() == [1]
+
+
+def test_calibration_children_count_a_label_of_one_half_negative_and_keep_their_own_states():
+    from covis_lightning.metrics.calibration import ReliabilityDiagram, ThresholdStats
+
+    probs, labels = torch.tensor([0.9, 0.8]), torch.tensor([1.0, 0.5])
+    diagram, stats = ReliabilityDiagram(n_bins=2), ThresholdStats(thresholds=[0.0, 0.5, 1.0])
+    diagram.update(probs, labels)
+    stats.update(probs, labels)
+    assert diagram.compute()["accuracy"].tolist()[1] == 0.5
+    assert stats.compute()["precision"].tolist()[:2] == [0.5, 0.5]
+    metric = CalibrationMetrics(n_bins=3)
+    metric.update(torch.tensor([0.9, 0.2]), torch.tensor([1.0, 0.0]))
+    assert metric.scores.compute_groups == {}  # no compute groups: each child syncs its own states
+
+
+def test_row_states_before_any_update_and_after_an_untyped_block():
+    metric = GraphIoU(protocol="per_graph", thresholds=3)
+    with torch.device("meta"):
+        empty = metric._rows("graph_rows")
+    assert empty.shape == (0, 9) and empty.dtype == torch.long and empty.device.type == "cpu"
+    assert int(metric.summary()["num_graphs"]) == 0
+    metric.update(torch.tensor([0.7]), torch.tensor([1.0]), torch.tensor([2]))
+    metric.graph_rows.append(torch.zeros(0, 9))  # a float block, as an idle rank's gather can give
+    rows = metric._rows("graph_rows")
+    assert rows.dtype == torch.long and rows[:, 0].tolist() == [2]
