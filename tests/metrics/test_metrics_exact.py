@@ -516,3 +516,13 @@ def test_row_states_before_any_update_and_after_an_untyped_block():
     metric.graph_rows.append(torch.zeros(0, 9))  # a float block, as an idle rank's gather can give
     rows = metric._rows("graph_rows")
     assert rows.dtype == torch.long and rows[:, 0].tolist() == [2]
+
+
+def test_calibration_states_count_exactly_and_the_diagram_needs_a_bin():
+    from covis_lightning.metrics.calibration import BrierScore, ReliabilityDiagram
+
+    brier, diagram = BrierScore(), ReliabilityDiagram(n_bins=1)  # one bin is a diagram too
+    assert (brier.sum_sq.dtype, brier.count.dtype) == (torch.float64, torch.long)  # exact past 2**24 pairs
+    assert diagram.count.dtype == torch.long and diagram.count.tolist() == [0]
+    with pytest.raises(ValueError, match=r"^n_bins must be >= 1, got 0$"):
+        ReliabilityDiagram(n_bins=0)
