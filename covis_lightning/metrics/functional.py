@@ -208,9 +208,7 @@ def histogram_curve(all_hist: Tensor, pos_hist: Tensor, eps: float = 0.0) -> Ten
     >>> histogram_curve(torch.tensor([[0, 1, 2, 0], [0, 3, 0, 0]]), torch.tensor([[0, 0, 1, 0], [0, 2, 0, 0]]))
     tensor([0.5000, 0.2500, 0.0000], dtype=torch.float64)
     """
-    if all_hist.shape[0] == 0:
-        return torch.full((all_hist.shape[1] - 1,), float("nan"), dtype=torch.float64, device=all_hist.device)
-    return iou_from_counts(*counts_from_histograms(all_hist, pos_hist), eps=eps).mean(0)
+    return iou_from_counts(*counts_from_histograms(all_hist, pos_hist), eps=eps).mean(0)  # mean of no row: nan
 
 
 def summarise_histograms(all_hist: Tensor, pos_hist: Tensor, thresholds: Tensor, eps: float) -> dict[str, Tensor]:

@@ -526,3 +526,21 @@ def test_calibration_states_count_exactly_and_the_diagram_needs_a_bin():
     assert diagram.count.dtype == torch.long and diagram.count.tolist() == [0]
     with pytest.raises(ValueError, match=r"^n_bins must be >= 1, got 0$"):
         ReliabilityDiagram(n_bins=0)
+
+
+def test_threshold_stats_states_are_exact_counts_and_its_grid_no_checkpoint_state():
+    from covis_lightning.metrics.calibration import ThresholdStats
+
+    stats = ThresholdStats(thresholds=3)
+    assert (stats.all_hist.dtype, stats.pos_hist.dtype) == (torch.long, torch.long)
+    assert "thresholds" not in stats.state_dict()
+
+
+def test_histogram_curve_defaults_to_no_smoothing_and_is_nan_without_rows():
+    all_hist, pos_hist = torch.tensor([[0, 1, 1, 0]]), torch.tensor([[0, 0, 1, 0]])
+    assert F.histogram_curve(all_hist, pos_hist).tolist() == [0.5, 1.0, 0.0]  # eps 0: IoU 0 at the top
+    empty = torch.zeros(0, 4, dtype=torch.long)
+    with torch.device("meta"):
+        curve = F.histogram_curve(empty, empty)
+    assert curve.dtype == torch.float64 and curve.device.type == "cpu" and curve.shape == (3,)
+    assert torch.isnan(curve).all()
