@@ -544,3 +544,22 @@ def test_histogram_curve_defaults_to_no_smoothing_and_is_nan_without_rows():
         curve = F.histogram_curve(empty, empty)
     assert curve.dtype == torch.float64 and curve.device.type == "cpu" and curve.shape == (3,)
     assert torch.isnan(curve).all()
+
+
+def test_graph_iou_preset_settings_given_again_and_its_errors_whole():
+    metric = GraphIoU(preset="research", protocol="pooled", thresholds=100, eps=1e-6)  # the preset's own values
+    assert (metric.protocol, metric.thresholds.numel(), metric.eps) == ("pooled", 100, 1e-6)
+    with pytest.raises(ValueError, match=r"^preset 'research' fixes eps=1e-06; got eps=0.0$"):
+        GraphIoU(preset="research", eps=0.0)
+    with pytest.raises(ValueError, match=r"^protocol must be 'per_graph' or 'pooled', got 'mean'$"):
+        GraphIoU(protocol="mean")
+    with pytest.raises(ValueError, match=r"^GraphIoU\(protocol='per_graph'\)\.update needs graph ids \[P\]$"):
+        GraphIoU().update(torch.tensor([0.5]), torch.tensor([1.0]))
+
+
+def test_graph_iou_checks_the_graph_shape_and_counts_a_label_of_one_half_negative():
+    metric = GraphIoU(protocol="per_graph", thresholds=[0.0, 0.5, 1.0])
+    with pytest.raises(ValueError, match=r"^graph must have the shape of probs \(2,\), got \(1,\)$"):
+        metric.update(torch.tensor([0.5, 0.6]), torch.tensor([1.0, 0.0]), torch.tensor([0]))
+    metric.update(torch.tensor([0.9, 0.8]), torch.tensor([1.0, 0.5]), torch.tensor([0, 0]))
+    assert metric.curve()[1].tolist() == [0.5, 0.5, 0.0]  # 0.5 is negative: 1 of 2 predicted is positive
