@@ -176,8 +176,8 @@ def iou_from_counts(pred_pos: Tensor, true_pos: Tensor, n_pos: Tensor, eps: floa
     >>> iou_from_counts(torch.tensor([3, 2, 0]), torch.tensor([1, 1, 0]), torch.tensor(1))
     tensor([0.3333, 0.5000, 0.0000], dtype=torch.float64)
     """
-    inter = true_pos.to(torch.float64)
-    union = n_pos.to(torch.float64).unsqueeze(-1) + pred_pos.to(torch.float64) - inter
+    inter = true_pos.double()  # float64 (counts exact to 2**53); the sum below follows it
+    union = n_pos.double().unsqueeze(-1) + pred_pos - inter
     iou = inter / (union + eps)
     return torch.where(union > 0, iou, torch.zeros_like(iou))
 
@@ -198,7 +198,7 @@ def trapezoid_auc(curve: Tensor, thresholds: Tensor) -> Tensor:
     >>> trapezoid_auc(torch.tensor([0.5, 0.25, 0.0]), make_thresholds([0.0, 0.5, 1.0]))
     tensor(0.2500, dtype=torch.float64)
     """
-    return torch.trapezoid(curve.to(torch.float64), thresholds.to(curve.device, torch.float64), dim=-1)
+    return torch.trapezoid(curve.double(), thresholds.to(curve.device, torch.float64), dim=-1)
 
 
 def histogram_curve(all_hist: Tensor, pos_hist: Tensor, eps: float = 0.0) -> Tensor:
@@ -228,7 +228,7 @@ def summarise_histograms(all_hist: Tensor, pos_hist: Tensor, thresholds: Tensor,
      'num_graphs': 2.0, 'num_pairs': 6.0}
     """
     num_pairs = all_hist.sum()
-    if all_hist.shape[0] == 0 or num_pairs == 0:
+    if num_pairs == 0:  # no row, or rows without a pair
         nan = torch.tensor(float("nan"), dtype=torch.float64, device=thresholds.device)
         return {
             "iou_star": nan,
