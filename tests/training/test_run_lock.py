@@ -196,17 +196,21 @@ def test_the_lock_file_mode_is_read_write_for_all_but_the_umask(tmp_path):
     assert path.stat().st_mode & 0o7777 == 0o644
 
 
+def in_use_message(folder, holder: str, started: str, lock) -> str:
+    """The refusal a held run folder gets, written out in full (the text users read)."""
+    return (
+        f"run folder {folder} is in use by another fit: {holder} (started {started}; lock file {lock}). "
+        "Wait for it, or give this run its own folder (another logger version, W&B id or checkpoint.dirpath); "
+        "if that process is gone, delete the lock file"
+    )
+
+
 def test_a_live_holder_refuses_the_lock_naming_it(tmp_path, kills, caplog):
     path = write_lock(tmp_path, pid=LIVE, host=HOST, started="2026-12-25 04:00:00")
     before = path.read_text()
     with pytest.raises(ConfigError) as info:
         take_lock(tmp_path)
-    assert str(info.value) == (
-        f"run folder {tmp_path} is in use by another fit: pid {LIVE} on host {HOST} "
-        f"(started 2026-12-25 04:00:00; lock file {path}). Wait for it, or give this run its "
-        "own folder (another logger version, W&B id or checkpoint.dirpath); if that process is gone, "
-        "delete the lock file"
-    )
+    assert str(info.value) == in_use_message(tmp_path, f"pid {LIVE} on host {HOST}", "2026-12-25 04:00:00", path)
     assert info.value.__cause__ is None and info.value.__suppress_context__
     assert path.read_text() == before  # the other fit's lock untouched
     assert messages(caplog) == []
@@ -216,12 +220,7 @@ def test_a_holder_without_a_start_time_is_named_with_a_question_mark(tmp_path, k
     path = write_lock(tmp_path, pid=7, host="elsewhere")
     with pytest.raises(ConfigError) as info:
         take_lock(tmp_path)
-    assert str(info.value) == (
-        f"run folder {tmp_path} is in use by another fit: pid 7 on host elsewhere "
-        f"(started ?; lock file {path}). Wait for it, or give this run its "
-        "own folder (another logger version, W&B id or checkpoint.dirpath); if that process is gone, "
-        "delete the lock file"
-    )
+    assert str(info.value) == in_use_message(tmp_path, "pid 7 on host elsewhere", "?", path)
 
 
 def test_a_stale_lock_is_taken_over_with_one_warning(tmp_path, kills, caplog, monkeypatch):
