@@ -153,3 +153,17 @@ def test_the_table_refuses_an_unpinned_line_and_a_mutant_that_is_gone(tool, tmp_
     with pytest.raises(SystemExit, match="line 1: .* is not pinned to its mutant"):
         tool.write_tables(results)
     assert "| module |" not in tool.DOC.read_text()
+
+
+def test_a_recorded_first_run_is_kept_even_when_it_stopped_part_way(tool, tmp_path):
+    """The "before" table is each module's first run, written once: a later, complete run of the
+    module updates "current" only, so the score before the triage stays on record."""
+    first = "| `pairs/` | 9 | 2 | 0 | 1 | 0 | 0 | 6 | 0 | 66.7 % (of 3 checked) | - |"
+    tool.DOC.write_text(
+        f"<!-- mutation-table:before:begin (tools/mutation.py) -->\n{first}\n<!-- mutation-table:before:end -->\n"
+        "<!-- mutation-table:current:begin (tools/mutation.py) -->\n<!-- mutation-table:current:end -->\n"
+    )
+    tool.write_tables(fake_results(tmp_path / "mutants"))
+    before, current = tool.recorded_rows("before"), tool.recorded_rows("current")
+    assert " | ".join(before["pairs/"]) == first.strip("| ")
+    assert current["pairs/"][1:5] == ["3", "0", "0", "3"]  # 3 mutants, 0 killed, 0 timeout, 3 survived

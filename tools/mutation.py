@@ -16,7 +16,7 @@ The two tables between the markers in docs/testing.md are generated here, "befor
 first run) and "current": killed, survived, no test reaching the code, timeouts, equivalent mutants
 (listed with a reason in tools/mutation_equivalents.txt) and the score,
 (killed + timeout) / (mutants - equivalent). mutants/ is git-ignored, so a module not run in this
-checkout keeps its rows from docs/testing.md (a module's first complete run is recorded once).
+checkout keeps its rows from docs/testing.md (a module's first run is recorded once, in "before").
 
 Each equivalent is pinned (``diff=PIN``) to the diff of the mutant it was judged on: mutmut
 renumbers a function's mutants when the function changes, and the table step refuses a name whose
@@ -371,9 +371,9 @@ def table(before: bool, equivalent: dict[str, str], root: Path = WORK) -> tuple[
     recorded = recorded_rows("before" if before else "current")
     not_run, kept, left = [], [], 0
     for module in modules():
-        # a module's first complete run is recorded once: that "before" row is not rewritten
-        complete = module in recorded and recorded[module][7] == "0"  # nothing "not checked"
-        found = None if before and complete else results(module, before, root)
+        # a module's first run is recorded once: that "before" row is never rewritten, also when the
+        # run stopped part-way (its score then says "of N checked"); later runs go to "current" only
+        found = None if before and module in recorded else results(module, before, root)
         if found is not None:
             cells, survivors = row(module, *found, equivalent if not before else {})
             left += len(survivors)
