@@ -247,6 +247,9 @@ class FolderDataset(Dataset):
         n = len(self.files)
         self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
         self.windows = [list(range(n))]  # multiview: the views of each sample
+        # predict's planning stage (or a journal) scored every pair already: the loop runs one pair again
+        # only to keep the writer running (model/predict_plan.py), and the progress line says so
+        self.replay_only = False
 
     def set_windows(self, windows: Sequence[Sequence[int]]) -> None:
         """Multiview: one sample per window, every pair inside it (model/predict_windows.py)."""

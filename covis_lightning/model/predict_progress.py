@@ -30,6 +30,7 @@ import torch
 
 from covis_lightning.backbone.cost import aggregator_flops, patch_stage_flops
 from covis_lightning.data.batch import Batch
+from covis_lightning.data.datasets import FolderDataset
 from covis_lightning.durations import format_duration
 
 log = logging.getLogger(__name__)
@@ -161,6 +162,10 @@ class PredictProgress(L.Callback):
             return
         loaders = trainer.predict_dataloaders
         loaders = loaders if isinstance(loaders, (list, tuple)) else [loaders]
+        if all(isinstance(loader.dataset, FolderDataset) and loader.dataset.replay_only for loader in loaders):
+            self._active = False  # no estimate or ETA of one replayed pair ("predict: 1 pairs")
+            log.info("predict: every pair is scored already (planning stage or journal); writing the outputs")
+            return
         for loader in loaders:
             pairs, flops = self._dataset_flops(pl_module, loader.dataset)
             # this rank's part under DDP: the padded sampler gives each rank ceil(n / ranks) samples

@@ -25,7 +25,9 @@ def random_photos(folder: Path, n: int = 9, seed: int = 1) -> Path:
     return folder
 
 
-def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str, expand: int = 0, num_workers: int = 0):
+def counted_predict(
+    tmp_path: Path, photos: Path, candidates: str, out: str, expand: int = 0, num_workers: int = 0, callbacks=()
+):
     """A tiny zero-shot predict of ``photos`` into ``tmp_path / out`` with ``model.predict_candidates``
     ``candidates`` (2 nearest per photo, ``expand`` more by score): (the model, the (i, j) pairs its
     head scored, the views whose patches it embedded)."""
@@ -58,7 +60,12 @@ def counted_predict(tmp_path: Path, photos: Path, candidates: str, out: str, exp
     model.backbone.embed_patches = counting_embed  # type: ignore[method-assign]
     data = CoVisionDataModule(predict_folder=str(photos), image_size=28, eval_batch_size=4, num_workers=num_workers)
     trainer = L.Trainer(
-        accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_checkpointing=False
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_checkpointing=False,
+        callbacks=list(callbacks),
     )
     trainer.predict(model, datamodule=data, return_predictions=False)
     return model, scored, sum(patch_calls)

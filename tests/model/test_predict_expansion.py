@@ -168,3 +168,23 @@ def test_the_expansion_rounds_load_their_photos_in_loader_workers_too(tmp_path):
         assert (tmp_path / "workers" / "photos" / name).read_bytes() == (
             tmp_path / "main" / "photos" / name
         ).read_bytes()
+
+
+def test_after_the_expansion_the_predict_loop_says_every_pair_is_scored_not_1_pairs(tmp_path, caplog):
+    """The planning stage scores every selected pair; the loop then replays one journaled pair to run
+    the writer. Its progress line says so, instead of an estimate for "1 pairs" and an ETA."""
+    import logging
+
+    from covis_lightning.model.predict_progress import PredictProgress
+
+    photos = random_photos(tmp_path / "photos")
+    with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_progress"):
+        counted_predict(tmp_path, photos, "retrieval", "grown", expand=1, callbacks=[PredictProgress()])
+    lines = [r.getMessage() for r in caplog.records if r.name == "covis_lightning.model.predict_progress"]
+    said = [line for line in lines if line.startswith("predict:")]
+    assert said == ["predict: every pair is scored already (planning stage or journal); writing the outputs"]
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="covis_lightning.model.predict_progress"):
+        counted_predict(tmp_path, photos, "retrieval", "shortlist", callbacks=[PredictProgress()])
+    lines = [r.getMessage() for r in caplog.records if r.name == "covis_lightning.model.predict_progress"]
+    assert lines[0].startswith("predict: ") and " pairs, estimated " in lines[0]  # no expansion: the loop scores
