@@ -255,9 +255,14 @@ def read_ground_truth(csv_path: Path, views: list[str]) -> tuple[list[tuple[int,
             f"{csv_path}: not UTF-8 text ({exc.reason} at byte {exc.start}); save it as UTF-8 CSV"
         ) from None
     if not rows or [c.strip() for c in rows[0]] != EXPECTED_HEADER:
-        raise DataFormatError(
-            f"{csv_path}: header must be {','.join(EXPECTED_HEADER)}, got {rows[0] if rows else 'an empty file'}"
-        )
+        filled = [row for row in rows if any(c.strip() for c in row)]
+        if not filled:
+            got: object = "an empty file"  # also blank lines only, as a spreadsheet's empty export
+        elif filled[0] is not rows[0]:
+            got = "a blank first line"
+        else:
+            got = rows[0]
+        raise DataFormatError(f"{csv_path}: header must be {','.join(EXPECTED_HEADER)}, got {got}")
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue

@@ -286,7 +286,15 @@ def test_rows_naming_this_graphs_images_are_read_whatever_the_path(tmp_path, pre
     assert reader.read_ground_truth(csv, VIEWS3) == ([(0, 1), (0, 2), (1, 2)], [1, 0, 1])
 
 
-@pytest.mark.parametrize(("text", "got"), [("a,b,c\n", "['a', 'b', 'c']"), ("", "an empty file")])
+@pytest.mark.parametrize(
+    ("text", "got"),
+    [
+        ("a,b,c\n", "['a', 'b', 'c']"),
+        ("", "an empty file"),
+        ("\n \n,,\n", "an empty file"),  # blank lines only (a spreadsheet's empty export)
+        ("\nimage_1,image_2,label\n", "a blank first line"),
+    ],
+)
 def test_a_wrong_header_or_empty_csv_is_an_error_naming_the_file(tmp_path, text, got):
     csv = _csv(tmp_path, text)
     with pytest.raises(DataFormatError) as err:
