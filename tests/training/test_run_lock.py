@@ -31,6 +31,20 @@ HOST = socket.gethostname()
 LIVE, FOREIGN, DEAD = 4_000_001, 4_000_002, 4_000_003  # beyond any pid_max: only the stand-in knows them
 
 
+@pytest.fixture(autouse=True)
+def no_signal_to_this_process(monkeypatch):
+    """Tests probe their own pid with the real ``os.kill(pid, 0)``; a bug that sends a real signal
+    there would end pytest itself (mutmut saw exit -1, SIGHUP). It fails the test instead."""
+    real_kill = os.kill
+
+    def guarded(pid, sig):
+        if pid == os.getpid() and sig != 0:
+            raise AssertionError(f"signal {sig} sent to the test process itself")
+        return real_kill(pid, sig)
+
+    monkeypatch.setattr(os, "kill", guarded)
+
+
 @pytest.fixture
 def kills(monkeypatch):
     """``os.kill`` as a stand-in: LIVE is a running process, FOREIGN one of another user, every
