@@ -167,3 +167,25 @@ def test_a_recorded_first_run_is_kept_even_when_it_stopped_part_way(tool, tmp_pa
     before, current = tool.recorded_rows("before"), tool.recorded_rows("current")
     assert " | ".join(before["pairs/"]) == first.strip("| ")
     assert current["pairs/"][1:5] == ["3", "0", "0", "3"]  # 3 mutants, 0 killed, 0 timeout, 3 survived
+
+
+def test_a_changed_file_is_copied_newer_than_an_older_source_mtime_and_an_unchanged_one_untouched(tmp_path):
+    """mutmut regenerates a mutated file only when its source is newer: a changed source copied with an
+    old mtime (a results folder brought from another checkout) would keep stale mutants."""
+    import os
+    import time
+
+    tool = load_tool()
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir()
+    (src / "changed.py").write_text("a = 2\n")
+    (src / "same.py").write_text("b = 1\n")
+    os.utime(src / "changed.py", (1_000_000, 1_000_000))  # an old mtime
+    dst.mkdir()
+    (dst / "changed.py").write_text("a = 1\n")
+    (dst / "same.py").write_text("b = 1\n")
+    os.utime(dst / "same.py", (2_000_000, 2_000_000))
+    before = time.time() - 1
+    tool.sync_tree(src, dst)
+    assert (dst / "changed.py").read_text() == "a = 2\n" and (dst / "changed.py").stat().st_mtime >= before
+    assert (dst / "same.py").stat().st_mtime == 2_000_000  # unchanged content: not touched

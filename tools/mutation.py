@@ -68,8 +68,9 @@ def slug(module: str) -> str:
 
 
 def sync_tree(src: Path, dst: Path) -> None:
-    """Make ``dst`` a copy of ``src`` (mtimes kept; files whose content is unchanged are not touched,
-    so mutmut sees only real changes)."""
+    """Make ``dst`` a copy of ``src``: files whose content is unchanged are not touched, so mutmut sees
+    only real changes; a changed file is written now (not with the source's mtime), so that it is newer
+    than mutmut's mutated copy of it even when that copy came from another checkout's later run."""
     dst.mkdir(parents=True, exist_ok=True)
     names = {p.name for p in src.iterdir() if p.name != "__pycache__"}
     for old in dst.iterdir():
@@ -80,7 +81,7 @@ def sync_tree(src: Path, dst: Path) -> None:
         if s.is_dir():
             sync_tree(s, d)
         elif not d.is_file() or not filecmp.cmp(s, d, shallow=False):
-            shutil.copy2(s, d)
+            shutil.copyfile(s, d)
 
 
 def module_pyproject(spec: dict) -> str:
