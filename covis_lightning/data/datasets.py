@@ -247,9 +247,7 @@ class FolderDataset(Dataset):
         n = len(self.files)
         self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
         self.windows = [list(range(n))]  # multiview: the views of each sample
-        # predict's planning stage (or a journal) scored every pair already: the loop runs one pair again
-        # only to keep the writer running (model/predict_plan.py), and the progress line says so
-        self.replay_only = False
+        self.replay_only = False  # set_pairs' doc
 
     def set_windows(self, windows: Sequence[Sequence[int]]) -> None:
         """Multiview: one sample per window, every pair inside it (model/predict_windows.py)."""
@@ -259,15 +257,18 @@ class FolderDataset(Dataset):
             raise ValueError(f"FolderDataset windows must be sets of >= 2 photo indices in [0, {n}), got {windows!r}")
         self.windows = chosen
 
-    def set_pairs(self, pairs: Sequence[tuple[int, int]]) -> None:
+    def set_pairs(self, pairs: Sequence[tuple[int, int]], replay_only: bool = False) -> None:
         """Score only these pairs (pairwise mode; predict's candidate stage or a resumed run):
-        ``(i, j)`` with ``0 <= i < j < N``, each once."""
+        ``(i, j)`` with ``0 <= i < j < N``, each once. ``replay_only``: every pair is scored already
+        (planning stage or journal), the loop runs these again only to keep the writer running, and
+        the progress line says so (model/predict_progress.py); any other narrowing resets it."""
         n = len(self.files)
         chosen = [(int(i), int(j)) for i, j in pairs]
         bad = [p for p in chosen if not 0 <= p[0] < p[1] < n]
         if bad or len(set(chosen)) != len(chosen):
             raise ValueError(f"FolderDataset pairs must be distinct (i, j) with 0 <= i < j < {n}, got e.g. {bad[:3]}")
         self.pairs = chosen
+        self.replay_only = replay_only
 
     def __len__(self) -> int:
         return len(self.pairs) if self.mode == "pairwise" else len(self.windows)

@@ -145,8 +145,7 @@ def _plan_pairs(
             )
     todo = strategy.broadcast(todo, src=0)
     # Every pair journaled (killed while writing): one replayed pair keeps the loop, and so the writer, running.
-    dataset.set_pairs(todo or plan.pairs[:1])
-    dataset.replay_only = not todo
+    dataset.set_pairs(todo or plan.pairs[:1], replay_only=not todo)
     return PredictPlan(folders={plan.graph: plan}, journal=journal)
 
 

@@ -188,3 +188,13 @@ def test_after_the_expansion_the_predict_loop_says_every_pair_is_scored_not_1_pa
         counted_predict(tmp_path, photos, "retrieval", "shortlist", callbacks=[PredictProgress()])
     lines = [r.getMessage() for r in caplog.records if r.name == "covis_lightning.model.predict_progress"]
     assert lines[0].startswith("predict: ") and " pairs, estimated " in lines[0]  # no expansion: the loop scores
+
+
+def test_narrowing_a_folder_dataset_again_clears_its_replay_mark(tmp_path):
+    from covis_lightning.data.datasets import FolderDataset
+
+    dataset = FolderDataset([str(p) for p in sorted(random_photos(tmp_path / "photos").iterdir())], loader=None)
+    dataset.set_pairs([(0, 1)], replay_only=True)
+    assert dataset.replay_only and dataset.pairs == [(0, 1)]
+    dataset.set_pairs([(0, 2), (1, 2)])  # e.g. the next expansion round of a later predict
+    assert not dataset.replay_only
